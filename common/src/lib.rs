@@ -1,0 +1,11 @@
+//! gaze-common: what every gaze process shares — message types, topics, geometry, configuration, the clock
+//! and real-time setup. Pure code except `topics` (iceoryx2), `clock` and `rt` (syscalls).
+
+pub mod clock;
+pub mod config;
+pub mod geometry;
+pub mod health;
+pub mod msg;
+pub mod rt;
+pub mod topics;
+pub mod logging;

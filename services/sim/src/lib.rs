@@ -1,0 +1,8 @@
+//! gaze-sim: the test bench. The plant (head, neck, eyes, target), sensor models, device emulators on
+//! pseudo-terminals, the camera renderer, stub producers and the offline runner. Library code is pure where it
+//! can be (models, renderer); the emulators and the live simulator do IO.
+
+pub mod faulhaber_emu;
+pub mod plant;
+pub mod render;
+pub mod xsens_emu;
