@@ -196,8 +196,8 @@ mod tests {
 
     #[test]
     fn unknown_top_level_key_is_named() {
-        let e = parse::<Demo>("rate_hz = 60\nrate = 3\n[servo]\nbandwidth_hz = 8\n", f())
-            .unwrap_err();
+        let e =
+            parse::<Demo>("rate_hz = 60\nrate = 3\n[servo]\nbandwidth_hz = 8\n", f()).unwrap_err();
         assert_eq!(e.key(), Some("rate"), "{e}");
     }
 

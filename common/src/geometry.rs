@@ -236,7 +236,12 @@ impl Intrinsics {
 
     /// Unit direction in the camera frame of the ray through pixel (u, v).
     pub fn pixel_to_direction(&self, px: [f64; 2]) -> Vec3 {
-        Vec3::new(1.0, -(px[0] - self.cx) / self.fx, -(px[1] - self.cy) / self.fy).normalize()
+        Vec3::new(
+            1.0,
+            -(px[0] - self.cx) / self.fx,
+            -(px[1] - self.cy) / self.fy,
+        )
+        .normalize()
     }
 
     /// Pixel where a direction in the camera frame lands; `None` if it points behind the camera.
@@ -244,10 +249,7 @@ impl Intrinsics {
         if d.x <= 1e-9 {
             return None;
         }
-        Some([
-            self.cx - self.fx * d.y / d.x,
-            self.cy - self.fy * d.z / d.x,
-        ])
+        Some([self.cx - self.fx * d.y / d.x, self.cy - self.fy * d.z / d.x])
     }
 }
 
@@ -370,7 +372,10 @@ mod tests {
         let exact_err = geodesic(&(head * o.compose(exact)), &gaze0);
         let added_err = geodesic(&(head * o.compose(added)), &gaze0);
         assert!(exact_err < 1e-9, "exact {exact_err}");
-        assert!(added_err > 1e-3, "Euler addition should drift, got {added_err}");
+        assert!(
+            added_err > 1e-3,
+            "Euler addition should drift, got {added_err}"
+        );
     }
 
     #[test]

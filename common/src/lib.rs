@@ -5,7 +5,7 @@ pub mod clock;
 pub mod config;
 pub mod geometry;
 pub mod health;
+pub mod logging;
 pub mod msg;
 pub mod rt;
 pub mod topics;
-pub mod logging;

@@ -15,7 +15,7 @@ pub const EYE_JOINT_BASE: [usize; 2] = [3, 6];
 pub const MAX_PROCESSES: usize = 16;
 
 /// A fixed-capacity, NUL-padded UTF-8 string for names inside messages.
-#[derive(Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
 #[type_name("gaze.Name32.v1")]
 #[repr(C)]
 pub struct Name32 {
@@ -36,12 +36,6 @@ impl Name32 {
     pub fn as_str(&self) -> &str {
         let end = self.bytes.iter().position(|&b| b == 0).unwrap_or(32);
         std::str::from_utf8(&self.bytes[..end]).unwrap_or("<invalid utf-8>")
-    }
-}
-
-impl Default for Name32 {
-    fn default() -> Self {
-        Self { bytes: [0; 32] }
     }
 }
 

@@ -79,19 +79,38 @@ pub fn apply_best_effort(process: &str, cpus: Option<&[usize]>, fifo: Option<i32
     };
     if let Some(want) = cpus {
         let allowed = allowed_cpus().unwrap_or_default();
-        let usable: Vec<usize> = want.iter().copied().filter(|c| allowed.contains(c)).collect();
+        let usable: Vec<usize> = want
+            .iter()
+            .copied()
+            .filter(|c| allowed.contains(c))
+            .collect();
         if usable.len() < want.len() {
-            tracing::warn!(process, ?want, ?allowed, "some requested CPUs are not available; using the rest");
+            tracing::warn!(
+                process,
+                ?want,
+                ?allowed,
+                "some requested CPUs are not available; using the rest"
+            );
         }
         match pin_to_cpus(&usable) {
             Ok(()) => placement.pinned = true,
-            Err(e) => tracing::warn!(process, ?usable, errno = e.raw_os_error(), "pinning failed: {e}; running unpinned"),
+            Err(e) => tracing::warn!(
+                process,
+                ?usable,
+                errno = e.raw_os_error(),
+                "pinning failed: {e}; running unpinned"
+            ),
         }
     }
     if let Some(p) = fifo {
         match set_fifo(p) {
             Ok(()) => placement.realtime = true,
-            Err(e) => tracing::warn!(process, priority = p, errno = e.raw_os_error(), "SCHED_FIFO refused: {e}; running SCHED_OTHER"),
+            Err(e) => tracing::warn!(
+                process,
+                priority = p,
+                errno = e.raw_os_error(),
+                "SCHED_FIFO refused: {e}; running SCHED_OTHER"
+            ),
         }
     }
     placement

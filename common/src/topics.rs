@@ -143,6 +143,14 @@ pub const TRUTH: Topic<Truth> = Topic::new(
     },
 );
 
+// The old and the new tracker publish together during a hot swap.
+const _: () = assert!(TARGET.qos.max_publishers >= 2);
+
+/// A service's full name, its iceoryx2 name and its port factory.
+type Opened<F> = (String, ServiceName, F);
+type PubSubFactory<T, H> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, H>;
+
 /// Camera frame topics: `[u8]` payload with a `FrameHeader` user header.
 #[derive(Debug, Clone, Copy)]
 pub struct FrameTopic {
@@ -260,7 +268,11 @@ impl Bus {
     /// A node named `<instance>.<process>` with iceoryx2's own SIGINT/SIGTERM handling: a WaitSet returns
     /// `TerminationRequest` on either, which is how every service stops cleanly.
     pub fn open(instance: &Instance, process: &str) -> Result<Self, BusError> {
-        Self::open_with(instance, process, SignalHandlingMode::HandleTerminationRequests)
+        Self::open_with(
+            instance,
+            process,
+            SignalHandlingMode::HandleTerminationRequests,
+        )
     }
 
     /// As `open`, for processes that handle signals themselves (the supervisor).
@@ -317,14 +329,7 @@ impl Bus {
     fn pubsub_service<T: Debug + ZeroCopySend + 'static>(
         &self,
         topic: &Topic<T>,
-    ) -> Result<
-        (
-            String,
-            ServiceName,
-            iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>,
-        ),
-        BusError,
-    > {
+    ) -> Result<Opened<PubSubFactory<T, ()>>, BusError> {
         let (full, name) = self.service_name(topic.name)?;
         let q = topic.qos;
         let svc = retry(|| {
@@ -391,18 +396,7 @@ impl Bus {
     fn frame_service(
         &self,
         eye: Eye,
-    ) -> Result<
-        (
-            String,
-            ServiceName,
-            iceoryx2::service::port_factory::publish_subscribe::PortFactory<
-                Ipc,
-                [u8],
-                FrameHeader,
-            >,
-        ),
-        BusError,
-    > {
+    ) -> Result<Opened<PubSubFactory<[u8], FrameHeader>>, BusError> {
         let topic = CAMERA[eye.index()];
         let (full, name) = self.service_name(topic.name)?;
         let q = topic.qos;
@@ -494,8 +488,10 @@ impl Bus {
 
     pub fn control_server(
         &self,
-    ) -> Result<iceoryx2::port::server::Server<Ipc, ControlRequest, (), ControlResponse, ()>, BusError>
-    {
+    ) -> Result<
+        iceoryx2::port::server::Server<Ipc, ControlRequest, (), ControlResponse, ()>,
+        BusError,
+    > {
         let full = self.instance.service(CONTROL);
         self.control_service()?
             .server_builder()
@@ -505,8 +501,10 @@ impl Bus {
 
     pub fn control_client(
         &self,
-    ) -> Result<iceoryx2::port::client::Client<Ipc, ControlRequest, (), ControlResponse, ()>, BusError>
-    {
+    ) -> Result<
+        iceoryx2::port::client::Client<Ipc, ControlRequest, (), ControlResponse, ()>,
+        BusError,
+    > {
         let full = self.instance.service(CONTROL);
         self.control_service()?
             .client_builder()
@@ -740,11 +738,6 @@ mod tests {
         names.sort();
         names.dedup();
         assert_eq!(names.len(), n);
-    }
-
-    #[test]
-    fn target_topic_allows_a_hot_swap() {
-        assert!(TARGET.qos.max_publishers >= 2);
     }
 
     #[test]
