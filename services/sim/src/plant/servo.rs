@@ -1,0 +1,249 @@
+//! One eye (or neck) joint: a Faulhaber MCDC 3003 in position mode driving a 1524E024SR motor through a 262:1
+//! gearhead. The drive's profile generator turns each new target into a trapezoidal reference (speed and
+//! acceleration limits, as set by `SP` and `AC`); a finite-bandwidth position loop makes the shaft follow that
+//! reference. The encoder (IE-512, ×4 quadrature, on the motor shaft) reports whole counts.
+//!
+//! The same model serves the offline runner and the live Faulhaber emulator; it has no clock: the caller
+//! advances it by `dt`.
+
+use gaze_common::config::{Invalid, Validate, in_range};
+use serde::Deserialize;
+
+/// Encoder counts per output revolution: 512 lines × 4 (quadrature) × 262 (gearhead).
+pub const COUNTS_PER_REV: f64 = 512.0 * 4.0 * 262.0;
+
+/// Parameters at the output shaft, radians.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServoParams {
+    /// Speed limit of the profile generator (and the motor's own saturation), rad/s.
+    pub max_speed_rad_s: f64,
+    /// Acceleration (= deceleration) limit of the profile generator, rad/s².
+    pub max_accel_rad_s2: f64,
+    /// −3 dB bandwidth of the position loop (2nd order, ζ = 1/√2), Hz.
+    pub bandwidth_hz: f64,
+    /// Encoder counts per radian at the output shaft.
+    pub counts_per_rad: f64,
+}
+
+impl Default for ServoParams {
+    /// The paper's joint (config/plant.toml gives the derivation of each figure).
+    fn default() -> Self {
+        Self {
+            max_speed_rad_s: 3.0,
+            max_accel_rad_s2: 100.0,
+            bandwidth_hz: 8.0,
+            counts_per_rad: COUNTS_PER_REV / std::f64::consts::TAU,
+        }
+    }
+}
+
+impl Validate for ServoParams {
+    fn validate(&self) -> Result<(), Invalid> {
+        in_range("max_speed_rad_s", self.max_speed_rad_s, 0.01, 100.0)?;
+        in_range("max_accel_rad_s2", self.max_accel_rad_s2, 0.1, 1e5)?;
+        in_range("bandwidth_hz", self.bandwidth_hz, 0.1, 200.0)?;
+        in_range("counts_per_rad", self.counts_per_rad, 1.0, 1e8)
+    }
+}
+
+impl ServoParams {
+    /// Delay of the loop at low frequency (group delay of the 2nd-order loop, 2ζ/ωn), s: what a controller
+    /// must predict over for the shaft to arrive where it should.
+    pub fn loop_delay_s(&self) -> f64 {
+        std::f64::consts::SQRT_2 / (std::f64::consts::TAU * self.bandwidth_hz)
+    }
+}
+
+/// Integration step inside `advance`, s: far below the loop's time constant (~20 ms at 8 Hz).
+const SUBSTEP_S: f64 = 2.5e-4;
+
+#[derive(Debug, Clone)]
+pub struct Servo {
+    params: ServoParams,
+    target: f64,
+    /// Profile generator output.
+    ref_pos: f64,
+    ref_vel: f64,
+    /// True shaft state.
+    pos: f64,
+    vel: f64,
+}
+
+impl Servo {
+    pub fn new(params: ServoParams, pos0: f64) -> Self {
+        Self {
+            params,
+            target: pos0,
+            ref_pos: pos0,
+            ref_vel: 0.0,
+            pos: pos0,
+            vel: 0.0,
+        }
+    }
+
+    pub fn params(&self) -> &ServoParams {
+        &self.params
+    }
+
+    /// A new position target (the drive's `LA` + `M`). A non-finite target is ignored: the drive keeps the last.
+    pub fn set_target(&mut self, rad: f64) {
+        if rad.is_finite() {
+            self.target = rad;
+        }
+    }
+
+    pub fn target(&self) -> f64 {
+        self.target
+    }
+
+    /// True shaft angle, rad.
+    pub fn position(&self) -> f64 {
+        self.pos
+    }
+
+    /// True shaft speed, rad/s.
+    pub fn velocity(&self) -> f64 {
+        self.vel
+    }
+
+    /// The encoder reading, whole counts (what `POS` returns).
+    pub fn encoder_counts(&self) -> i64 {
+        (self.pos * self.params.counts_per_rad).round() as i64
+    }
+
+    /// The encoder reading as an angle, rad (quantized).
+    pub fn encoder_angle(&self) -> f64 {
+        self.encoder_counts() as f64 / self.params.counts_per_rad
+    }
+
+    /// Advances the drive by `dt` seconds.
+    pub fn advance(&mut self, dt: f64) {
+        if !(dt > 0.0) {
+            return;
+        }
+        let n = (dt / SUBSTEP_S).ceil().max(1.0);
+        let h = dt / n;
+        for _ in 0..n as usize {
+            self.step_profile(h);
+            self.step_loop(h);
+        }
+    }
+
+    /// Trapezoidal profile: the fastest speed that can still stop at the target, within both limits.
+    fn step_profile(&mut self, h: f64) {
+        let p = &self.params;
+        let e = self.target - self.ref_pos;
+        let stop_speed = (2.0 * p.max_accel_rad_s2 * e.abs()).sqrt();
+        // |e|/h lands exactly on the target instead of chattering around it.
+        let want = e.signum() * p.max_speed_rad_s.min(stop_speed).min(e.abs() / h);
+        let dv = (want - self.ref_vel).clamp(-p.max_accel_rad_s2 * h, p.max_accel_rad_s2 * h);
+        self.ref_vel += dv;
+        self.ref_pos += self.ref_vel * h;
+    }
+
+    /// Position loop with velocity damping: x'' = ωn²(r − x) − 2ζωn·x' (semi-implicit Euler), so it lags the
+    /// reference by 2ζ/ωn at low frequency, as a drive tuned for no overshoot does; the motor saturates at max speed.
+    fn step_loop(&mut self, h: f64) {
+        let p = &self.params;
+        let wn = std::f64::consts::TAU * p.bandwidth_hz;
+        let zeta = std::f64::consts::FRAC_1_SQRT_2;
+        let acc = wn * wn * (self.ref_pos - self.pos) - 2.0 * zeta * wn * self.vel;
+        self.vel = (self.vel + acc * h).clamp(-p.max_speed_rad_s, p.max_speed_rad_s);
+        self.pos += self.vel * h;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(s: &mut Servo, secs: f64, dt: f64, mut each: impl FnMut(&Servo)) {
+        for _ in 0..(secs / dt).round() as usize {
+            s.advance(dt);
+            each(s);
+        }
+    }
+
+    #[test]
+    fn counts_match_the_encoder_and_gearhead() {
+        let p = ServoParams::default();
+        let s = Servo::new(p, std::f64::consts::TAU);
+        assert_eq!(s.encoder_counts(), 536_576);
+        // One count is 11.7 µrad: quantization never costs more than half of it.
+        let s = Servo::new(p, 0.123_456_7);
+        assert!((s.encoder_angle() - 0.123_456_7).abs() <= 0.5 / p.counts_per_rad + 1e-15);
+    }
+
+    #[test]
+    fn large_step_respects_speed_and_accel_limits_and_settles() {
+        let p = ServoParams::default();
+        let mut s = Servo::new(p, 0.0);
+        s.set_target(1.0);
+        let dt = 1e-3;
+        let mut last_v = 0.0;
+        let mut max_v: f64 = 0.0;
+        let mut max_ref_a: f64 = 0.0;
+        run(&mut s, 2.0, dt, |s| {
+            max_v = max_v.max(s.velocity().abs());
+            max_ref_a = max_ref_a.max((s.ref_vel - last_v).abs() / dt);
+            last_v = s.ref_vel;
+        });
+        assert!(max_v <= p.max_speed_rad_s + 1e-12, "speed {max_v}");
+        assert!(
+            max_v > 0.9 * p.max_speed_rad_s,
+            "a 1 rad step reaches the speed limit: {max_v}"
+        );
+        assert!(
+            max_ref_a <= p.max_accel_rad_s2 * 1.000_001,
+            "accel {max_ref_a}"
+        );
+        assert!(
+            (s.position() - 1.0).abs() < 1e-4,
+            "settled at {}",
+            s.position()
+        );
+        // Minimum time for 1 rad at 3 rad/s, 100 rad/s²: 1/3 + 3/100 = 0.363 s; it cannot be there sooner.
+        let mut s = Servo::new(p, 0.0);
+        s.set_target(1.0);
+        run(&mut s, 0.3, dt, |_| {});
+        assert!(s.position() < 0.95, "too fast: {}", s.position());
+    }
+
+    #[test]
+    fn small_sine_is_followed_with_the_loop_bandwidth() {
+        // 1 Hz, 2°: well inside the limits; the 8 Hz loop lags by about 2ζ·f/fb·360°/(2π) = 10°.
+        let p = ServoParams::default();
+        let mut s = Servo::new(p, 0.0);
+        let (f, a, dt) = (1.0, 2f64.to_radians(), 1e-3);
+        let (mut c, mut q) = (0.0, 0.0);
+        let mut t = 0.0;
+        let total = 4.0;
+        while t < total {
+            s.set_target(a * (std::f64::consts::TAU * f * t).sin());
+            s.advance(dt);
+            t += dt;
+            if t > 1.0 {
+                let w = std::f64::consts::TAU * f * t;
+                c += s.position() * w.sin();
+                q += s.position() * w.cos();
+            }
+        }
+        let n = (total - 1.0) / dt;
+        let (c, q) = (2.0 * c / n, 2.0 * q / n);
+        let gain = (c * c + q * q).sqrt() / a;
+        let lag_deg = -(q.atan2(c)).to_degrees();
+        assert!((gain - 1.0).abs() < 0.05, "gain {gain}");
+        assert!(lag_deg > 5.0 && lag_deg < 16.0, "lag {lag_deg}°");
+    }
+
+    #[test]
+    fn non_finite_target_is_ignored() {
+        let mut s = Servo::new(ServoParams::default(), 0.2);
+        s.set_target(f64::NAN);
+        s.set_target(f64::INFINITY);
+        s.advance(0.1);
+        assert_eq!(s.target(), 0.2);
+        assert!((s.position() - 0.2).abs() < 1e-12);
+    }
+}
