@@ -55,8 +55,8 @@ pub fn target(i: u64) -> TargetObs {
         processing_ns: 1000 + i,
         camera: (i % 2) as u32,
         tracker_id: 3,
-        found: i % 3 != 0,
-        has_roll: i % 2 == 0,
+        found: !i.is_multiple_of(3),
+        has_roll: i.is_multiple_of(2),
         _pad: [0; 6],
         pixel: [f(i, 1), f(i, 2)],
         direction: [f(i, 3), f(i, 4), f(i, 5)],
@@ -174,7 +174,7 @@ pub fn control_request(i: u64) -> ControlRequest {
 /// The response a server gives to `control_request(i)`.
 pub fn control_response(req: &ControlRequest) -> ControlResponse {
     let mut r = ControlResponse {
-        ok: req.kind % 2 == 0,
+        ok: req.kind.is_multiple_of(2),
         n_processes: 2,
         ..ControlResponse::default()
     };

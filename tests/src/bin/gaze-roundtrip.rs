@@ -37,10 +37,11 @@ fn ack(round: u64) -> Health {
 fn wait_ack(acks: &Sub<Health>, round: u64) -> Result<()> {
     let deadline = Instant::now() + TIMEOUT;
     while Instant::now() < deadline {
-        if let Some(h) = acks.receive_timeout(Duration::from_millis(200))? {
-            if h.name.as_str() == CHECKER && h.seq == round {
-                return Ok(());
-            }
+        if let Some(h) = acks.receive_timeout(Duration::from_millis(200))?
+            && h.name.as_str() == CHECKER
+            && h.seq == round
+        {
+            return Ok(());
         }
     }
     bail!("no ack for round {round}")
