@@ -1,0 +1,396 @@
+//! What gets recorded: one MCAP channel per bus service, each message as JSON with a `jsonschema` schema.
+//!
+//! JSON + jsonschema is the MCAP encoding that Foxglove, Lichtblick and PlotJuggler all read without a
+//! plugin. Each schema is derived from the JSON of a representative message, so a schema cannot drift
+//! from what `Record::to_json` writes. Non-finite floats (a NaN from a faulty IMU) are written as `null`:
+//! JSON has no NaN.
+//!
+//! Camera frames go on `foxglove.RawImage` channels (JSON, pixels base64): Foxglove's Image panel decodes
+//! `yuyv` RawImages itself, so the frames show as pictures, not as a byte dump; the alternative,
+//! CompressedImage, would mean encoding JPEG on the recorder.
+
+use base64::Engine;
+use gaze_common::msg::*;
+use gaze_common::topics::{
+    CAMERA, EYE_COMMAND, HEALTH, IMU, MOTOR_STATE, NECK_COMMAND, TARGET, TRUTH,
+};
+use serde_json::{Map, Value, json};
+
+/// The recorded channels, in MCAP channel-registration order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Channel {
+    Imu,
+    Target,
+    EyeCommand,
+    NeckCommand,
+    MotorState,
+    Health,
+    Truth,
+    CameraLeft,
+    CameraRight,
+}
+
+impl Channel {
+    pub const ALL: [Channel; 9] = [
+        Channel::Imu,
+        Channel::Target,
+        Channel::EyeCommand,
+        Channel::NeckCommand,
+        Channel::MotorState,
+        Channel::Health,
+        Channel::Truth,
+        Channel::CameraLeft,
+        Channel::CameraRight,
+    ];
+
+    pub fn index(self) -> usize {
+        self as usize
+    }
+
+    /// The bus service this channel records (without the instance prefix).
+    pub fn service(self) -> &'static str {
+        match self {
+            Channel::Imu => IMU.name,
+            Channel::Target => TARGET.name,
+            Channel::EyeCommand => EYE_COMMAND.name,
+            Channel::NeckCommand => NECK_COMMAND.name,
+            Channel::MotorState => MOTOR_STATE.name,
+            Channel::Health => HEALTH.name,
+            Channel::Truth => TRUTH.name,
+            Channel::CameraLeft => CAMERA[0].name,
+            Channel::CameraRight => CAMERA[1].name,
+        }
+    }
+
+    /// The MCAP topic: the service name with a leading slash, as ROS-style viewers expect.
+    pub fn topic(self) -> String {
+        format!("/{}", self.service())
+    }
+
+    pub fn from_topic(topic: &str) -> Option<Channel> {
+        Channel::ALL.into_iter().find(|c| c.topic() == topic)
+    }
+
+    pub fn camera(eye: Eye) -> Channel {
+        match eye {
+            Eye::Left => Channel::CameraLeft,
+            Eye::Right => Channel::CameraRight,
+        }
+    }
+
+    pub fn is_camera(self) -> bool {
+        matches!(self, Channel::CameraLeft | Channel::CameraRight)
+    }
+
+    /// The schema name viewers key on.
+    pub fn schema_name(self) -> &'static str {
+        match self {
+            Channel::Imu => "gaze.ImuSample",
+            Channel::Target => "gaze.TargetObs",
+            Channel::EyeCommand => "gaze.EyeCommand",
+            Channel::NeckCommand => "gaze.NeckCommand",
+            Channel::MotorState => "gaze.MotorState",
+            Channel::Health => "gaze.Health",
+            Channel::Truth => "gaze.Truth",
+            Channel::CameraLeft | Channel::CameraRight => "foxglove.RawImage",
+        }
+    }
+
+    /// The JSON schema of this channel's messages.
+    pub fn schema(self) -> Value {
+        let example = match self {
+            Channel::Imu => Record::Imu(ImuSample::default()),
+            Channel::Target => Record::Target(TargetObs::default()),
+            Channel::EyeCommand => Record::EyeCommand(EyeCommand::default()),
+            Channel::NeckCommand => Record::NeckCommand(NeckCommand::default()),
+            Channel::MotorState => Record::MotorState(MotorState::default()),
+            Channel::Health => Record::Health(Health::default()),
+            Channel::Truth => Record::Truth(Truth::default()),
+            Channel::CameraLeft | Channel::CameraRight => return raw_image_schema(),
+        };
+        let mut schema = schema_of(&example.to_json());
+        if self == Channel::Health {
+            // Counter names vary per process: a map of name → value.
+            schema["properties"]["counters"] =
+                json!({"type": "object", "additionalProperties": {"type": "integer"}});
+        }
+        schema["title"] = json!(self.schema_name());
+        schema
+    }
+}
+
+/// One message taken off the bus, on its way to the writer thread.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Record {
+    Imu(ImuSample),
+    Target(TargetObs),
+    EyeCommand(EyeCommand),
+    NeckCommand(NeckCommand),
+    MotorState(MotorState),
+    Health(Health),
+    Truth(Truth),
+    Frame {
+        eye: Eye,
+        header: FrameHeader,
+        pixels: Vec<u8>,
+    },
+}
+
+impl Record {
+    pub fn channel(&self) -> Channel {
+        match self {
+            Record::Imu(_) => Channel::Imu,
+            Record::Target(_) => Channel::Target,
+            Record::EyeCommand(_) => Channel::EyeCommand,
+            Record::NeckCommand(_) => Channel::NeckCommand,
+            Record::MotorState(_) => Channel::MotorState,
+            Record::Health(_) => Channel::Health,
+            Record::Truth(_) => Channel::Truth,
+            Record::Frame { eye, .. } => Channel::camera(*eye),
+        }
+    }
+
+    /// The message's own time (acquisition time of its data): the MCAP log time.
+    pub fn t_ns(&self) -> u64 {
+        match self {
+            Record::Imu(m) => m.t_ns,
+            Record::Target(m) => m.t_ns,
+            Record::EyeCommand(m) => m.t_ns,
+            Record::NeckCommand(m) => m.t_ns,
+            Record::MotorState(m) => m.t_ns,
+            Record::Health(m) => m.t_ns,
+            Record::Truth(m) => m.t_ns,
+            Record::Frame { header, .. } => header.t_ns,
+        }
+    }
+
+    pub fn seq(&self) -> u64 {
+        match self {
+            Record::Imu(m) => m.seq,
+            Record::Target(m) => m.seq,
+            Record::EyeCommand(m) => m.seq,
+            Record::NeckCommand(m) => m.seq,
+            Record::MotorState(m) => m.seq,
+            Record::Health(m) => m.seq,
+            Record::Truth(m) => m.seq,
+            Record::Frame { header, .. } => header.seq,
+        }
+    }
+
+    pub fn to_json(&self) -> Value {
+        match self {
+            Record::Imu(m) => json!({
+                "seq": m.seq, "t_ns": m.t_ns, "sensor_counter": m.sensor_counter, "flags": m.flags,
+                "acc": m.acc, "gyr": m.gyr, "mag": m.mag, "quat": m.quat,
+            }),
+            Record::Target(m) => json!({
+                "seq": m.seq, "t_ns": m.t_ns, "frame_seq": m.frame_seq, "processing_ns": m.processing_ns,
+                "camera": m.camera, "tracker_id": m.tracker_id, "found": m.found, "has_roll": m.has_roll,
+                "pixel": m.pixel, "direction": m.direction, "confidence": m.confidence, "depth_m": m.depth_m,
+            }),
+            Record::EyeCommand(m) => json!({
+                "seq": m.seq, "t_ns": m.t_ns, "origin_imu_seq": m.origin_imu_seq,
+                "published_ns": m.published_ns, "mode": m.mode, "mode_name": mode_name(m.mode),
+                "eyes": m.eyes.map(|e| json!({"angles": e.angles, "rates": e.rates})),
+            }),
+            Record::NeckCommand(m) => json!({"seq": m.seq, "t_ns": m.t_ns, "angles": m.angles}),
+            Record::MotorState(m) => json!({
+                "seq": m.seq, "t_ns": m.t_ns, "origin_imu_seq": m.origin_imu_seq,
+                "command_seq": m.command_seq, "written_ns": m.written_ns,
+                "bytes_written": m.bytes_written, "outcome": m.outcome,
+                "wire_to_wire_us": wire_to_wire_ns(m) as f64 / 1e3,
+                "joints": m.joints.map(|j| json!({
+                    "angle": j.angle, "target": j.target, "read_ns": j.read_ns, "status": j.status,
+                })),
+            }),
+            Record::Health(m) => {
+                let n = (m.n_counters as usize).min(HEALTH_COUNTERS);
+                let counters: Map<String, Value> = m.counters[..n]
+                    .iter()
+                    .map(|c| (c.name.as_str().to_string(), json!(c.value)))
+                    .collect();
+                json!({
+                    "seq": m.seq, "t_ns": m.t_ns, "name": m.name.as_str(), "pid": m.pid,
+                    "state": m.state,
+                    "state_name": ProcState::from_u32(m.state).map_or("unknown", ProcState::name),
+                    "mode": m.mode, "counters": counters,
+                })
+            }
+            Record::Truth(m) => json!({
+                "seq": m.seq, "t_ns": m.t_ns, "sim_time_s": m.sim_time_s,
+                "head_quat": m.head_quat, "head_pos": m.head_pos, "head_rpy": m.head_rpy,
+                "eye_quat": m.eye_quat, "eye_in_head": m.eye_in_head, "target_pos": m.target_pos,
+                "gaze_error": m.gaze_error, "gaze_error_ypr": m.gaze_error_ypr,
+                "retinal_slip_px_s": m.retinal_slip_px_s,
+            }),
+            Record::Frame { eye, header, pixels } => raw_image_json(*eye, header, pixels),
+        }
+    }
+}
+
+/// Wire-to-wire latency of one command: from the IMU frame's last byte to the command's last byte.
+/// Zero when the clock stamps are out of order (a stub that did not fill them in).
+pub fn wire_to_wire_ns(m: &MotorState) -> u64 {
+    m.written_ns.saturating_sub(m.t_ns)
+}
+
+fn mode_name(mode: u32) -> &'static str {
+    Mode::from_u32(mode).map_or("unknown", Mode::name)
+}
+
+/// The `foxglove.RawImage` encoding of a V4L2 fourcc, if the viewer can show it.
+pub fn raw_image_encoding(fourcc: u32) -> Option<&'static str> {
+    match &fourcc.to_le_bytes() {
+        b"YUYV" => Some("yuyv"),
+        b"UYVY" => Some("uyvy"),
+        b"RGB3" => Some("rgb8"),
+        b"BGR3" => Some("bgr8"),
+        b"GREY" => Some("mono8"),
+        _ => None,
+    }
+}
+
+fn raw_image_json(eye: Eye, h: &FrameHeader, pixels: &[u8]) -> Value {
+    json!({
+        "timestamp": {"sec": h.t_ns / 1_000_000_000, "nsec": h.t_ns % 1_000_000_000},
+        "frame_id": CAMERA[eye.index()].name,
+        "width": h.width,
+        "height": h.height,
+        "encoding": raw_image_encoding(h.fourcc).unwrap_or("unknown"),
+        "step": h.stride,
+        "data": base64::engine::general_purpose::STANDARD.encode(pixels),
+    })
+}
+
+/// Foxglove's published JSON schema for `foxglove.RawImage`.
+fn raw_image_schema() -> Value {
+    json!({
+        "title": "foxglove.RawImage",
+        "description": "A raw image",
+        "type": "object",
+        "properties": {
+            "timestamp": {
+                "type": "object", "title": "time",
+                "properties": {"sec": {"type": "integer", "minimum": 0},
+                               "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}
+            },
+            "frame_id": {"type": "string"},
+            "width": {"type": "integer", "minimum": 0},
+            "height": {"type": "integer", "minimum": 0},
+            "encoding": {"type": "string"},
+            "step": {"type": "integer", "minimum": 0},
+            "data": {"type": "string", "contentEncoding": "base64"}
+        }
+    })
+}
+
+/// A JSON schema that the given value (and every message of the same shape) satisfies.
+fn schema_of(v: &Value) -> Value {
+    match v {
+        Value::Null => json!({"type": "null"}),
+        Value::Bool(_) => json!({"type": "boolean"}),
+        Value::Number(n) if n.is_f64() => json!({"type": "number"}),
+        Value::Number(_) => json!({"type": "integer"}),
+        Value::String(_) => json!({"type": "string"}),
+        Value::Array(items) => {
+            let item = items.first().map_or(json!({}), schema_of);
+            json!({"type": "array", "items": item, "minItems": items.len(), "maxItems": items.len()})
+        }
+        Value::Object(fields) => {
+            let props: Map<String, Value> = fields
+                .iter()
+                .map(|(k, v)| (k.clone(), schema_of(v)))
+                .collect();
+            json!({"type": "object", "properties": props})
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_channel_has_a_distinct_topic_and_an_object_schema() {
+        let mut topics: Vec<String> = Channel::ALL.iter().map(|c| c.topic()).collect();
+        topics.sort();
+        topics.dedup();
+        assert_eq!(topics.len(), Channel::ALL.len());
+        for c in Channel::ALL {
+            assert_eq!(Channel::from_topic(&c.topic()), Some(c));
+            let s = c.schema();
+            assert_eq!(s["type"], "object", "{c:?}");
+            assert!(s["properties"]["t_ns"].is_object() || c.is_camera(), "{c:?}");
+        }
+    }
+
+    #[test]
+    fn schema_types_follow_the_fields() {
+        let s = Channel::MotorState.schema();
+        assert_eq!(s["properties"]["written_ns"]["type"], "integer");
+        assert_eq!(s["properties"]["wire_to_wire_us"]["type"], "number");
+        assert_eq!(s["properties"]["joints"]["maxItems"], JOINTS);
+        assert_eq!(
+            s["properties"]["joints"]["items"]["properties"]["angle"]["type"],
+            "number"
+        );
+        let t = Channel::Target.schema();
+        assert_eq!(t["properties"]["found"]["type"], "boolean");
+        let h = Channel::Health.schema();
+        assert_eq!(h["properties"]["name"]["type"], "string");
+        assert_eq!(
+            h["properties"]["counters"]["additionalProperties"]["type"],
+            "integer"
+        );
+    }
+
+    #[test]
+    fn messages_carry_names_for_enums_and_counters() {
+        let cmd = EyeCommand {
+            mode: Mode::VorOnly as u32,
+            ..Default::default()
+        };
+        assert_eq!(Record::EyeCommand(cmd).to_json()["mode_name"], "vor-only");
+        let h = gaze_common::health::Heartbeat::new("motor").beat(
+            ProcState::Degraded,
+            0,
+            &[("stale", 3)],
+        );
+        let j = Record::Health(h).to_json();
+        assert_eq!(j["name"], "motor");
+        assert_eq!(j["state_name"], "degraded");
+        assert_eq!(j["counters"]["stale"], 3);
+        let m = MotorState {
+            t_ns: 1_000,
+            written_ns: 151_000,
+            ..Default::default()
+        };
+        assert_eq!(Record::MotorState(m).to_json()["wire_to_wire_us"], 150.0);
+    }
+
+    #[test]
+    fn frames_are_foxglove_raw_images() {
+        let header = FrameHeader {
+            seq: 4,
+            t_ns: 2_500_000_001,
+            width: 2,
+            height: 1,
+            stride: 4,
+            fourcc: FOURCC_YUYV,
+            bytes_used: 4,
+            ..Default::default()
+        };
+        let r = Record::Frame {
+            eye: Eye::Right,
+            header,
+            pixels: vec![1, 2, 3, 4],
+        };
+        let j = r.to_json();
+        assert_eq!(j["encoding"], "yuyv");
+        assert_eq!(j["timestamp"]["sec"], 2);
+        assert_eq!(j["timestamp"]["nsec"], 500_000_001);
+        assert_eq!(j["data"], "AQIDBA==");
+        assert_eq!(r.channel(), Channel::CameraRight);
+        assert_eq!(raw_image_encoding(FOURCC_MJPG), None);
+    }
+}

@@ -1,0 +1,262 @@
+//! The live recorder: one more subscriber of every service, asleep in a WaitSet until data arrives.
+//!
+//! The receiving thread copies each sample out of shared memory, counts it, and hands it to the writer
+//! thread through a `DropQueue`. Camera frames are recorded at a reduced rate (they are 150 kB–1.8 MB each);
+//! the others are recorded in full. SIGTERM/SIGINT end the WaitSet; the queue is then closed and the writer
+//! finishes the MCAP file (summary and index) before the process exits.
+
+use crate::channel::{Channel, Record};
+use crate::live::LiveStats;
+use crate::queue::{DropQueue, drop_queue};
+use crate::writer::{self, McapSink, WriteError};
+use gaze_common::clock::now_ns;
+use gaze_common::health::{HEARTBEAT_PERIOD_NS, Heartbeat};
+use gaze_common::msg::{Eye, Health, ProcState};
+use gaze_common::topics::{
+    BusError, Bus, EYE_COMMAND, HEALTH, IMU, Instance, Ipc, MOTOR_STATE, NECK_COMMAND, Pub, TARGET,
+    TRUTH,
+};
+use iceoryx2::prelude::*;
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// The process name on the bus and in heartbeats.
+pub const PROCESS: &str = "recorder";
+
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    #[error(transparent)]
+    Write(#[from] WriteError),
+    #[error("waitset: {0}")]
+    WaitSet(String),
+    #[error("writer thread panicked")]
+    WriterPanicked,
+}
+
+#[derive(Debug, Clone)]
+pub struct RecordOptions {
+    pub out: PathBuf,
+    /// Frames per second recorded per camera; 0 records none.
+    pub frame_hz: f64,
+    /// Records the writer may fall behind by before the recorder drops.
+    pub queue_capacity: usize,
+}
+
+/// What a recording session did, for the log line at exit.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RecordSummary {
+    pub received: u64,
+    pub written: u64,
+    pub dropped: u64,
+}
+
+/// Lets a camera frame through at most once per `period_ns` of frame time.
+#[derive(Debug, Clone, Copy)]
+pub struct FrameThrottle {
+    period_ns: Option<u64>,
+    last_ns: Option<u64>,
+}
+
+impl FrameThrottle {
+    pub fn new(hz: f64) -> Self {
+        let period_ns = (hz > 0.0 && hz.is_finite()).then(|| (1e9 / hz) as u64);
+        Self {
+            period_ns,
+            last_ns: None,
+        }
+    }
+
+    pub fn take(&mut self, t_ns: u64) -> bool {
+        let Some(period) = self.period_ns else {
+            return false;
+        };
+        // A frame time going backwards (a restarted camera) starts the throttle afresh.
+        let due = self
+            .last_ns
+            .is_none_or(|last| t_ns < last || t_ns - last >= period);
+        if due {
+            self.last_ns = Some(t_ns);
+        }
+        due
+    }
+}
+
+struct Receiver {
+    queue: DropQueue<Record>,
+    stats: LiveStats,
+    throttles: [FrameThrottle; 2],
+    heartbeat: Heartbeat,
+    health: Pub<Health>,
+}
+
+impl Receiver {
+    fn take(&mut self, record: Record) {
+        self.stats.count(record.channel());
+        if let Record::MotorState(m) = &record {
+            self.stats.motor_state(m);
+        }
+        self.queue.push(record);
+    }
+
+    fn beat(&mut self) {
+        let now = now_ns();
+        let counters = self.stats.counters(now, self.queue.dropped());
+        // A recorder whose writer died still runs (and still costs the pipeline nothing) but records nothing.
+        let state = if self.queue.writer_gone() {
+            ProcState::Degraded
+        } else {
+            ProcState::Running
+        };
+        let beat = self.heartbeat.beat(state, 0, &counters);
+        if let Err(e) = self.health.send(beat) {
+            tracing::warn!("heartbeat: {e}");
+        }
+    }
+}
+
+/// Records the instance until SIGTERM/SIGINT, then finishes the file.
+pub fn record(instance: &Instance, opts: &RecordOptions) -> Result<RecordSummary, RecordError> {
+    let bus = Bus::open(instance, PROCESS)?;
+    let metadata = BTreeMap::from([
+        ("instance".to_string(), instance.name().to_string()),
+        ("clock".to_string(), "CLOCK_MONOTONIC ns".to_string()),
+        ("start_ns".to_string(), now_ns().to_string()),
+        ("frame_hz".to_string(), opts.frame_hz.to_string()),
+    ]);
+    let sink = McapSink::create(&opts.out, &metadata)?;
+    let (queue, rx) = drop_queue(opts.queue_capacity);
+    let writer = std::thread::Builder::new()
+        .name("mcap-writer".into())
+        .spawn(move || writer::run(sink, rx))
+        .map_err(|e| RecordError::WaitSet(format!("spawn writer: {e}")))?;
+
+    let imu = bus.subscriber(&IMU)?;
+    let target = bus.subscriber(&TARGET)?;
+    let eye_command = bus.subscriber(&EYE_COMMAND)?;
+    let neck_command = bus.subscriber(&NECK_COMMAND)?;
+    let motor_state = bus.subscriber(&MOTOR_STATE)?;
+    let health = bus.subscriber(&HEALTH)?;
+    let truth = bus.subscriber(&TRUTH)?;
+    let cameras = [
+        bus.frame_subscriber(Eye::Left)?,
+        bus.frame_subscriber(Eye::Right)?,
+    ];
+    let mut rx_state = Receiver {
+        queue,
+        stats: LiveStats::new(),
+        throttles: [FrameThrottle::new(opts.frame_hz); 2],
+        heartbeat: Heartbeat::new(PROCESS),
+        health: bus.publisher(&HEALTH)?,
+    };
+
+    let ws_err = |e: &dyn std::fmt::Debug| RecordError::WaitSet(format!("{e:?}"));
+    let ws = WaitSetBuilder::new()
+        .create::<Ipc>()
+        .map_err(|e| ws_err(&e))?;
+    let listeners = [
+        imu.listener(),
+        target.listener(),
+        eye_command.listener(),
+        neck_command.listener(),
+        motor_state.listener(),
+        health.listener(),
+        truth.listener(),
+        cameras[0].listener(),
+        cameras[1].listener(),
+    ];
+    let _guards = listeners
+        .iter()
+        .map(|l| ws.attach_notification(*l))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| ws_err(&e))?;
+    let tick = ws
+        .attach_interval(Duration::from_nanos(HEARTBEAT_PERIOD_NS))
+        .map_err(|e| ws_err(&e))?;
+    rx_state.beat();
+    tracing::info!(out = %opts.out.display(), instance = instance.name(), "recording");
+
+    let mut failure = None;
+    let result = ws.wait_and_process(|id| {
+        if id.has_event_from(&tick) {
+            rx_state.beat();
+            return CallbackProgression::Continue;
+        }
+        // Whichever listener woke us, drain everything: cheap, and no wake-up is left pending.
+        let drained = (|| -> Result<(), BusError> {
+            let r = &mut rx_state;
+            imu.drain(|m| r.take(Record::Imu(m)))?;
+            target.drain(|m| r.take(Record::Target(m)))?;
+            eye_command.drain(|m| r.take(Record::EyeCommand(m)))?;
+            neck_command.drain(|m| r.take(Record::NeckCommand(m)))?;
+            motor_state.drain(|m| r.take(Record::MotorState(m)))?;
+            health.drain(|m| r.take(Record::Health(m)))?;
+            truth.drain(|m| r.take(Record::Truth(m)))?;
+            for (eye, cam) in Eye::BOTH.into_iter().zip(&cameras) {
+                cam.drain(|header, pixels| {
+                    r.stats.count(Channel::camera(eye));
+                    if r.throttles[eye.index()].take(header.t_ns) {
+                        r.queue.push(Record::Frame {
+                            eye,
+                            header: *header,
+                            pixels: pixels.to_vec(),
+                        });
+                    }
+                })?;
+            }
+            Ok(())
+        })();
+        match drained {
+            Ok(()) => CallbackProgression::Continue,
+            Err(e) => {
+                failure = Some(e);
+                CallbackProgression::Stop
+            }
+        }
+    });
+    let summary_received: u64 = Channel::ALL.iter().map(|&c| rx_state.stats.received(c)).sum();
+    let dropped = rx_state.queue.dropped();
+    let final_beat = rx_state
+        .heartbeat
+        .beat(ProcState::Stopped, 0, &rx_state.stats.counters(now_ns(), dropped));
+    let _ = rx_state.health.send(final_beat);
+    // Closing the queue ends the writer's loop; it then writes the summary.
+    drop(rx_state);
+    let written = writer.join().map_err(|_| RecordError::WriterPanicked)??;
+    if let Some(e) = failure {
+        return Err(e.into());
+    }
+    result.map_err(|e| ws_err(&e))?;
+    Ok(RecordSummary {
+        received: summary_received,
+        written,
+        dropped,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn throttle_keeps_one_frame_per_period() {
+        let mut t = FrameThrottle::new(2.0);
+        let kept: Vec<u64> = (0..30u64)
+            .map(|i| i * 66_666_667) // 15 fps for 2 s
+            .filter(|&ns| t.take(ns))
+            .collect();
+        assert_eq!(kept.len(), 4, "{kept:?}");
+        assert!(kept.windows(2).all(|w| w[1] - w[0] >= 500_000_000));
+        // A camera restart (time goes back) is recorded at once.
+        assert!(t.take(10));
+    }
+
+    #[test]
+    fn throttle_at_zero_records_no_frames() {
+        let mut t = FrameThrottle::new(0.0);
+        assert!(!t.take(0));
+        assert!(!t.take(1_000_000_000));
+    }
+}
