@@ -1,0 +1,390 @@
+//! The serial side of the bus: initialises the drives and runs one cycle per command (targets, broadcast
+//! start, round-robin position reads). This is the IO layer; what to send comes from `plan`.
+//!
+//! Replies carry no node number, so there is never more than one query outstanding, and input left over
+//! from a late reply is flushed (and counted) before the next query so it cannot answer the wrong one.
+
+use crate::budget::BusBudget;
+use crate::codec::{Cmd, Command, DriveError, Reply, ReplyParser};
+use crate::config::MotorConfig;
+use crate::plan::{BusPlan, NonFinite};
+use gaze_common::clock::now_ns;
+use gaze_common::msg::{JOINTS, JointState, joint_status};
+use serialport::{ClearBuffer, SerialPort};
+use std::io::{ErrorKind, Read, Write};
+use std::time::Duration;
+
+#[derive(Debug, thiserror::Error)]
+pub enum DriverError {
+    #[error("cannot open serial port {port}: {source}")]
+    Open {
+        port: String,
+        source: serialport::Error,
+    },
+    #[error("serial port: {0}")]
+    Serial(#[from] serialport::Error),
+    #[error("serial IO: {0}")]
+    Io(#[from] std::io::Error),
+    #[error("node {address} (joint {joint}) does not answer `{command}`")]
+    NoAnswer {
+        address: u8,
+        joint: usize,
+        command: String,
+    },
+    #[error("node {address} (joint {joint}) answered `{command}` with \"{error}\"")]
+    Refused {
+        address: u8,
+        joint: usize,
+        command: String,
+        error: DriveError,
+    },
+    #[error("node {address} (joint {joint}) answered `{command}` with {reply:?}")]
+    Unexpected {
+        address: u8,
+        joint: usize,
+        command: String,
+        reply: Reply,
+    },
+}
+
+/// What the driver counted since it started.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct DriverStats {
+    pub tx_bytes: u64,
+    pub rx_bytes: u64,
+    /// Input that arrived when no query was outstanding (late replies), flushed.
+    pub late_bytes: u64,
+    pub no_reply: u64,
+    pub faults: u64,
+    /// Replies of the wrong kind (e.g. `OK` to a query).
+    pub unexpected: u64,
+}
+
+/// One cycle on the wire, as measured.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct CycleReport {
+    /// When the cycle started (its first byte was written, if any).
+    pub start_ns: u64,
+    /// When its last command byte was handed to the line (= `start_ns` if nothing was written).
+    pub written_ns: u64,
+    /// When its last reply byte arrived (or the last read gave up).
+    pub end_ns: u64,
+    pub tx_bytes: usize,
+    pub rx_bytes: usize,
+    pub targets_sent: usize,
+    pub clamped: usize,
+    pub reads: usize,
+}
+
+pub struct Driver {
+    port: Box<dyn SerialPort>,
+    parser: ReplyParser,
+    plan: BusPlan,
+    reply_timeout_ns: u64,
+    /// Per drive (plan order): `SP` and `AC`/`DEC`.
+    profiles: Vec<(u32, u32)>,
+    /// Per drive (plan order): the state published in `MotorState`.
+    state: Vec<JointState>,
+    stats: DriverStats,
+}
+
+const POLL_CHUNK: usize = 64;
+
+impl Driver {
+    /// Opens the configured port (8N1, no flow control).
+    pub fn open(cfg: &MotorConfig) -> Result<Self, DriverError> {
+        let port = serialport::new(cfg.port.to_string_lossy(), cfg.baud)
+            .timeout(Duration::from_millis(10))
+            .open()
+            .map_err(|source| DriverError::Open {
+                port: cfg.port.display().to_string(),
+                source,
+            })?;
+        Ok(Self::new(port, cfg))
+    }
+
+    pub fn new(port: Box<dyn SerialPort>, cfg: &MotorConfig) -> Self {
+        // The configuration was validated on load, which includes the budget.
+        let budget = BusBudget::new(cfg).expect("a validated configuration fits the bus");
+        let plan = BusPlan::new(cfg, budget);
+        let state = vec![JointState::default(); plan.joints().len()];
+        Self {
+            port,
+            parser: ReplyParser::new(),
+            plan,
+            reply_timeout_ns: cfg.reply_timeout_ns(),
+            profiles: cfg
+                .nodes
+                .iter()
+                .map(|n| (n.speed_rpm, n.accel_rev_s2))
+                .collect(),
+            state,
+            stats: DriverStats::default(),
+        }
+    }
+
+    pub fn stats(&self) -> DriverStats {
+        self.stats
+    }
+
+    /// Garbage the reply parser discarded (lines).
+    pub fn garbage_lines(&self) -> u64 {
+        self.parser.stats().garbage_lines
+    }
+
+    pub fn plan(&self) -> &BusPlan {
+        &self.plan
+    }
+
+    /// Every node: confirmations on while configuring (each command must answer `OK`), speed, ramps and
+    /// limits, hold the current position, enable, then confirmations off for the cycles (a broadcast `M`
+    /// would otherwise make every drive answer at once).
+    pub fn init(&mut self) -> Result<(), DriverError> {
+        for i in 0..self.plan.joints().len() {
+            self.init_node(i)?;
+        }
+        self.flush_input()?;
+        Ok(())
+    }
+
+    fn init_node(&mut self, i: usize) -> Result<(), DriverError> {
+        let j = self.plan.joints()[i].clone();
+        let node = |cmd| Command::to(j.address, cmd);
+        self.expect_ok(i, node(Cmd::Answ(2)))?;
+        let (speed, accel) = self.profiles[i];
+        let mut setup = vec![Cmd::Sp(speed), Cmd::Ac(accel), Cmd::Dec(accel)];
+        // `LL` takes the sign to choose the limit, so only a positive upper and a negative lower can be set.
+        if j.max_counts > 0 {
+            setup.push(Cmd::Ll(j.max_counts));
+        }
+        if j.min_counts < 0 {
+            setup.push(Cmd::Ll(j.min_counts));
+        }
+        setup.push(Cmd::Apl(true));
+        for cmd in setup {
+            self.expect_ok(i, node(cmd))?;
+        }
+        let pos = self.expect_value(i, node(Cmd::Pos))?;
+        let hold = pos.clamp(j.min_counts.into(), j.max_counts.into()) as i32;
+        self.expect_ok(i, node(Cmd::La(hold)))?;
+        self.expect_ok(i, node(Cmd::M))?;
+        self.expect_ok(i, node(Cmd::En))?;
+        self.plan.assume_sent(i, hold);
+        let now = now_ns();
+        self.state[i] = JointState {
+            angle: j.angle(pos),
+            target: j.angle(hold.into()),
+            read_ns: now,
+            status: joint_status::ENABLED | joint_status::FRESH,
+            _pad: 0,
+        };
+        // Answer mode 0: the drive may or may not confirm this last command; either is fine.
+        self.write(&node(Cmd::Answ(0)).to_bytes())?;
+        self.await_reply(now_ns() + self.reply_timeout_ns)?;
+        Ok(())
+    }
+
+    fn expect_ok(&mut self, i: usize, c: Command) -> Result<(), DriverError> {
+        match self.query(i, c)? {
+            Reply::Ok => Ok(()),
+            other => Err(self.unexpected(i, c, other)),
+        }
+    }
+
+    fn expect_value(&mut self, i: usize, c: Command) -> Result<i64, DriverError> {
+        match self.query(i, c)? {
+            Reply::Value(v) => Ok(v),
+            other => Err(self.unexpected(i, c, other)),
+        }
+    }
+
+    fn query(&mut self, i: usize, c: Command) -> Result<Reply, DriverError> {
+        self.flush_input()?;
+        self.write(&c.to_bytes())?;
+        self.await_reply(now_ns() + self.reply_timeout_ns)?
+            .ok_or_else(|| DriverError::NoAnswer {
+                address: self.plan.joints()[i].address,
+                joint: self.plan.joints()[i].joint,
+                command: c.to_string(),
+            })
+    }
+
+    fn unexpected(&self, i: usize, c: Command, reply: Reply) -> DriverError {
+        let (address, joint) = (self.plan.joints()[i].address, self.plan.joints()[i].joint);
+        let command = c.to_string();
+        match reply {
+            Reply::Error(error) => DriverError::Refused {
+                address,
+                joint,
+                command,
+                error,
+            },
+            reply => DriverError::Unexpected {
+                address,
+                joint,
+                command,
+                reply,
+            },
+        }
+    }
+
+    /// One control cycle: the changed targets and a broadcast start, then position reads round-robin while
+    /// the cycle's time budget lasts. A non-finite target refuses the whole cycle before any byte is written.
+    pub fn cycle(
+        &mut self,
+        targets: &[Option<f64>; JOINTS],
+    ) -> Result<Result<CycleReport, NonFinite>, DriverError> {
+        let cycle = match self.plan.cycle(targets) {
+            Ok(c) => c,
+            Err(e) => return Ok(Err(e)),
+        };
+        let start_ns = now_ns();
+        let mut report = CycleReport {
+            start_ns,
+            written_ns: start_ns,
+            targets_sent: cycle.sent.len(),
+            clamped: cycle.clamped.len(),
+            ..CycleReport::default()
+        };
+        for s in &mut self.state {
+            s.status &= !(joint_status::FRESH | joint_status::CLAMPED);
+        }
+        for &i in &cycle.clamped {
+            self.state[i].status |= joint_status::CLAMPED;
+        }
+        for &(i, counts) in &cycle.sent {
+            self.state[i].target = self.plan.joints()[i].angle(counts.into());
+        }
+        if !cycle.bytes.is_empty() {
+            self.flush_input()?;
+            self.write(&cycle.bytes)?;
+            report.written_ns = now_ns();
+            report.tx_bytes = cycle.bytes.len();
+        }
+        let rx0 = self.stats.rx_bytes;
+        let budget = *self.plan.budget();
+        let read_ns = budget.wire_ns(budget.worst_read_bytes);
+        let reads = self.plan.reads(cycle.bytes.len());
+        for i in reads {
+            if (now_ns() - start_ns) as f64 + read_ns > budget.cycle_ns {
+                break;
+            }
+            report.reads += 1;
+            let answered = self.read_position(i)?;
+            report.tx_bytes += Command::to(self.plan.joints()[i].address, Cmd::Pos)
+                .to_bytes()
+                .len();
+            if !answered {
+                // The drive may have missed its target too; a timeout has used the cycle's slack.
+                self.plan.resend(i);
+                break;
+            }
+        }
+        self.plan.read_done(report.reads);
+        report.rx_bytes = (self.stats.rx_bytes - rx0) as usize;
+        report.end_ns = now_ns();
+        Ok(Ok(report))
+    }
+
+    /// Reads drive `i`'s position into its state; `false` if it did not answer.
+    fn read_position(&mut self, i: usize) -> Result<bool, DriverError> {
+        let j = &self.plan.joints()[i];
+        let c = Command::to(j.address, Cmd::Pos);
+        self.flush_input()?;
+        self.write(&c.to_bytes())?;
+        let reply = self.await_reply(now_ns() + self.reply_timeout_ns)?;
+        let j = &self.plan.joints()[i];
+        let s = &mut self.state[i];
+        match reply {
+            Some(Reply::Value(v)) => {
+                s.angle = j.angle(v);
+                s.read_ns = now_ns();
+                s.status |= joint_status::FRESH;
+                s.status &= !joint_status::NO_REPLY;
+            }
+            Some(Reply::Error(DriveError::Overtemperature)) => {
+                if s.status & joint_status::FAULT == 0 {
+                    tracing::error!(
+                        address = j.address,
+                        joint = j.joint,
+                        "drive reports overtemperature and is disabled"
+                    );
+                }
+                s.status |= joint_status::FAULT;
+                s.status &= !(joint_status::ENABLED | joint_status::NO_REPLY);
+                self.stats.faults += 1;
+            }
+            Some(_) => {
+                self.stats.unexpected += 1;
+                s.status |= joint_status::NO_REPLY;
+            }
+            None => {
+                self.stats.no_reply += 1;
+                s.status |= joint_status::NO_REPLY;
+                return Ok(false);
+            }
+        }
+        Ok(true)
+    }
+
+    /// Every configured joint's state, by joint index (joints with no drive stay zero).
+    pub fn joint_states(&self) -> [JointState; JOINTS] {
+        let mut out = [JointState::default(); JOINTS];
+        for (j, s) in self.plan.joints().iter().zip(&self.state) {
+            out[j.joint] = *s;
+        }
+        out
+    }
+
+    fn write(&mut self, bytes: &[u8]) -> Result<(), DriverError> {
+        self.port.write_all(bytes)?;
+        self.port.flush()?;
+        self.stats.tx_bytes += bytes.len() as u64;
+        Ok(())
+    }
+
+    /// Drops input nobody asked for (late replies, line noise) and any partial reply line.
+    fn flush_input(&mut self) -> Result<(), DriverError> {
+        let pending = self.port.bytes_to_read()?;
+        if pending > 0 {
+            self.port.clear(ClearBuffer::Input)?;
+            self.stats.late_bytes += u64::from(pending);
+            self.stats.rx_bytes += u64::from(pending);
+        }
+        self.parser.reset();
+        Ok(())
+    }
+
+    /// The first reply to arrive before `deadline_ns`, if any.
+    fn await_reply(&mut self, deadline_ns: u64) -> Result<Option<Reply>, DriverError> {
+        let mut buf = [0u8; POLL_CHUNK];
+        loop {
+            let now = now_ns();
+            if now >= deadline_ns {
+                return Ok(None);
+            }
+            self.port
+                .set_timeout(Duration::from_nanos(deadline_ns - now))?;
+            let n = match self.port.read(&mut buf) {
+                Ok(n) => n,
+                Err(e) if e.kind() == ErrorKind::TimedOut => return Ok(None),
+                Err(e) if e.kind() == ErrorKind::Interrupted => continue,
+                Err(e) => return Err(e.into()),
+            };
+            self.stats.rx_bytes += n as u64;
+            let mut first = None;
+            let mut extra = 0;
+            self.parser.push(&buf[..n], |r| {
+                if first.is_none() {
+                    first = Some(r);
+                } else {
+                    extra += 1;
+                }
+            });
+            self.stats.unexpected += extra;
+            if first.is_some() {
+                return Ok(first);
+            }
+        }
+    }
+}
