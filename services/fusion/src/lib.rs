@@ -1,1 +1,289 @@
-//! placeholder
+//! gaze-fusion: the reflexes that hold the eyes on the target. This library is the control law, pure: no IO,
+//! no clock. The live service and the offline runner feed it the same messages and publish what it returns.
+//!
+//! Schemes (`Scheme`): `off` (eyes fixed in the head), `okr` (vision alone), `vor` (aVOR + lVOR, no vision),
+//! `paper` (Labutov et al. 2008 as written, `paper.rs`) and `best` (our estimator, `best.rs`). The service decides
+//! from deadlines whether the IMU and vision are alive (`set_inputs`); the law degrades accordingly.
+
+pub mod aim;
+pub mod best;
+pub mod config;
+pub mod encoders;
+pub mod paper;
+
+pub use config::FusionConfig;
+
+use best::{Best, ImuStep};
+use encoders::EncoderHistory;
+use gaze_common::geometry::{JointOrder, Rot, Vec3, from_wxyz};
+use gaze_common::msg::{EyeAngles, EyeCommand, ImuSample, Mode, TargetObs, imu_flags};
+use paper::{Okr, Paper};
+
+/// Which law runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Scheme {
+    Off,
+    Okr,
+    Vor,
+    Paper,
+    Best,
+}
+
+impl Scheme {
+    pub const ALL: [Scheme; 5] = [
+        Scheme::Off,
+        Scheme::Okr,
+        Scheme::Vor,
+        Scheme::Paper,
+        Scheme::Best,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Scheme::Off => "off",
+            Scheme::Okr => "okr",
+            Scheme::Vor => "vor",
+            Scheme::Paper => "paper",
+            Scheme::Best => "best",
+        }
+    }
+}
+
+impl std::fmt::Display for Scheme {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+#[error("unknown scheme `{0}`: expected one of off, okr, vor, paper, best")]
+pub struct UnknownScheme(String);
+
+impl std::str::FromStr for Scheme {
+    type Err = UnknownScheme;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Scheme::ALL
+            .into_iter()
+            .find(|m| m.name() == s)
+            .ok_or_else(|| UnknownScheme(s.to_string()))
+    }
+}
+
+/// Counters a service reports in its heartbeat.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct FusionCounters {
+    pub imu_rejected: u64,
+    pub observations_rejected: u64,
+    pub observations_stale: u64,
+    pub commands_held_invalid: u64,
+}
+
+pub struct Fusion {
+    scheme: Scheme,
+    order: JointOrder,
+    nominal_dt: f64,
+    latency_s: f64,
+    limits: [f64; 3],
+    imu_ok: bool,
+    vision_ok: bool,
+    best: Best,
+    paper: Paper,
+    okr: Okr,
+    encoders: EncoderHistory,
+    /// The eyes' pose at start (looking at the target), where `off` keeps them.
+    home: [[f64; 3]; 2],
+    last: [[f64; 3]; 2],
+    last_imu_t_ns: Option<u64>,
+    seq: u64,
+    counters: FusionCounters,
+}
+
+impl Fusion {
+    pub fn new(cfg: &FusionConfig, scheme: Scheme) -> Self {
+        let okr = Okr::new(cfg);
+        let home = okr.command();
+        Self {
+            scheme,
+            order: cfg.joint_order,
+            nominal_dt: cfg.imu_period_s,
+            latency_s: cfg.imu_latency_s,
+            limits: cfg.limits_rad(),
+            imu_ok: true,
+            vision_ok: true,
+            best: Best::new(cfg),
+            paper: Paper::new(cfg),
+            okr,
+            encoders: EncoderHistory::default(),
+            home,
+            last: home,
+            last_imu_t_ns: None,
+            seq: 0,
+            counters: FusionCounters::default(),
+        }
+    }
+
+    pub fn scheme(&self) -> Scheme {
+        self.scheme
+    }
+
+    pub fn counters(&self) -> FusionCounters {
+        FusionCounters {
+            observations_stale: self.best.stale_observations,
+            ..self.counters
+        }
+    }
+
+    /// The gyro bias `best` has estimated, rad/s (head frame).
+    pub fn gyro_bias(&self) -> [f64; 3] {
+        self.best.gyro_bias().into()
+    }
+
+    pub fn set_inputs(&mut self, imu_ok: bool, vision_ok: bool) {
+        self.imu_ok = imu_ok;
+        self.vision_ok = vision_ok;
+        self.best
+            .set_vision(vision_ok && self.scheme == Scheme::Best);
+    }
+
+    pub fn mode(&self) -> Mode {
+        let (imu, vision) = match self.scheme {
+            Scheme::Off => (false, false),
+            Scheme::Okr => (false, self.vision_ok),
+            Scheme::Vor => (self.imu_ok, false),
+            Scheme::Paper | Scheme::Best => (self.imu_ok, self.vision_ok),
+        };
+        match (imu, vision) {
+            (true, true) => Mode::Full,
+            (true, false) => Mode::VorOnly,
+            (false, true) => Mode::OkrOnly,
+            (false, false) => Mode::Hold,
+        }
+    }
+
+    /// Every IMU sample: propagate the inertial laws and command the eyes.
+    pub fn step_imu(&mut self, imu: &ImuSample) -> EyeCommand {
+        let finite = imu.gyr.iter().chain(&imu.acc).all(|v| v.is_finite());
+        if !finite {
+            self.counters.imu_rejected += 1;
+            return self.hold_or_okr(imu.t_ns, imu.seq);
+        }
+        let dt = match self.last_imu_t_ns {
+            Some(t0) if imu.t_ns > t0 => {
+                let dt = (imu.t_ns - t0) as f64 * 1e-9;
+                // After an outage the motion in between is unknown: integrate one nominal period only.
+                if dt > 4.0 * self.nominal_dt {
+                    self.nominal_dt
+                } else {
+                    dt
+                }
+            }
+            Some(_) => {
+                self.counters.imu_rejected += 1;
+                return self.hold_or_okr(imu.t_ns, imu.seq);
+            }
+            None => self.nominal_dt,
+        };
+        self.last_imu_t_ns = Some(imu.t_ns);
+        let step = ImuStep {
+            t: imu.t_ns as f64 * 1e-9 - self.latency_s,
+            dt,
+            gyr: Vec3::from(imu.gyr),
+            acc: Vec3::from(imu.acc),
+        };
+        let orientation = (imu.flags & imu_flags::HAS_ORIENTATION != 0
+            && imu.quat.iter().all(|v| v.is_finite()))
+        .then(|| from_wxyz(imu.quat));
+        // Every law that may be asked for keeps its state current, so a mode change is seamless.
+        let inertial = match self.scheme {
+            Scheme::Best | Scheme::Vor => Some(self.best.step(&step)),
+            Scheme::Paper => Some(self.paper.step(&step, orientation.as_ref())),
+            Scheme::Off | Scheme::Okr => None,
+        };
+        match (self.mode(), inertial) {
+            (Mode::Full | Mode::VorOnly, Some(angles)) => self.emit(angles, imu.t_ns, imu.seq, dt),
+            _ => self.hold_or_okr(imu.t_ns, imu.seq),
+        }
+    }
+
+    /// The service's timer when no IMU sample came: OKR alone, or hold.
+    pub fn step_without_imu(&mut self, t_ns: u64) -> EyeCommand {
+        self.hold_or_okr(t_ns, 0)
+    }
+
+    fn hold_or_okr(&mut self, t_ns: u64, imu_seq: u64) -> EyeCommand {
+        let angles = match (self.scheme, self.mode()) {
+            (_, Mode::OkrOnly) => self.okr.command(),
+            (Scheme::Off, _) => self.home,
+            _ => self.last,
+        };
+        self.emit(angles, t_ns, imu_seq, self.nominal_dt)
+    }
+
+    /// A tracker's observation, stamped at its frame's exposure.
+    pub fn observe(&mut self, obs: &TargetObs) {
+        let finite = obs.direction.iter().all(|v| v.is_finite()) && obs.depth_m.is_finite();
+        let Some(eye) = obs
+            .found
+            .then(|| gaze_common::msg::Eye::from_u32(obs.camera))
+            .flatten()
+        else {
+            self.counters.observations_rejected += 1;
+            return;
+        };
+        if !finite {
+            self.counters.observations_rejected += 1;
+            return;
+        }
+        let e = eye.index();
+        let osm = self.encoders.at(e, obs.t_ns).unwrap_or(self.last[e]);
+        let [yaw, pitch, roll] = obs.direction;
+        let roll = if obs.has_roll { roll } else { 0.0 };
+        let measured: Rot = self.order.compose(osm) * JointOrder::Zyx.compose([yaw, pitch, roll]);
+        let depth = (obs.depth_m > 0.0).then_some(obs.depth_m);
+        self.okr.observe(e, &measured);
+        match self.scheme {
+            Scheme::Paper => self.paper.observe(e, &measured, depth),
+            Scheme::Best => {
+                self.best
+                    .observe(e, obs.t_ns as f64 * 1e-9, &measured, obs.has_roll, depth)
+            }
+            _ => {}
+        }
+    }
+
+    /// Encoder feedback from the motor service.
+    pub fn motor_state(&mut self, st: &gaze_common::msg::MotorState) {
+        self.encoders.push(st);
+    }
+
+    fn emit(&mut self, angles: [[f64; 3]; 2], t_ns: u64, imu_seq: u64, dt: f64) -> EyeCommand {
+        let mut out = [[0.0; 3]; 2];
+        let mut valid = true;
+        for e in 0..2 {
+            for j in 0..3 {
+                let a = angles[e][j];
+                valid &= a.is_finite();
+                out[e][j] = a.clamp(-self.limits[j], self.limits[j]);
+            }
+        }
+        if !valid {
+            self.counters.commands_held_invalid += 1;
+            out = self.last;
+        }
+        let eyes = std::array::from_fn(|e| EyeAngles {
+            angles: out[e],
+            rates: std::array::from_fn(|j| (out[e][j] - self.last[e][j]) / dt),
+        });
+        self.last = out;
+        self.seq += 1;
+        EyeCommand {
+            seq: self.seq,
+            t_ns,
+            origin_imu_seq: imu_seq,
+            published_ns: 0,
+            mode: self.mode() as u32,
+            _pad: 0,
+            eyes,
+        }
+    }
+}

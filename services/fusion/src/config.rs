@@ -1,0 +1,118 @@
+//! `config/fusion.toml`: what the control law knows about the robot (geometry, timing) and its gains.
+//! Angles in the file are degrees (the edge of the system); the law works in radians.
+
+use gaze_common::config::{Invalid, Validate, in_range};
+use gaze_common::geometry::{JointOrder, Vec3};
+use serde::Deserialize;
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FusionConfig {
+    /// Gimbal joint order of the OSMs (must match the motor service and the plant).
+    #[serde(default)]
+    pub joint_order: JointOrder,
+    /// Nominal IMU period, s; used for the first sample and to bound a bad Δt.
+    pub imu_period_s: f64,
+    /// Distance from the eyes' midpoint to the target at start, m (the paper's screen at 1 m).
+    pub target_depth_m: f64,
+    /// Centre of rotation of each eye (left, right) in the head frame, relative to the IMU, m.
+    pub eye_offset_m: [[f64; 3]; 2],
+    /// Time from the moment the IMU sampled the motion to the `t_ns` stamp of the sample, s.
+    pub imu_latency_s: f64,
+    /// Time from publishing a command to the shaft being where it was sent: bus + profile + loop lag, s.
+    pub actuation_delay_s: f64,
+    /// Joint limits per eye joint, degrees (in joint order), symmetric.
+    pub limit_deg: [f64; 3],
+    pub paper: PaperConfig,
+    pub best: BestConfig,
+}
+
+/// The paper's scheme (section V): aVOR + lVOR integrators, each frame resets the lVOR.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PaperConfig {
+    /// Leak of the lVOR velocity integrator, s: without one an accelerometer bias runs away.
+    pub velocity_leak_s: f64,
+}
+
+/// Our estimator.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BestConfig {
+    /// IMU history kept to re-apply delayed observations at their exposure time, s.
+    pub history_s: f64,
+    /// Share of a position innovation applied per observation (per camera).
+    pub position_gain: f64,
+    /// Share of the innovation, per frame period, fed into the velocity estimate.
+    pub velocity_gain: f64,
+    /// Share of a torsion innovation applied per observation.
+    pub torsion_gain: f64,
+    /// Gain from the angular innovation to the gyro bias, 1/s.
+    pub bias_gain: f64,
+    /// Frame period the velocity gain refers to, s.
+    pub frame_period_s: f64,
+    /// Time constant of the accelerometer's tilt correction, s.
+    pub tilt_time_constant_s: f64,
+    /// Leak of the velocity estimate while vision is lost, s (bounds the lVOR's drift).
+    pub velocity_leak_s: f64,
+    /// Start-up window over which the gyro bias and the tilt are averaged (head still), s.
+    pub startup_s: f64,
+    /// The start-up estimate is discarded if any gyro axis moved more than this, deg/s.
+    pub startup_max_rate_deg_s: f64,
+}
+
+impl Validate for FusionConfig {
+    fn validate(&self) -> Result<(), Invalid> {
+        in_range("imu_period_s", self.imu_period_s, 1e-3, 0.1)?;
+        in_range("target_depth_m", self.target_depth_m, 0.05, 100.0)?;
+        for (i, e) in self.eye_offset_m.iter().enumerate() {
+            for (j, v) in e.iter().enumerate() {
+                in_range(&format!("eye_offset_m[{i}][{j}]"), *v, -0.5, 0.5)?;
+            }
+        }
+        in_range("imu_latency_s", self.imu_latency_s, 0.0, 0.2)?;
+        in_range("actuation_delay_s", self.actuation_delay_s, 0.0, 0.3)?;
+        for (j, v) in self.limit_deg.iter().enumerate() {
+            in_range(&format!("limit_deg[{j}]"), *v, 1.0, 89.0)?;
+        }
+        in_range("velocity_leak_s", self.paper.velocity_leak_s, 0.05, 1e4)
+            .map_err(|e| e.within("paper"))?;
+        let b = &self.best;
+        let checks = [
+            ("history_s", b.history_s, 0.05, 5.0),
+            ("position_gain", b.position_gain, 0.0, 1.0),
+            ("velocity_gain", b.velocity_gain, 0.0, 1.0),
+            ("torsion_gain", b.torsion_gain, 0.0, 1.0),
+            ("bias_gain", b.bias_gain, 0.0, 10.0),
+            ("frame_period_s", b.frame_period_s, 1e-3, 1.0),
+            ("tilt_time_constant_s", b.tilt_time_constant_s, 0.1, 1e4),
+            ("velocity_leak_s", b.velocity_leak_s, 0.05, 1e4),
+            ("startup_s", b.startup_s, 0.0, 30.0),
+            (
+                "startup_max_rate_deg_s",
+                b.startup_max_rate_deg_s,
+                0.0,
+                100.0,
+            ),
+        ];
+        for (k, v, lo, hi) in checks {
+            in_range(k, v, lo, hi).map_err(|e| e.within("best"))?;
+        }
+        Ok(())
+    }
+}
+
+impl FusionConfig {
+    pub fn eye_offset(&self, eye: usize) -> Vec3 {
+        Vec3::from(self.eye_offset_m[eye])
+    }
+
+    /// Where the target is at start in the head (IMU) frame: straight ahead of the eyes' midpoint.
+    pub fn initial_target(&self) -> Vec3 {
+        (self.eye_offset(0) + self.eye_offset(1)) / 2.0 + Vec3::new(self.target_depth_m, 0.0, 0.0)
+    }
+
+    pub fn limits_rad(&self) -> [f64; 3] {
+        self.limit_deg.map(f64::to_radians)
+    }
+}
