@@ -1,1 +1,20 @@
-//! placeholder
+//! gaze-imu: the Xsens MT (MTx, legacy Xbus) binary protocol and the driver service built on it.
+//!
+//! The library is the codec and is pure (no IO, no clock): framing and checksum ([`frame`]), the streaming
+//! decoder that resynchronises on garbage ([`decoder`]), host commands and device replies ([`message`]),
+//! the MTData layout ([`mtdata`]) and the device configuration sequence as a state machine ([`setup`]).
+//! The driver binary (`gaze-imu`) and the emulator in gaze-sim both use it. Protocol facts and their
+//! sources: `shared/reference/protocols.md` §3.
+
+pub mod config;
+pub mod decoder;
+pub mod frame;
+pub mod message;
+pub mod mtdata;
+pub mod sample;
+pub mod setup;
+
+pub use decoder::{DecodeStats, Decoder};
+pub use frame::{Frame, FrameError, encode};
+pub use message::{Command, ErrorCode, Reply};
+pub use mtdata::{MtData, Orientation, OutputFormat, OutputMode, OutputSettings};
