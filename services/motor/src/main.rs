@@ -1,0 +1,331 @@
+//! gaze-motor: `eye_command` and `neck_command` in, the Faulhaber bus out, `motor_state` and `health` back.
+//!
+//! Sleeps in a WaitSet on the command listeners (with a deadline on the eye commands) and a heartbeat
+//! interval. Each eye command is one bus cycle; a neck command rides along with the next eye command while
+//! those flow, and gets a cycle of its own when they do not. On SIGTERM it leaves the drives enabled, holding
+//! their last target.
+
+use anyhow::Context;
+use clap::Parser;
+use gaze_common::clock::now_ns;
+use gaze_common::health::{HEARTBEAT_PERIOD_NS, Heartbeat};
+use gaze_common::msg::{
+    EyeCommand, Health, JOINTS, MotorState, NeckCommand, ProcState, joint_status, motor_outcome,
+};
+use gaze_common::topics::{
+    Bus, EYE_COMMAND, HEALTH, Instance, Ipc, MOTOR_STATE, NECK_COMMAND, Pub,
+};
+use gaze_motor::command::{Verdict, eye_targets, eye_verdict, neck_targets, neck_verdict};
+use gaze_motor::config::MotorConfig;
+use gaze_motor::driver::{Driver, DriverError};
+use iceoryx2::prelude::*;
+use std::path::PathBuf;
+use std::time::Duration;
+
+#[derive(Parser)]
+#[command(about = "The Faulhaber MCDC 3003 motor bus service")]
+struct Args {
+    /// Motor bus configuration.
+    #[arg(long, default_value = "config/devices/motors.toml")]
+    config: PathBuf,
+}
+
+/// Counters published in `health`.
+#[derive(Debug, Default)]
+struct Counters {
+    commands: u64,
+    stale: u64,
+    invalid: u64,
+    clamped: u64,
+    deadline_miss: u64,
+    cycles: u64,
+    bus_bytes: u64,
+    bus_ns: u64,
+}
+
+/// Why the motors are holding rather than following commands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Hold {
+    Stale,
+    Invalid,
+    NoCommands,
+}
+
+struct Service {
+    driver: Driver,
+    cfg: MotorConfig,
+    state_pub: Pub<MotorState>,
+    health_pub: Pub<Health>,
+    heartbeat: Heartbeat,
+    counters: Counters,
+    seq: u64,
+    /// Neck targets waiting for the next eye cycle.
+    pending_neck: Option<[Option<f64>; JOINTS]>,
+    last_eye_ns: Option<u64>,
+    hold: Option<Hold>,
+}
+
+/// What a cycle is published as.
+struct Origin {
+    t_ns: u64,
+    imu_seq: u64,
+    command_seq: u64,
+    outcome: u32,
+}
+
+impl Service {
+    fn eye_command(&mut self, c: EyeCommand) -> Result<(), DriverError> {
+        self.counters.commands += 1;
+        let now = now_ns();
+        self.last_eye_ns = Some(now);
+        let mut targets = self.pending_neck.take().unwrap_or([None; JOINTS]);
+        let outcome = match eye_verdict(&c, now, self.cfg.deadline_ns()) {
+            Verdict::Execute => {
+                eye_targets(&c, &mut targets);
+                self.set_hold(None);
+                motor_outcome::EXECUTED
+            }
+            Verdict::Stale(age) => {
+                self.counters.stale += 1;
+                if self.hold != Some(Hold::Stale) {
+                    tracing::warn!(
+                        seq = c.seq,
+                        age_ms = age as f64 / 1e6,
+                        "stale eye command: holding"
+                    );
+                }
+                self.set_hold(Some(Hold::Stale));
+                motor_outcome::STALE_HELD
+            }
+            Verdict::Invalid => {
+                self.counters.invalid += 1;
+                if self.hold != Some(Hold::Invalid) {
+                    tracing::warn!(seq = c.seq, "non-finite eye command: holding");
+                }
+                self.set_hold(Some(Hold::Invalid));
+                motor_outcome::INVALID_HELD
+            }
+        };
+        let origin = Origin {
+            t_ns: c.t_ns,
+            imu_seq: c.origin_imu_seq,
+            command_seq: c.seq,
+            outcome,
+        };
+        self.run_cycle(&targets, origin)
+    }
+
+    fn neck_command(&mut self, c: NeckCommand) -> Result<(), DriverError> {
+        self.counters.commands += 1;
+        let now = now_ns();
+        let verdict = neck_verdict(&c, now, self.cfg.deadline_ns());
+        let outcome = match verdict {
+            Verdict::Execute => {
+                let mut t = self.pending_neck.unwrap_or([None; JOINTS]);
+                neck_targets(&c, &mut t);
+                self.pending_neck = Some(t);
+                motor_outcome::NECK
+            }
+            Verdict::Stale(_) => {
+                self.counters.stale += 1;
+                motor_outcome::STALE_HELD
+            }
+            Verdict::Invalid => {
+                self.counters.invalid += 1;
+                motor_outcome::INVALID_HELD
+            }
+        };
+        let eyes_flowing = self
+            .last_eye_ns
+            .is_some_and(|t| now.saturating_sub(t) < self.cfg.deadline_ns());
+        if eyes_flowing {
+            return Ok(());
+        }
+        let targets = self.pending_neck.take().unwrap_or([None; JOINTS]);
+        let origin = Origin {
+            t_ns: c.t_ns,
+            imu_seq: 0,
+            command_seq: c.seq,
+            outcome,
+        };
+        self.run_cycle(&targets, origin)
+    }
+
+    fn missed_deadline(&mut self) -> Result<(), DriverError> {
+        self.counters.deadline_miss += 1;
+        if self.hold.is_none() {
+            tracing::warn!(
+                deadline_ms = self.cfg.deadline_ms,
+                "no eye command within the deadline: holding"
+            );
+            self.set_hold(Some(Hold::NoCommands));
+        }
+        if let Some(targets) = self.pending_neck.take() {
+            let origin = Origin {
+                t_ns: 0,
+                imu_seq: 0,
+                command_seq: 0,
+                outcome: motor_outcome::NECK,
+            };
+            self.run_cycle(&targets, origin)?;
+        }
+        Ok(())
+    }
+
+    fn set_hold(&mut self, hold: Option<Hold>) {
+        if self.hold.is_some() && hold.is_none() {
+            tracing::info!("following commands again");
+        }
+        self.hold = hold;
+    }
+
+    fn run_cycle(&mut self, targets: &[Option<f64>; JOINTS], o: Origin) -> Result<(), DriverError> {
+        let report = match self.driver.cycle(targets)? {
+            Ok(r) => r,
+            Err(e) => {
+                // The verdict checks every value first, so this is a second line of defence.
+                tracing::error!("{e}: command refused");
+                self.counters.invalid += 1;
+                return Ok(());
+            }
+        };
+        self.counters.cycles += 1;
+        self.counters.clamped += report.clamped as u64;
+        self.counters.bus_bytes += (report.tx_bytes + report.rx_bytes) as u64;
+        self.counters.bus_ns += report.end_ns - report.start_ns;
+        self.seq += 1;
+        let state = MotorState {
+            seq: self.seq,
+            t_ns: o.t_ns,
+            origin_imu_seq: o.imu_seq,
+            command_seq: o.command_seq,
+            written_ns: report.written_ns,
+            bytes_written: report.tx_bytes as u32,
+            outcome: o.outcome,
+            joints: self.driver.joint_states(),
+        };
+        if let Err(e) = self.state_pub.send(state) {
+            tracing::warn!("motor_state: {e}");
+        }
+        Ok(())
+    }
+
+    fn beat(&mut self) {
+        let faulty = self
+            .driver
+            .joint_states()
+            .iter()
+            .any(|j| j.status & (joint_status::FAULT | joint_status::NO_REPLY) != 0);
+        let state = if self.hold.is_some() || faulty {
+            ProcState::Degraded
+        } else {
+            ProcState::Running
+        };
+        let d = self.driver.stats();
+        let c = &self.counters;
+        let h = self.heartbeat.beat(
+            state,
+            0,
+            &[
+                ("commands", c.commands),
+                ("stale", c.stale),
+                ("invalid", c.invalid),
+                ("clamped", c.clamped),
+                ("deadline_miss", c.deadline_miss),
+                ("no_reply", d.no_reply),
+                ("faults", d.faults),
+                ("garbage", self.driver.garbage_lines() + d.unexpected),
+                ("late_bytes", d.late_bytes),
+                ("cycles", c.cycles),
+                ("bus_bytes", c.bus_bytes),
+                ("bus_us", c.bus_ns / 1000),
+            ],
+        );
+        if let Err(e) = self.health_pub.send(h) {
+            tracing::warn!("health: {e}");
+        }
+    }
+}
+
+fn main() -> anyhow::Result<()> {
+    gaze_common::logging::init();
+    let args = Args::parse();
+    let cfg: MotorConfig = gaze_common::config::load(&args.config)?;
+    let instance = Instance::from_env()?;
+    let mut driver = Driver::open(&cfg)?;
+    driver.init().context("initialising the drives")?;
+    tracing::info!(port = %cfg.port.display(), baud = cfg.baud, drives = cfg.nodes.len(), "drives enabled");
+
+    let bus = Bus::open(&instance, "motor")?;
+    let eye = bus.subscriber(&EYE_COMMAND)?;
+    let neck = bus.subscriber(&NECK_COMMAND)?;
+    let mut svc = Service {
+        driver,
+        state_pub: bus.publisher(&MOTOR_STATE)?,
+        health_pub: bus.publisher(&HEALTH)?,
+        heartbeat: Heartbeat::new("motor"),
+        counters: Counters::default(),
+        seq: 0,
+        pending_neck: None,
+        last_eye_ns: None,
+        hold: None,
+        cfg,
+    };
+    let ws = WaitSetBuilder::new()
+        .create::<Ipc>()
+        .map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
+    let deadline = Duration::from_nanos(svc.cfg.deadline_ns());
+    let g_eye = ws
+        .attach_deadline(eye.listener(), deadline)
+        .map_err(|e| anyhow::anyhow!("attach eye_command: {e:?}"))?;
+    let g_neck = ws
+        .attach_notification(neck.listener())
+        .map_err(|e| anyhow::anyhow!("attach neck_command: {e:?}"))?;
+    let g_tick = ws
+        .attach_interval(Duration::from_nanos(HEARTBEAT_PERIOD_NS))
+        .map_err(|e| anyhow::anyhow!("attach heartbeat: {e:?}"))?;
+
+    let mut failure: Option<anyhow::Error> = None;
+    let run = ws.wait_and_process(|id| {
+        let mut step = || -> anyhow::Result<()> {
+            if id.has_event_from(&g_eye) {
+                let mut latest = None;
+                eye.drain(|c| latest = Some(c))?;
+                if let Some(c) = latest {
+                    svc.eye_command(c)?;
+                }
+            } else if id.has_missed_deadline(&g_eye) {
+                svc.missed_deadline()?;
+            }
+            if id.has_event_from(&g_neck) {
+                let mut latest = None;
+                neck.drain(|c| latest = Some(c))?;
+                if let Some(c) = latest {
+                    svc.neck_command(c)?;
+                }
+            }
+            if id.has_event_from(&g_tick) {
+                svc.beat();
+                svc.state_pub.update_connections()?;
+            }
+            Ok(())
+        };
+        match step() {
+            Ok(()) => CallbackProgression::Continue,
+            Err(e) => {
+                failure = Some(e);
+                CallbackProgression::Stop
+            }
+        }
+    });
+    if let Some(e) = failure {
+        return Err(e.context("motor bus"));
+    }
+    let run = run.map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
+    tracing::info!(
+        ?run,
+        "stopping: the drives stay enabled, holding their last target"
+    );
+    svc.beat();
+    Ok(())
+}
