@@ -178,6 +178,20 @@ pub const CAMERA: [FrameTopic; 2] = [
 /// Supervisor control: request-response.
 pub const CONTROL: &str = "control";
 
+/// Benchmark probes (`bench-pipeline`): hops of a raw relay, and acknowledgements from frame consumers.
+/// Never used by the pipeline itself; a bench runs them in an instance of its own.
+pub const PROBE: [Topic<Probe>; 3] = [
+    Topic::new("probe/0", PROBE_QOS),
+    Topic::new("probe/1", PROBE_QOS),
+    Topic::new("probe/2", PROBE_QOS),
+];
+const PROBE_QOS: Qos = Qos {
+    history: 0,
+    subscriber_buffer: 16,
+    max_publishers: 4,
+    max_subscribers: SUBSCRIBERS,
+};
+
 /// Every pub/sub topic name, for listings and leak checks.
 pub const ALL_TOPICS: [&str; 9] = [
     IMU.name,
