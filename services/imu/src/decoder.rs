@@ -210,17 +210,16 @@ impl Decoder {
             return scan;
         };
         // A cut-short frame swallows the start of the next one, and in 1 case of 256 the checksum
-        // matches. Then the next frame begins inside this one and runs past its end: that gives it away.
+        // matches. Then a good frame begins inside this one: that gives it away (a real frame whose data
+        // holds a whole valid frame is far rarer than that).
         let total = header + len + 1;
-        for q in 2..total - 2 {
+        for q in header..total - 1 {
             if b[q] != PREAMBLE || b[q + 1] != BID_MASTER {
                 continue;
             }
             match scan_at(&b[q..], self.max_data_len) {
                 Scan::NeedMore if !self.quiet => return Scan::NeedMore,
-                Scan::Good { header: h, len: l } if q + h + l + 1 > total => {
-                    return Scan::BadChecksum { total };
-                }
+                Scan::Good { .. } => return Scan::BadChecksum { total },
                 _ => {}
             }
         }
@@ -334,5 +333,21 @@ mod tests {
             d.push(chunk);
         }
         assert_eq!(frames(&mut d), vec![(0x32, data)]);
+    }
+
+    #[test]
+    fn data_holding_a_preamble_waits_for_what_it_announces_then_is_delivered() {
+        // The data `FA FF 00 10` could be a frame start announcing 16 bytes; this frame is only accepted
+        // once those bytes show that no good frame begins there (or the line goes idle).
+        let f = encode(0x32, &[1, 0xFA, 0xFF, 0x00, 0x10, 2]).unwrap();
+        let mut d = Decoder::default();
+        d.push(&f);
+        assert!(d.next_frame().is_none());
+        d.idle();
+        assert_eq!(d.next_frame().map(|f| f.data.len()), Some(6));
+        d.push(&f);
+        d.push(&encode(0x31, &[0; 16]).unwrap());
+        assert_eq!(frames(&mut d).len(), 2);
+        assert_eq!(d.stats().errors(), 0);
     }
 }

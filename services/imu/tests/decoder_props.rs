@@ -11,14 +11,20 @@ fn drain(d: &mut Decoder, out: &mut Vec<(u8, Vec<u8>)>) {
     }
 }
 
+fn no_preamble_byte() -> impl Strategy<Value = u8> {
+    any::<u8>().prop_map(|b| if b == 0xFA { 0xFB } else { b })
+}
+
 /// Garbage that holds no preamble, so that it cannot hide a frame start (a real line's noise can; the
 /// decoder still recovers, which the other property checks without an exact count).
 fn garbage() -> impl Strategy<Value = Vec<u8>> {
-    prop::collection::vec(any::<u8>().prop_filter("no preamble", |b| *b != 0xFA), 0..40)
+    prop::collection::vec(no_preamble_byte(), 0..40)
 }
 
+/// Data without a preamble: data that holds a whole valid frame is ambiguous on the wire (the decoder
+/// takes the inner frame, see `decoder::scan`), so exact recovery is only defined without it.
 fn message() -> impl Strategy<Value = (u8, Vec<u8>)> {
-    (any::<u8>(), prop::collection::vec(any::<u8>(), 0..300))
+    (any::<u8>(), prop::collection::vec(no_preamble_byte(), 0..300))
 }
 
 proptest! {
@@ -64,7 +70,7 @@ proptest! {
 
     #[test]
     fn damaged_frames_are_counted_and_their_neighbours_kept(
-        msgs in prop::collection::vec((1u8..0xFF, prop::collection::vec(any::<u8>().prop_filter("", |b| *b != 0xFA), 1..60)), 3..20),
+        msgs in prop::collection::vec((1u8..0xFF, prop::collection::vec(no_preamble_byte(), 1..60)), 3..20),
         damage in prop::collection::vec(any::<bool>(), 20),
         truncate in prop::collection::vec(any::<bool>(), 20),
     ) {
