@@ -1,1 +1,42 @@
-//! placeholder
+//! gaze-supervisor: starts a process set (`config/sim.toml`, `config/robot.toml`), pins and prioritises
+//! each process before it runs, watches heartbeats, reaps and restarts by policy, answers control requests,
+//! hot-swaps the tracker, and stops the set in reverse dependency order.
+//!
+//! # Contract with the other processes
+//! - **Instance.** Every child gets `GAZE_INSTANCE` (the supervisor's own, default `gaze`) and `GAZE_RUN_DIR`.
+//! - **Readiness and hangs.** A child is *running* when its first `Health` message arrives on `HEALTH`
+//!   (matched by pid; by `Health::name` == process name when the pid is unknown, e.g. under a wrapper
+//!   script). A running child whose last heartbeat is older than `supervisor.heartbeat_timeout_ms`, or a
+//!   started one without any heartbeat after `ready_timeout_ms`, is *hung*: stopped (SIGTERM, SIGKILL
+//!   after `stop_timeout_ms`) and restarted by its policy.
+//! - **Signals.** Each child runs in its own process group (Ctrl-C reaches only the supervisor) and gets
+//!   SIGTERM if the supervisor dies (`PR_SET_PDEATHSIG`). Stopping signals the whole group.
+//! - **Active tracker (for gaze-fusion).** The supervisor heartbeats on `HEALTH` as
+//!   [`SUPERVISOR_NAME`] (`"supervisor"`) every 100 ms with the counter [`ACTIVE_TRACKER_COUNTER`]
+//!   (`"active_tracker"`): the tracker id whose `TargetObs` fusion must use. Every start of the swappable
+//!   process gets its id as `${TRACKER_ID}` in its command (pass it as `--id ${TRACKER_ID}`) and in the
+//!   environment as [`TRACKER_ID_ENV`]; the first tracker is id 1 and each swap takes the next id.
+//!   Fusion accepts observations only from the active id; until it has seen a supervisor heartbeat
+//!   (a set run without a supervisor) it accepts any id.
+//! - **Hot swap, make before break.** `swap` starts the new tracker beside the old one, waits for its first
+//!   heartbeat and its first `TargetObs` carrying its id (or only the heartbeat when no tracker has
+//!   published for a second: no camera, nothing to join), then publishes the new active id and only then
+//!   stops the old tracker. During the overlap both publish on `TARGET`; fusion follows the active id. If
+//!   the new one exits or does not publish within `swap.timeout_ms`, it is stopped and the old one stays.
+//! - **Shutdown.** After the last child is reaped, dead nodes' resources are removed, the instance is checked
+//!   for leftover iceoryx2 files (`gaze_common::topics::leftover_resources`), and the domain segment is
+//!   removed when nothing is left; anything left is logged.
+
+pub mod config;
+pub mod control;
+pub mod cpu;
+pub mod engine;
+pub mod policy;
+pub mod spawn;
+
+/// The supervisor's own heartbeat name.
+pub const SUPERVISOR_NAME: &str = "supervisor";
+/// Counter in the supervisor's heartbeat: the active tracker id.
+pub const ACTIVE_TRACKER_COUNTER: &str = "active_tracker";
+/// Environment variable with the tracker id of a swappable process.
+pub const TRACKER_ID_ENV: &str = "GAZE_TRACKER_ID";

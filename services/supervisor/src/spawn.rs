@@ -1,0 +1,156 @@
+//! Starting a child pinned and prioritised before it runs, and signalling it.
+//!
+//! Between fork and exec only async-signal-safe calls are allowed, so the child does not log: it writes
+//! the errno of each placement step into a close-on-exec pipe, and the parent logs them once exec succeeded.
+
+use gaze_common::rt;
+use std::io::Read;
+use std::os::fd::AsRawFd;
+use std::os::unix::process::CommandExt;
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+
+/// What to start and how.
+#[derive(Debug, Clone)]
+pub struct Launch<'a> {
+    pub name: &'a str,
+    pub argv: &'a [String],
+    pub env: &'a [(String, String)],
+    pub cpus: Option<&'a [usize]>,
+    pub fifo_priority: Option<i32>,
+    /// Append stdout and stderr to this file; inherit when None.
+    pub log: Option<&'a Path>,
+}
+
+/// Starts the child in its own process group (a terminal's Ctrl-C reaches only the supervisor, which then
+/// stops the set in order), with SIGTERM as its parent-death signal, pinned and at SCHED_FIFO if asked.
+pub fn spawn(l: &Launch) -> std::io::Result<Child> {
+    let mut cmd = Command::new(&l.argv[0]);
+    cmd.args(&l.argv[1..]).stdin(Stdio::null()).process_group(0);
+    for (k, v) in l.env {
+        cmd.env(k, v);
+    }
+    if let Some(path) = l.log {
+        let f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)?;
+        cmd.stdout(f.try_clone()?).stderr(f);
+    }
+    let cpus: Option<Vec<usize>> = l.cpus.map(|want| usable_cpus(l.name, want));
+    let fifo = l.fifo_priority;
+    let (mut reader, writer) = std::io::pipe()?;
+    let wfd = writer.as_raw_fd();
+    // SAFETY: the closure only makes async-signal-safe syscalls (prctl, sched_*, write) and touches memory
+    // allocated before the fork.
+    unsafe {
+        cmd.pre_exec(move || {
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+            let mut errnos = [0i32; 2];
+            if let Some(c) = &cpus
+                && let Err(e) = rt::pin_to_cpus(c)
+            {
+                errnos[0] = e.raw_os_error().unwrap_or(-1);
+            }
+            if let Some(p) = fifo
+                && let Err(e) = rt::set_fifo(p)
+            {
+                errnos[1] = e.raw_os_error().unwrap_or(-1);
+            }
+            libc::write(wfd, errnos.as_ptr().cast(), std::mem::size_of_val(&errnos));
+            Ok(())
+        });
+    }
+    let child = cmd.spawn();
+    drop(writer);
+    let child = child?;
+    let mut buf = [0u8; 8];
+    if reader.read_exact(&mut buf).is_ok() {
+        let pin = i32::from_ne_bytes(buf[..4].try_into().unwrap_or_default());
+        let fifo_err = i32::from_ne_bytes(buf[4..].try_into().unwrap_or_default());
+        if pin != 0 {
+            let e = std::io::Error::from_raw_os_error(pin);
+            tracing::warn!(process = l.name, cpus = ?l.cpus, errno = pin, "pinning failed: {e}; running unpinned");
+        }
+        if fifo_err != 0 {
+            let e = std::io::Error::from_raw_os_error(fifo_err);
+            tracing::warn!(process = l.name, priority = ?l.fifo_priority, errno = fifo_err,
+                "SCHED_FIFO refused: {e}; running SCHED_OTHER");
+        }
+    }
+    Ok(child)
+}
+
+/// The requested CPUs that this machine lets us use (a set written for a bigger robot still starts here).
+fn usable_cpus(name: &str, want: &[usize]) -> Vec<usize> {
+    let allowed = rt::allowed_cpus().unwrap_or_default();
+    let usable: Vec<usize> = want
+        .iter()
+        .copied()
+        .filter(|c| allowed.contains(c))
+        .collect();
+    if usable.len() < want.len() {
+        tracing::warn!(
+            process = name,
+            ?want,
+            ?allowed,
+            "some requested CPUs are not available; using the rest"
+        );
+    }
+    if usable.is_empty() { allowed } else { usable }
+}
+
+/// Sends `sig` to the child's whole process group (a wrapper script's children go too).
+pub fn signal_group(pid: u32, sig: i32) {
+    // SAFETY: kill has no memory-safety preconditions; the group id is the child's pid (process_group(0)).
+    unsafe {
+        libc::kill(-(pid as i32), sig);
+    }
+}
+
+/// The CPUs a running process may use, from `/proc/<pid>/status` (for tests and status).
+pub fn cpus_allowed_list(pid: u32) -> Option<String> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    s.lines()
+        .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+        .map(|v| v.trim().to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn child_is_pinned_before_it_runs_and_fifo_failure_is_not_fatal() {
+        let cpu = rt::allowed_cpus().unwrap()[0];
+        let argv = vec!["sleep".to_string(), "5".to_string()];
+        let mut child = spawn(&Launch {
+            name: "t",
+            argv: &argv,
+            env: &[],
+            cpus: Some(&[cpu]),
+            fifo_priority: Some(10),
+            log: None,
+        })
+        .unwrap();
+        let pid = child.id();
+        assert_eq!(cpus_allowed_list(pid), Some(cpu.to_string()));
+        signal_group(pid, libc::SIGKILL);
+        let status = child.wait().unwrap();
+        assert!(!status.success());
+    }
+
+    #[test]
+    fn missing_program_is_an_error() {
+        let argv = vec!["/nonexistent/gaze-nothing".to_string()];
+        let r = spawn(&Launch {
+            name: "t",
+            argv: &argv,
+            env: &[],
+            cpus: None,
+            fifo_priority: None,
+            log: None,
+        });
+        assert!(r.is_err());
+    }
+}
