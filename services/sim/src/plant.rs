@@ -1,5 +1,268 @@
-//! The plant: head on a neck on a moving platform, two eyes on servo gimbals, an IMU off the eyes, cameras,
+//! The plant: a head on a neck on a moving platform, two eyes on servo gimbals, an IMU off the eyes, cameras,
 //! and the target on a screen. No clock and no IO: the caller advances it, so the offline runner and a live
 //! simulator step the same model.
+//!
+//! World frame: origin at the neck pivot at t = 0, x towards the target, z up. Head frame = IMU frame
+//! (x forward, y left, z up), rigidly offset from the neck pivot. The head is level at t = 0.
 
+pub mod camera;
+pub mod imu;
 pub mod servo;
+pub mod stimulus;
+
+use camera::{CameraParams, View};
+use gaze_common::config::{Invalid, Validate, in_range};
+use gaze_common::geometry::{
+    Intrinsics, JointOrder, Rot, Vec3, look_rotation, rotation_angle, to_wxyz,
+};
+use gaze_common::msg::{Eye, Truth};
+use imu::{ImuParams, ImuTruth};
+use serde::Deserialize;
+use servo::{Servo, ServoParams};
+use stimulus::Stimulus;
+
+/// Standard gravity, m/s².
+pub const G: f64 = 9.80665;
+/// Simulated time 0 on the bus clock (ns), so no stamp is 0.
+pub const T0_NS: u64 = 1_000_000_000;
+
+pub fn to_ns(t: f64) -> u64 {
+    T0_NS + (t * 1e9).round() as u64
+}
+
+pub fn from_ns(t_ns: u64) -> f64 {
+    (t_ns as f64 - T0_NS as f64) * 1e-9
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantConfig {
+    #[serde(default)]
+    pub joint_order: JointOrder,
+    pub geometry: Geometry,
+    pub servo: ServoParams,
+    pub bus: BusParams,
+    pub imu: ImuParams,
+    pub camera: CameraParams,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Geometry {
+    /// IMU relative to the neck pivot, head frame, m.
+    pub neck_to_imu_m: [f64; 3],
+    /// Each eye's centre of rotation relative to the IMU, head frame, m (left, right).
+    pub imu_to_eye_m: [[f64; 3]; 2],
+}
+
+/// The Faulhaber daisy chain: commands go out one joint after another.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BusParams {
+    pub baud: f64,
+    /// From the command's publication to its first byte on the wire (IPC + driver), s.
+    pub base_delay_s: f64,
+    /// Bytes written per joint per command (`3LA-12345\r3M\r`).
+    pub command_bytes: f64,
+    /// Bytes per joint to read the position back (`3POS\r` + `-123456\r\n`).
+    pub readback_bytes: f64,
+}
+
+impl BusParams {
+    fn byte_s(&self) -> f64 {
+        10.0 / self.baud
+    }
+    /// When the `k`-th joint written (0..6) receives its command, after publication, s.
+    pub fn command_delay_s(&self, k: usize) -> f64 {
+        self.base_delay_s + (k + 1) as f64 * self.command_bytes * self.byte_s()
+    }
+    /// When the encoders of all six eye joints have been read back, after publication, s.
+    pub fn readback_delay_s(&self) -> f64 {
+        self.command_delay_s(5) + 6.0 * self.readback_bytes * self.byte_s()
+    }
+}
+
+impl Validate for PlantConfig {
+    fn validate(&self) -> Result<(), Invalid> {
+        let g = &self.geometry;
+        for (j, v) in g.neck_to_imu_m.iter().enumerate() {
+            in_range(&format!("geometry.neck_to_imu_m[{j}]"), *v, -0.5, 0.5)?;
+        }
+        for (i, e) in g.imu_to_eye_m.iter().enumerate() {
+            for (j, v) in e.iter().enumerate() {
+                in_range(&format!("geometry.imu_to_eye_m[{i}][{j}]"), *v, -0.5, 0.5)?;
+            }
+        }
+        self.servo.validate().map_err(|e| e.within("servo"))?;
+        let b = &self.bus;
+        in_range("bus.baud", b.baud, 1200.0, 1e7)?;
+        in_range("bus.base_delay_s", b.base_delay_s, 0.0, 0.1)?;
+        in_range("bus.command_bytes", b.command_bytes, 1.0, 100.0)?;
+        in_range("bus.readback_bytes", b.readback_bytes, 1.0, 100.0)?;
+        self.imu.validate().map_err(|e| e.within("imu"))?;
+        self.camera.validate().map_err(|e| e.within("camera"))
+    }
+}
+
+pub struct Plant {
+    cfg: PlantConfig,
+    stimulus: Stimulus,
+    target: Vec3,
+    k: Intrinsics,
+    servos: [[Servo; 3]; 2],
+    t: f64,
+    last_pixel: [Option<[f64; 2]>; 2],
+    last_truth_t: f64,
+    truth_seq: u64,
+}
+
+impl Plant {
+    /// The eyes start on the target, `target_distance_m` ahead of their midpoint.
+    pub fn new(cfg: PlantConfig, stimulus: Stimulus, target_distance_m: f64) -> Self {
+        let neck = Vec3::from(cfg.geometry.neck_to_imu_m);
+        let eye = |e: usize| neck + Vec3::from(cfg.geometry.imu_to_eye_m[e]);
+        let target = (eye(0) + eye(1)) / 2.0 + Vec3::new(target_distance_m, 0.0, 0.0);
+        let servos = [0, 1].map(|e| {
+            let q = cfg.joint_order.decompose(&look_rotation(&(target - eye(e)))).angles;
+            q.map(|a| Servo::new(cfg.servo, a))
+        });
+        Self {
+            k: cfg.camera.intrinsics(),
+            cfg,
+            stimulus,
+            target,
+            servos,
+            t: 0.0,
+            last_pixel: [None; 2],
+            last_truth_t: 0.0,
+            truth_seq: 0,
+        }
+    }
+
+    pub fn config(&self) -> &PlantConfig {
+        &self.cfg
+    }
+
+    pub fn time(&self) -> f64 {
+        self.t
+    }
+
+    pub fn target(&self) -> Vec3 {
+        self.target
+    }
+
+    /// Head orientation (world ← head) and IMU position at `t`.
+    pub fn head_pose(&self, t: f64) -> (Rot, Vec3) {
+        let m = self.stimulus.at(t);
+        let [roll, pitch, yaw] = m.neck_rpy;
+        let r = JointOrder::Zyx.compose([yaw, pitch, roll]);
+        (r, Vec3::from(m.platform) + r * Vec3::from(self.cfg.geometry.neck_to_imu_m))
+    }
+
+    fn eye_position(&self, head: &(Rot, Vec3), e: usize) -> Vec3 {
+        head.1 + head.0 * Vec3::from(self.cfg.geometry.imu_to_eye_m[e])
+    }
+
+    /// The true motion of the IMU over `[t_end − period, t_end]`.
+    pub fn imu_truth(&self, t_end: f64, period: f64) -> ImuTruth {
+        let (r0, _) = self.head_pose(t_end - period);
+        let (r1, _) = self.head_pose(t_end);
+        let mean_rate = (r0.inverse() * r1).scaled_axis() / period;
+        // Mean acceleration = Δvelocity / period; velocities by central differences of the position.
+        let h = 1e-4;
+        let vel = |t: f64| (self.head_pose(t + h).1 - self.head_pose(t - h).1) / (2.0 * h);
+        let acc = (vel(t_end) - vel(t_end - period)) / period;
+        let (rm, _) = self.head_pose(t_end - period / 2.0);
+        ImuTruth {
+            mean_rate,
+            mean_specific_force: rm.inverse() * (acc + Vec3::new(0.0, 0.0, G)),
+            orientation: r1,
+        }
+    }
+
+    /// Advances the servos to `t` (never backwards).
+    pub fn advance_to(&mut self, t: f64) {
+        let dt = t - self.t;
+        if dt > 0.0 {
+            for s in self.servos.iter_mut().flatten() {
+                s.advance(dt);
+            }
+            self.t = t;
+        }
+    }
+
+    pub fn set_joint_target(&mut self, eye: usize, joint: usize, rad: f64) {
+        self.servos[eye][joint].set_target(rad);
+    }
+
+    /// True gimbal angles of an eye.
+    pub fn eye_in_head(&self, eye: usize) -> [f64; 3] {
+        std::array::from_fn(|j| self.servos[eye][j].position())
+    }
+
+    /// Encoder angles of an eye (quantized).
+    pub fn encoder_angles(&self, eye: usize) -> [f64; 3] {
+        std::array::from_fn(|j| self.servos[eye][j].encoder_angle())
+    }
+
+    pub fn servo_targets(&self, eye: usize) -> [f64; 3] {
+        std::array::from_fn(|j| self.servos[eye][j].target())
+    }
+
+    fn camera(&self, head: &(Rot, Vec3), e: usize) -> (Rot, Vec3) {
+        (
+            head.0 * self.cfg.joint_order.compose(self.eye_in_head(e)),
+            self.eye_position(head, e),
+        )
+    }
+
+    /// What camera `eye` sees now (at the plant's time).
+    pub fn view(&self, eye: Eye, t_ns: u64, frame_seq: u64) -> View {
+        let head = self.head_pose(self.t);
+        let (camera, position) = self.camera(&head, eye.index());
+        View {
+            eye,
+            camera,
+            position,
+            target: self.target,
+            t_ns,
+            frame_seq,
+        }
+    }
+
+    /// The truth now: poses, gaze error of each eye and retinal slip since the last call.
+    pub fn truth(&mut self) -> Truth {
+        let head = self.head_pose(self.t);
+        let o = self.cfg.joint_order;
+        let mut tr = Truth {
+            seq: self.truth_seq,
+            t_ns: to_ns(self.t),
+            sim_time_s: self.t,
+            head_quat: to_wxyz(&head.0),
+            head_pos: head.1.into(),
+            target_pos: self.target.into(),
+            ..Truth::default()
+        };
+        let ypr = JointOrder::Zyx.decompose(&head.0).angles;
+        tr.head_rpy = [ypr[2], ypr[1], ypr[0]];
+        let dt = self.t - self.last_truth_t;
+        for e in 0..2 {
+            let (cam, pos) = self.camera(&head, e);
+            let reference = look_rotation(&(self.target - pos));
+            let err = reference.inverse() * cam;
+            tr.eye_quat[e] = to_wxyz(&cam);
+            tr.eye_in_head[e] = self.eye_in_head(e);
+            tr.gaze_error[e] = rotation_angle(&err);
+            tr.gaze_error_ypr[e] = o.decompose(&err).angles;
+            let px = self.k.direction_to_pixel(&(cam.inverse() * (self.target - pos)));
+            tr.retinal_slip_px_s[e] = match (px, self.last_pixel[e]) {
+                (Some(a), Some(b)) if dt > 0.0 => ((a[0] - b[0]).hypot(a[1] - b[1])) / dt,
+                _ => 0.0,
+            };
+            self.last_pixel[e] = px;
+        }
+        self.last_truth_t = self.t;
+        self.truth_seq += 1;
+        tr
+    }
+}
