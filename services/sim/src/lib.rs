@@ -5,4 +5,5 @@
 pub mod faulhaber_emu;
 pub mod plant;
 pub mod render;
+pub mod stubs;
 pub mod xsens_emu;

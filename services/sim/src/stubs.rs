@@ -1,0 +1,361 @@
+//! Stub producers: plausible content for any service at any rate, and faults on demand (gaps, bursts,
+//! NaN/inf values, frames of the wrong size). Pure: content is a function of the sample index and time;
+//! the `gaze-stub` binary does the publishing.
+
+use gaze_common::msg::{
+    EyeAngles, EyeCommand, FOURCC_YUYV, FrameHeader, ImuSample, JOINTS, JointState, Mode,
+    MotorState, NeckCommand, TargetObs, imu_flags, joint_status,
+};
+use std::f64::consts::TAU;
+use std::str::FromStr;
+
+/// A service a stub can publish.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stream {
+    Imu,
+    Target,
+    EyeCommand,
+    NeckCommand,
+    MotorState,
+    /// Camera frames of one eye (0 = left, 1 = right).
+    Camera(u32),
+}
+
+impl FromStr for Stream {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Ok(match s {
+            "imu" => Stream::Imu,
+            "target" => Stream::Target,
+            "eye_command" => Stream::EyeCommand,
+            "neck_command" => Stream::NeckCommand,
+            "motor_state" => Stream::MotorState,
+            "camera/left" | "camera_left" => Stream::Camera(0),
+            "camera/right" | "camera_right" => Stream::Camera(1),
+            _ => {
+                return Err(format!(
+                    "unknown stream {s:?}: imu, target, eye_command, neck_command, motor_state, camera/left, camera/right"
+                ));
+            }
+        })
+    }
+}
+
+/// `STREAM@HZ`, e.g. `imu@60`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StreamSpec {
+    pub stream: Stream,
+    pub rate_hz: f64,
+}
+
+impl FromStr for StreamSpec {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let (name, rate) = s
+            .split_once('@')
+            .ok_or_else(|| format!("{s:?}: expected STREAM@HZ, e.g. imu@60"))?;
+        let rate_hz: f64 = rate
+            .parse()
+            .map_err(|_| format!("{s:?}: bad rate {rate:?}"))?;
+        if !(rate_hz.is_finite() && rate_hz > 0.0 && rate_hz <= 10_000.0) {
+            return Err(format!("{s:?}: rate must be in (0, 10000] Hz"));
+        }
+        Ok(Self {
+            stream: name.parse()?,
+            rate_hz,
+        })
+    }
+}
+
+/// Faults by tick index: every Nth tick (0 = never).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Faults {
+    /// Ticks `k` with `k % gap_every < gap_len` (k ≥ 1) send nothing.
+    pub gap_every: u64,
+    pub gap_len: u64,
+    /// Every `burst_every`th tick sends `burst_len` samples at once.
+    pub burst_every: u64,
+    pub burst_len: u64,
+    pub nan_every: u64,
+    pub inf_every: u64,
+    /// Frames only: a header announcing one size over a payload of another.
+    pub wrong_size_every: u64,
+}
+
+/// What tick `k` does.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Action {
+    Send,
+    Skip,
+    Burst(u64),
+    Poison(f64),
+    WrongSize,
+}
+
+fn every(n: u64, k: u64) -> bool {
+    n > 0 && k > 0 && k.is_multiple_of(n)
+}
+
+impl Faults {
+    /// Gaps first, then bursts, NaN, inf, wrong size.
+    pub fn action(&self, k: u64) -> Action {
+        if self.gap_every > 0 && k >= self.gap_every && k % self.gap_every < self.gap_len {
+            Action::Skip
+        } else if every(self.burst_every, k) && self.burst_len > 1 {
+            Action::Burst(self.burst_len)
+        } else if every(self.nan_every, k) {
+            Action::Poison(f64::NAN)
+        } else if every(self.inf_every, k) {
+            Action::Poison(f64::INFINITY)
+        } else if every(self.wrong_size_every, k) {
+            Action::WrongSize
+        } else {
+            Action::Send
+        }
+    }
+}
+
+/// A fixed-size message of one of the pub/sub streams.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Sample {
+    Imu(ImuSample),
+    Target(TargetObs),
+    EyeCommand(EyeCommand),
+    NeckCommand(NeckCommand),
+    MotorState(MotorState),
+}
+
+/// Slow head motion every stream agrees on: a 0.5 Hz sway of 0.05 rad.
+fn sway(t_s: f64) -> f64 {
+    0.05 * (TAU * 0.5 * t_s).sin()
+}
+
+/// Parameters a message needs beyond its index and time.
+#[derive(Debug, Clone, Copy)]
+pub struct Context {
+    pub tracker_id: u32,
+    pub width: u32,
+    pub height: u32,
+}
+
+/// The sample of `stream` with sequence number `seq` at `t_ns` (CLOCK_MONOTONIC); `t_s` drives the motion.
+/// None for camera streams (see `frame_header`).
+pub fn sample(stream: Stream, seq: u64, t_ns: u64, t_s: f64, ctx: &Context) -> Option<Sample> {
+    let a = sway(t_s);
+    let rate = 0.05 * TAU * 0.5 * (TAU * 0.5 * t_s).cos();
+    Some(match stream {
+        Stream::Imu => Sample::Imu(ImuSample {
+            seq,
+            t_ns,
+            sensor_counter: (seq & 0xFFFF) as u32,
+            flags: imu_flags::HAS_ORIENTATION | imu_flags::HAS_MAG,
+            acc: [9.81 * a.sin(), 0.0, 9.81 * a.cos()],
+            gyr: [rate, 0.0, 0.0],
+            mag: [1.0, 0.0, 0.0],
+            quat: [(a / 2.0).cos(), (a / 2.0).sin(), 0.0, 0.0],
+        }),
+        Stream::Target => {
+            let (cx, cy) = (ctx.width as f64 / 2.0, ctx.height as f64 / 2.0);
+            let f = ctx.width as f64; // ≈ 53° field of view
+            Sample::Target(TargetObs {
+                seq,
+                t_ns,
+                frame_seq: seq,
+                processing_ns: 300_000,
+                camera: (seq % 2) as u32,
+                tracker_id: ctx.tracker_id,
+                found: true,
+                has_roll: true,
+                pixel: [cx + f * a, cy],
+                direction: [-a, 0.0, a],
+                confidence: 0.9,
+                ..TargetObs::default()
+            })
+        }
+        Stream::EyeCommand => {
+            let eye = EyeAngles {
+                angles: [-a, 0.0, -a],
+                rates: [-rate, 0.0, -rate],
+            };
+            Sample::EyeCommand(EyeCommand {
+                seq,
+                t_ns,
+                origin_imu_seq: seq,
+                published_ns: t_ns,
+                mode: Mode::Full as u32,
+                eyes: [eye; 2],
+                ..EyeCommand::default()
+            })
+        }
+        Stream::NeckCommand => Sample::NeckCommand(NeckCommand {
+            seq,
+            t_ns,
+            angles: [a, 0.0, 0.0],
+        }),
+        Stream::MotorState => {
+            let mut joints = [JointState::default(); JOINTS];
+            for (j, js) in joints.iter_mut().enumerate() {
+                let target = if j < 3 { a * (j == 0) as u8 as f64 } else { -a };
+                *js = JointState {
+                    angle: target,
+                    target,
+                    read_ns: t_ns,
+                    status: joint_status::ENABLED | joint_status::FRESH,
+                    _pad: 0,
+                };
+            }
+            Sample::MotorState(MotorState {
+                seq,
+                t_ns,
+                origin_imu_seq: seq,
+                command_seq: seq,
+                written_ns: t_ns + 150_000,
+                bytes_written: 90,
+                outcome: 0,
+                joints,
+            })
+        }
+        Stream::Camera(_) => return None,
+    })
+}
+
+impl Sample {
+    /// Puts `v` (NaN or inf) into the values a consumer computes with.
+    pub fn poison(&mut self, v: f64) {
+        match self {
+            Sample::Imu(s) => {
+                s.gyr[0] = v;
+                s.acc[2] = v;
+            }
+            Sample::Target(s) => {
+                s.direction[0] = v;
+                s.pixel[0] = v;
+            }
+            Sample::EyeCommand(s) => s.eyes[0].angles[0] = v,
+            Sample::NeckCommand(s) => s.angles[0] = v,
+            Sample::MotorState(s) => s.joints[3].angle = v,
+        }
+    }
+}
+
+/// The header of a YUYV frame of `ctx.width × ctx.height`; `wrong_size` announces that size over a payload
+/// of half the bytes (a consumer must reject it).
+pub fn frame_header(
+    camera: u32,
+    seq: u64,
+    t_ns: u64,
+    ctx: &Context,
+    wrong_size: bool,
+) -> FrameHeader {
+    let stride = ctx.width * 2;
+    let full = stride * ctx.height;
+    FrameHeader {
+        seq,
+        t_ns,
+        dropped: 0,
+        camera,
+        width: ctx.width,
+        height: ctx.height,
+        stride,
+        fourcc: FOURCC_YUYV,
+        bytes_used: if wrong_size { full / 2 } else { full },
+    }
+}
+
+/// A grey YUYV picture with a bright square that moves with the sway.
+pub fn fill_frame(buf: &mut [u8], ctx: &Context, t_s: f64) {
+    let w = ctx.width as usize;
+    let cx = (w as f64 / 2.0 * (1.0 + 4.0 * sway(t_s))) as usize;
+    let cy = ctx.height as usize / 2;
+    for (i, px) in buf.chunks_exact_mut(2).enumerate() {
+        let (x, y) = (i % w, i / w);
+        let inside = x.abs_diff(cx) < 8 && y.abs_diff(cy) < 8;
+        px[0] = if inside { 235 } else { 96 };
+        px[1] = 128;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const CTX: Context = Context {
+        tracker_id: 7,
+        width: 320,
+        height: 240,
+    };
+
+    #[test]
+    fn specs_parse_and_bad_ones_say_why() {
+        assert_eq!(
+            "imu@60".parse::<StreamSpec>().unwrap(),
+            StreamSpec {
+                stream: Stream::Imu,
+                rate_hz: 60.0
+            }
+        );
+        assert_eq!(
+            "camera/right@30".parse::<StreamSpec>().unwrap().stream,
+            Stream::Camera(1)
+        );
+        assert!(
+            "imu"
+                .parse::<StreamSpec>()
+                .unwrap_err()
+                .contains("STREAM@HZ")
+        );
+        assert!("imu@0".parse::<StreamSpec>().is_err());
+        assert!("gps@5".parse::<StreamSpec>().unwrap_err().contains("gps"));
+    }
+
+    #[test]
+    fn fault_schedule() {
+        let f = Faults {
+            gap_every: 10,
+            gap_len: 3,
+            nan_every: 4,
+            burst_every: 7,
+            burst_len: 5,
+            ..Faults::default()
+        };
+        let acts: Vec<Action> = (1..=12).map(|k| f.action(k)).collect();
+        assert!(
+            matches!(acts[3], Action::Poison(v) if v.is_nan()),
+            "{:?}",
+            acts[3]
+        );
+        assert_eq!(acts[6], Action::Burst(5));
+        assert_eq!(&acts[9..12], &[Action::Skip, Action::Skip, Action::Skip]);
+        assert_eq!(acts[0], Action::Send);
+        assert_eq!(Faults::default().action(5), Action::Send);
+    }
+
+    #[test]
+    fn content_is_plausible_and_poison_reaches_it() {
+        let Some(Sample::Imu(s)) = sample(Stream::Imu, 3, 10, 0.3, &CTX) else {
+            panic!()
+        };
+        let g = (s.acc[0].powi(2) + s.acc[2].powi(2)).sqrt();
+        assert!((g - 9.81).abs() < 1e-9 && s.seq == 3 && s.t_ns == 10);
+        let mut t = sample(Stream::Target, 1, 5, 0.1, &CTX).unwrap();
+        let Sample::Target(o) = t else { panic!() };
+        assert_eq!(o.tracker_id, 7);
+        assert!(o.found && o.pixel[0] > 0.0 && o.pixel[0] < 320.0);
+        t.poison(f64::NAN);
+        let Sample::Target(o) = t else { panic!() };
+        assert!(o.direction[0].is_nan());
+        assert!(sample(Stream::Camera(0), 1, 1, 0.0, &CTX).is_none());
+    }
+
+    #[test]
+    fn frames_have_consistent_or_deliberately_wrong_sizes() {
+        let h = frame_header(1, 2, 3, &CTX, false);
+        assert_eq!(h.bytes_used, 320 * 240 * 2);
+        assert_eq!(h.stride, 640);
+        let bad = frame_header(1, 2, 3, &CTX, true);
+        assert_ne!(bad.bytes_used, bad.stride * bad.height);
+        let mut buf = vec![0u8; h.bytes_used as usize];
+        fill_frame(&mut buf, &CTX, 0.0);
+        assert!(buf.chunks(2).any(|p| p[0] == 235) && buf.chunks(2).any(|p| p[0] == 96));
+    }
+}
