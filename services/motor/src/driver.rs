@@ -166,9 +166,10 @@ impl Driver {
         }
         let pos = self.expect_value(i, node(Cmd::Pos))?;
         let hold = pos.clamp(j.min_counts.into(), j.max_counts.into()) as i32;
+        // Enabling holds the current position; the move is only to come inside the limits if it was outside.
+        self.expect_ok(i, node(Cmd::En))?;
         self.expect_ok(i, node(Cmd::La(hold)))?;
         self.expect_ok(i, node(Cmd::M))?;
-        self.expect_ok(i, node(Cmd::En))?;
         self.plan.assume_sent(i, hold);
         let now = now_ns();
         self.state[i] = JointState {

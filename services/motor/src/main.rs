@@ -28,6 +28,9 @@ struct Args {
     /// Motor bus configuration.
     #[arg(long, default_value = "config/devices/motors.toml")]
     config: PathBuf,
+    /// Serial device, overriding the configuration's `port` (e.g. the emulator's RUN_DIR/motors.tty).
+    #[arg(long)]
+    port: Option<PathBuf>,
 }
 
 /// Counters published in `health`.
@@ -250,7 +253,10 @@ impl Service {
 fn main() -> anyhow::Result<()> {
     gaze_common::logging::init();
     let args = Args::parse();
-    let cfg: MotorConfig = gaze_common::config::load(&args.config)?;
+    let mut cfg: MotorConfig = gaze_common::config::load(&args.config)?;
+    if let Some(p) = args.port {
+        cfg.port = p;
+    }
     let instance = Instance::from_env()?;
     let mut driver = Driver::open(&cfg)?;
     driver.init().context("initialising the drives")?;
