@@ -1,0 +1,510 @@
+//! The supervisor with real `gaze-stub` processes on real iceoryx2 services: start, restart by policy, hangs,
+//! restart limits, shutdown without leftovers, make-before-break tracker swap, config errors.
+//!
+//! Each test uses its own instance; bounds are wide (seconds) so a loaded 2-core machine passes.
+
+use gaze_common::msg::{ControlKind, ControlResponse, ProcState, TargetObs};
+use gaze_common::topics::{self, Bus, Instance};
+use gaze_supervisor::{ACTIVE_TRACKER_COUNTER, SUPERVISOR_NAME, control, spawn};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::OnceLock;
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+fn supervisor_bin() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_gaze-supervisor"))
+}
+
+/// gaze-stub is a gaze-sim binary: build it into the same target directory once per test run.
+fn stub_bin() -> &'static Path {
+    static STUB: OnceLock<PathBuf> = OnceLock::new();
+    STUB.get_or_init(|| {
+        let bin_dir = supervisor_bin().parent().unwrap().to_path_buf();
+        let target_dir = bin_dir.parent().unwrap();
+        let out = Command::new(env!("CARGO"))
+            .args(["build", "-q", "-p", "gaze-sim", "--bin", "gaze-stub"])
+            .env("CARGO_TARGET_DIR", target_dir)
+            .current_dir(env!("CARGO_MANIFEST_DIR"))
+            .output()
+            .expect("run cargo");
+        assert!(
+            out.status.success(),
+            "building gaze-stub failed:\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        bin_dir.join("gaze-stub")
+    })
+}
+
+fn unique_instance() -> Instance {
+    static N: AtomicU32 = AtomicU32::new(0);
+    Instance::new(&format!(
+        "t{}x{}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
+    ))
+    .unwrap()
+}
+
+const SUPERVISOR: &str = r#"
+[supervisor]
+run_dir = "${RUN}"
+heartbeat_timeout_ms = 600
+ready_timeout_ms = 8000
+stop_timeout_ms = 1000
+backoff_initial_ms = 50
+backoff_max_ms = 200
+restart_limit = 3
+restart_window_s = 60
+output = "files"
+"#;
+
+/// A running supervisor; Drop stops it (SIGTERM, then SIGKILL) and reaps it. Its children get SIGTERM
+/// from their parent-death signal if it is killed.
+struct Sup {
+    child: Child,
+    instance: Instance,
+    dir: PathBuf,
+}
+
+impl Sup {
+    fn start(set: &str) -> Sup {
+        let instance = unique_instance();
+        let dir = std::env::temp_dir().join(format!("gaze-sup-{}", instance.name()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let text = SUPERVISOR.replace("${RUN}", &dir.join("run").display().to_string())
+            + &set.replace("STUB", &stub_bin().display().to_string());
+        let file = dir.join("set.toml");
+        std::fs::write(&file, text).unwrap();
+        let child = Command::new(supervisor_bin())
+            .args(["run", "--config"])
+            .arg(&file)
+            .env(Instance::ENV, instance.name())
+            .env("NO_COLOR", "1")
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(dir.join("supervisor.log")).unwrap())
+            .spawn()
+            .unwrap();
+        Sup {
+            child,
+            instance,
+            dir,
+        }
+    }
+
+    fn call(&self, kind: ControlKind, name: &str, arg: &str) -> ControlResponse {
+        control::call(
+            &self.instance,
+            control::request(kind, name, arg),
+            Duration::from_secs(30),
+        )
+        .unwrap_or_else(|e| panic!("{e}\n{}", self.log()))
+    }
+
+    fn status(&self) -> Vec<control::StatusRow> {
+        control::rows(&self.call(ControlKind::Status, "", ""))
+    }
+
+    fn row(&self, name: &str) -> control::StatusRow {
+        self.status()
+            .into_iter()
+            .find(|r| r.name == name)
+            .unwrap_or_else(|| panic!("no process {name}"))
+    }
+
+    /// Polls status until `f` holds, for at most `secs` (the supervisor may still be coming up).
+    fn wait_for(
+        &self,
+        secs: u64,
+        what: &str,
+        f: impl Fn(&[control::StatusRow]) -> bool,
+    ) -> Vec<control::StatusRow> {
+        let end = Instant::now() + Duration::from_secs(secs);
+        loop {
+            let rows = control::call(
+                &self.instance,
+                control::request(ControlKind::Status, "", ""),
+                Duration::from_secs(5),
+            )
+            .map(|r| control::rows(&r))
+            .unwrap_or_default();
+            if !rows.is_empty() && f(&rows) {
+                return rows;
+            }
+            assert!(
+                Instant::now() < end,
+                "timed out waiting for {what}: {rows:#?}\n{}",
+                self.log()
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    fn wait_exit(&mut self, secs: u64) -> std::process::ExitStatus {
+        let end = Instant::now() + Duration::from_secs(secs);
+        loop {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                return s;
+            }
+            assert!(
+                Instant::now() < end,
+                "supervisor did not exit\n{}",
+                self.log()
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    fn log(&self) -> String {
+        std::fs::read_to_string(self.dir.join("supervisor.log")).unwrap_or_default()
+    }
+}
+
+impl Drop for Sup {
+    fn drop(&mut self) {
+        if self.child.try_wait().ok().flatten().is_none() {
+            // SAFETY: plain kill on our own child.
+            unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
+            let end = Instant::now() + Duration::from_secs(15);
+            while self.child.try_wait().ok().flatten().is_none() && Instant::now() < end {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+fn all_running(rows: &[control::StatusRow]) -> bool {
+    !rows.is_empty() && rows.iter().all(|r| r.state == "running" && r.pid != 0)
+}
+
+fn alive(pid: u32) -> bool {
+    // A reaped child's pid no longer exists (ESRCH); a zombie would still count as alive here.
+    // SAFETY: signal 0 only checks for existence.
+    unsafe { libc::kill(pid as i32, 0) == 0 }
+}
+
+const THREE: &str = r#"
+[[process]]
+name = "sim"
+cmd = ["STUB", "--name", "sim", "--publish", "camera/left@10"]
+cpus = [0]
+[[process]]
+name = "imu"
+cmd = ["STUB", "--name", "imu", "--publish", "imu@60"]
+after = ["sim"]
+[[process]]
+name = "fusion"
+cmd = ["STUB", "--name", "fusion", "--publish", "eye_command@60"]
+after = ["imu"]
+"#;
+
+#[test]
+fn set_comes_up_pinned_and_sigint_stops_it_leaving_nothing() {
+    let mut sup = Sup::start(THREE);
+    let rows = sup.wait_for(20, "all running", all_running);
+    assert_eq!(
+        rows.iter().map(|r| r.name.as_str()).collect::<Vec<_>>(),
+        ["sim", "imu", "fusion"]
+    );
+    let sim = rows.iter().find(|r| r.name == "sim").unwrap();
+    assert_eq!(
+        spawn::cpus_allowed_list(sim.pid).as_deref(),
+        Some("0"),
+        "pinned before it ran"
+    );
+    let pids: Vec<u32> = rows.iter().map(|r| r.pid).collect();
+    // Ctrl-C on `scripts/gaze up`.
+    // SAFETY: plain kill on our own child.
+    unsafe { libc::kill(sup.child.id() as i32, libc::SIGINT) };
+    assert!(sup.wait_exit(20).success(), "{}", sup.log());
+    for pid in pids {
+        assert!(!alive(pid), "pid {pid} survived");
+    }
+    let left = topics::leftover_resources(&sup.instance);
+    assert!(left.is_empty(), "{left:?}\n{}", sup.log());
+    // Stopped in reverse start order.
+    let log = sup.log();
+    let pos = |name: &str| {
+        log.find(&format!("stopping process={name}"))
+            .unwrap_or_else(|| panic!("no stop of {name} in log:\n{log}"))
+    };
+    assert!(
+        pos("fusion") < pos("imu") && pos("imu") < pos("sim"),
+        "{log}"
+    );
+}
+
+#[test]
+fn kill_9_restarts_by_policy_and_counts_it() {
+    let sup = Sup::start(
+        r#"
+[[process]]
+name = "imu"
+cmd = ["STUB", "--name", "imu", "--publish", "imu@60"]
+[[process]]
+name = "oneshot"
+cmd = ["STUB", "--name", "oneshot", "--exit-after", "0.5"]
+restart = "on-failure"
+[[process]]
+name = "crash"
+cmd = ["STUB", "--name", "crash", "--exit-after", "0.5", "--exit-code", "3"]
+restart = "never"
+"#,
+    );
+    let rows = sup.wait_for(20, "imu running", |r| r[0].state == "running");
+    let old = rows[0].pid;
+    // SAFETY: kill -9 of the supervised child.
+    unsafe { libc::kill(old as i32, libc::SIGKILL) };
+    let rows = sup.wait_for(20, "imu restarted", |r| {
+        r[0].state == "running" && r[0].pid != old && r[0].pid != 0
+    });
+    assert_eq!(rows[0].restarts, 1);
+    let rows = sup.wait_for(20, "one-shots ended", |r| {
+        r[1].state != "running"
+            && r[1].state != "starting"
+            && r[2].state != "running"
+            && r[2].state != "starting"
+    });
+    assert_eq!(
+        (rows[1].state, rows[1].restarts),
+        ("stopped", 0),
+        "clean exit under on-failure"
+    );
+    assert_eq!(
+        (rows[2].state, rows[2].restarts),
+        ("failed", 0),
+        "error exit under never"
+    );
+    // Started by hand, it runs again.
+    let resp = sup.call(ControlKind::Start, "crash", "");
+    assert!(resp.ok, "{}", control::message(&resp));
+    assert!(!sup.call(ControlKind::Restart, "nosuch", "").ok);
+}
+
+#[test]
+fn hung_process_is_killed_and_restarted_even_if_it_ignores_sigterm() {
+    let sup = Sup::start(
+        r#"
+[[process]]
+name = "hang"
+cmd = ["STUB", "--name", "hang", "--publish", "imu@30", "--hang-after", "1", "--ignore-term"]
+"#,
+    );
+    let first = sup.wait_for(20, "hang running", all_running)[0].pid;
+    let rows = sup.wait_for(30, "hang restarted", |r| {
+        r[0].restarts >= 1 && r[0].pid != first && r[0].pid != 0
+    });
+    assert!(!alive(first), "the hung process was SIGKILLed and reaped");
+    assert!(rows[0].restarts >= 1);
+    let log = sup.log();
+    assert!(log.contains("hung") && log.contains("SIGKILL"), "{log}");
+}
+
+#[test]
+fn restart_limit_per_window_marks_the_process_failed() {
+    let sup = Sup::start(
+        r#"
+[[process]]
+name = "flappy"
+cmd = ["STUB", "--name", "flappy", "--exit-after", "0.2", "--exit-code", "1"]
+"#,
+    );
+    let rows = sup.wait_for(30, "flappy failed", |r| r[0].state == "failed");
+    assert_eq!(rows[0].restarts, 3, "limit 3 per window");
+    std::thread::sleep(Duration::from_millis(500));
+    let row = sup.row("flappy");
+    assert_eq!(
+        (row.state, row.restarts, row.pid),
+        ("failed", 3, 0),
+        "stays down"
+    );
+}
+
+#[test]
+fn shutdown_request_stops_everything_and_leaves_no_iceoryx2_resource() {
+    let mut sup = Sup::start(THREE);
+    let rows = sup.wait_for(20, "all running", all_running);
+    let resp = sup.call(ControlKind::Shutdown, "", "");
+    assert!(resp.ok, "{}", control::message(&resp));
+    assert!(sup.wait_exit(20).success(), "{}", sup.log());
+    for r in &rows {
+        assert!(!alive(r.pid), "{} survived", r.name);
+    }
+    let left = topics::leftover_resources(&sup.instance);
+    assert!(left.is_empty(), "{left:?}\n{}", sup.log());
+    assert!(
+        sup.log().contains("no iceoryx2 resources left"),
+        "{}",
+        sup.log()
+    );
+}
+
+const TRACKER_HZ: f64 = 20.0;
+
+fn tracker_set() -> String {
+    format!(
+        r#"
+[swap]
+process = "tracker"
+algo_cmd = ["STUB", "--name", "tracker", "--publish", "target@{TRACKER_HZ}", "--tracker-id", "${{TRACKER_ID}}"]
+timeout_ms = 2000
+[[process]]
+name = "tracker"
+cmd = ["STUB", "--name", "tracker", "--publish", "target@{TRACKER_HZ}", "--tracker-id", "${{TRACKER_ID}}"]
+"#
+    )
+}
+
+#[test]
+fn swap_is_make_before_break_and_the_target_stream_never_pauses() {
+    let sup = Sup::start(&tracker_set());
+    let old = sup.wait_for(20, "tracker running", all_running)[0].pid;
+    let bus = Bus::open(&sup.instance, "swaptest").unwrap();
+    let target = bus.subscriber(&topics::TARGET).unwrap();
+    let health = bus.subscriber(&topics::HEALTH).unwrap();
+    let mut seen: Vec<TargetObs> = Vec::new();
+    let collect = |secs: f64, seen: &mut Vec<TargetObs>| {
+        let end = Instant::now() + Duration::from_secs_f64(secs);
+        while Instant::now() < end {
+            if let Some(o) = target.receive_timeout(Duration::from_millis(20)).unwrap() {
+                seen.push(o);
+            }
+        }
+    };
+    collect(1.0, &mut seen);
+    assert!(seen.iter().all(|o| o.tracker_id == 1) && !seen.is_empty());
+    // The swap request blocks this thread; keep receiving meanwhile in a second client thread.
+    let inst = sup.instance.clone();
+    let stub = stub_bin().display().to_string();
+    let swapper = std::thread::spawn(move || {
+        let cmd = format!(
+            "{stub} --name tracker --publish target@{TRACKER_HZ} --tracker-id ${{TRACKER_ID}}"
+        );
+        control::call(
+            &inst,
+            control::request(ControlKind::SwapTracker, "", &cmd),
+            Duration::from_secs(30),
+        )
+    });
+    while !swapper.is_finished() {
+        collect(0.05, &mut seen);
+    }
+    let resp = swapper.join().unwrap().unwrap();
+    assert!(resp.ok, "{}\n{}", control::message(&resp), sup.log());
+    collect(2.0, &mut seen);
+
+    // Make before break: the new one published before the old one's next frame was due.
+    let period_ns = (1e9 / TRACKER_HZ) as u64;
+    let first_new = seen
+        .iter()
+        .filter(|o| o.tracker_id == 2)
+        .map(|o| o.t_ns)
+        .min()
+        .expect("new tracker published");
+    let last_old = seen
+        .iter()
+        .filter(|o| o.tracker_id == 1)
+        .map(|o| o.t_ns)
+        .max()
+        .unwrap();
+    assert!(
+        first_new <= last_old + period_ns,
+        "old stopped {} ms before new published",
+        (first_new - last_old) / 1_000_000
+    );
+    assert!(!alive(old), "old tracker stopped and reaped");
+    // The tail is the new tracker only.
+    assert!(seen.iter().rev().take(10).all(|o| o.tracker_id == 2));
+    // No gap longer than two frame periods in the union of both streams.
+    let mut t: Vec<u64> = seen.iter().map(|o| o.t_ns).collect();
+    t.sort_unstable();
+    let max_gap = t.windows(2).map(|w| w[1] - w[0]).max().unwrap();
+    assert!(
+        max_gap <= 2 * period_ns,
+        "gap of {} ms",
+        max_gap / 1_000_000
+    );
+    // The supervisor names the new active tracker.
+    let end = Instant::now() + Duration::from_secs(5);
+    let mut active = None;
+    while active != Some(2) && Instant::now() < end {
+        if let Some(h) = health.receive_timeout(Duration::from_millis(200)).unwrap() {
+            if h.name.as_str() == SUPERVISOR_NAME {
+                active = h.counter(ACTIVE_TRACKER_COUNTER);
+            }
+        }
+    }
+    assert_eq!(active, Some(2));
+    let row = sup.row("tracker");
+    assert_eq!(row.state, ProcState::Running.name());
+    assert_ne!(row.pid, old);
+}
+
+#[test]
+fn failed_swap_keeps_the_old_tracker_active() {
+    let sup = Sup::start(&tracker_set());
+    let old = sup.wait_for(20, "tracker running", all_running)[0].pid;
+    // Heartbeats but never publishes a target observation.
+    let silent = format!("{} --name tracker --publish imu@10", stub_bin().display());
+    let resp = sup.call(ControlKind::SwapTracker, "", &silent);
+    assert!(!resp.ok);
+    assert!(
+        control::message(&resp).contains("old one stays"),
+        "{}",
+        control::message(&resp)
+    );
+    let resp = sup.call(ControlKind::SwapTracker, "", "/nonexistent/tracker");
+    assert!(
+        !resp.ok && control::message(&resp).contains("cannot start"),
+        "{}",
+        control::message(&resp)
+    );
+    let row = sup.row("tracker");
+    assert_eq!((row.state, row.pid), ("running", old));
+    // By algorithm name through the set's algo_cmd.
+    let resp = sup.call(ControlKind::SwapTracker, "anything", "");
+    assert!(resp.ok, "{}", control::message(&resp));
+    assert_ne!(sup.row("tracker").pid, old);
+}
+
+#[test]
+fn bad_process_set_names_file_and_key() {
+    let dir = std::env::temp_dir().join(format!("gaze-sup-bad-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("bad.toml");
+    std::fs::write(
+        &file,
+        "[[process]]\nname = \"imu\"\ncmd = [\"x\"]\nrestart = \"sometimes\"\n",
+    )
+    .unwrap();
+    let out = Command::new(supervisor_bin())
+        .args(["run", "--config"])
+        .arg(&file)
+        .env(Instance::ENV, unique_instance().name())
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains(&file.display().to_string()) && err.contains("process[0].restart"),
+        "{err}"
+    );
+    std::fs::write(
+        &file,
+        "[[process]]\nname = \"imu\"\ncmd = [\"${BINDIR}/gaze-imu\"]\n",
+    )
+    .unwrap();
+    let out = Command::new(supervisor_bin())
+        .args(["check", "--config"])
+        .arg(&file)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("process[0].cmd[0]") && err.contains("BINDIR"),
+        "{err}"
+    );
+}
