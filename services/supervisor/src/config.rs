@@ -463,6 +463,21 @@ mod tests {
     }
 
     #[test]
+    fn shipped_sets_are_valid_and_the_simulated_one_has_the_issue_names() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config");
+        let sim = load(&dir.join("sim.toml")).unwrap();
+        let mut names: Vec<&str> = sim.process.iter().map(|p| p.name.as_str()).collect();
+        names.sort_unstable();
+        assert_eq!(names, ["fusion", "imu", "motor", "recorder", "sim", "tracker"]);
+        let order = start_order(&sim.process).unwrap();
+        let pos = |n: &str| order.iter().position(|&i| sim.process[i].name == n).unwrap();
+        // Stopped in reverse: fusion before motor.
+        assert!(pos("fusion") > pos("motor"));
+        let robot = load(&dir.join("robot.toml")).unwrap();
+        assert!(robot.process.iter().all(|p| p.name != "sim"));
+    }
+
+    #[test]
     fn substitution() {
         let vars = |v: &str| (v == "RUN_DIR").then(|| "/tmp/r".to_string());
         assert_eq!(
