@@ -652,6 +652,30 @@ impl FramePub {
     }
 }
 
+impl FramePub {
+    /// Loans `pixels.len()` bytes without initialising them, copies `pixels` in (the one copy), sends,
+    /// notifies. For a frame already in the producer's memory (a V4L2 buffer); `send_with` zero-fills its
+    /// loan before `fill` runs, a second pass over the frame.
+    pub fn send_slice(&self, header: FrameHeader, pixels: &[u8]) -> Result<usize, BusError> {
+        let mut sample = self
+            .publisher
+            .loan_slice_uninit(pixels.len())
+            .map_err(iox("loan frame", &self.service))?;
+        *sample.user_header_mut() = FrameHeader {
+            bytes_used: pixels.len() as u32,
+            ..header
+        };
+        let n = sample
+            .write_from_slice(pixels)
+            .send()
+            .map_err(iox("send frame", &self.service))?;
+        self.notifier
+            .notify()
+            .map_err(iox("notify", &self.service))?;
+        Ok(n)
+    }
+}
+
 /// Camera frame subscriber: frames are read in place from shared memory.
 pub struct FrameSub {
     subscriber: Subscriber<Ipc, [u8], FrameHeader>,
@@ -752,6 +776,26 @@ mod tests {
         names.sort();
         names.dedup();
         assert_eq!(names.len(), n);
+    }
+
+    #[test]
+    fn frame_send_slice_delivers_the_bytes_and_their_length() {
+        let inst = Instance::new(&format!("uf{}", std::process::id())).unwrap();
+        let bus = Bus::open(&inst, "unit").unwrap();
+        let p = bus.frame_publisher(Eye::Right, 64).unwrap();
+        let s = bus.frame_subscriber(Eye::Right).unwrap();
+        let pixels: Vec<u8> = (0..48).collect();
+        let header = FrameHeader {
+            seq: 3,
+            width: 4,
+            ..Default::default()
+        };
+        assert_eq!(p.send_slice(header, &pixels).unwrap(), 1);
+        let mut got = Vec::new();
+        s.drain(|h, px| got.push((*h, px.to_vec()))).unwrap();
+        assert_eq!(got.len(), 1);
+        assert_eq!((got[0].0.seq, got[0].0.bytes_used), (3, 48));
+        assert_eq!(got[0].1, pixels);
     }
 
     #[test]
