@@ -223,7 +223,11 @@ impl Record {
                 "gaze_error": m.gaze_error, "gaze_error_ypr": m.gaze_error_ypr,
                 "retinal_slip_px_s": m.retinal_slip_px_s,
             }),
-            Record::Frame { eye, header, pixels } => raw_image_json(*eye, header, pixels),
+            Record::Frame {
+                eye,
+                header,
+                pixels,
+            } => raw_image_json(*eye, header, pixels),
         }
     }
 }
@@ -320,7 +324,10 @@ mod tests {
             assert_eq!(Channel::from_topic(&c.topic()), Some(c));
             let s = c.schema();
             assert_eq!(s["type"], "object", "{c:?}");
-            assert!(s["properties"]["t_ns"].is_object() || c.is_camera(), "{c:?}");
+            assert!(
+                s["properties"]["t_ns"].is_object() || c.is_camera(),
+                "{c:?}"
+            );
         }
     }
 

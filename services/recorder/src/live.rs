@@ -78,7 +78,11 @@ impl LiveStats {
     }
 
     /// The heartbeat counters at time `now_ns`; also advances the IMU rate window.
-    pub fn counters(&mut self, now_ns: u64, dropped: u64) -> [(&'static str, u64); HEALTH_COUNTERS] {
+    pub fn counters(
+        &mut self,
+        now_ns: u64,
+        dropped: u64,
+    ) -> [(&'static str, u64); HEALTH_COUNTERS] {
         let imu = self.received(Channel::Imu);
         if let Some(last) = self.last_beat_ns.filter(|&l| now_ns > l) {
             self.imu_mhz = (imu - self.imu_at_last_beat) * 1_000_000_000_000 / (now_ns - last);

@@ -8,7 +8,10 @@ use gaze_recorder::recorder::{RecordOptions, record};
 use std::path::PathBuf;
 
 #[derive(Parser)]
-#[command(about = "Records a gaze instance to MCAP; reports on a recording", args_conflicts_with_subcommands = true)]
+#[command(
+    about = "Records a gaze instance to MCAP; reports on a recording",
+    args_conflicts_with_subcommands = true
+)]
 struct Cli {
     #[command(subcommand)]
     command: Option<Command>,
@@ -47,7 +50,10 @@ fn main() -> anyhow::Result<()> {
 fn run_record(args: RecordArgs) -> anyhow::Result<()> {
     let instance = Instance::from_env()?;
     anyhow::ensure!(args.queue > 0, "--queue must be at least 1");
-    anyhow::ensure!(args.frame_hz >= 0.0 && args.frame_hz.is_finite(), "--frame-hz must be ≥ 0");
+    anyhow::ensure!(
+        args.frame_hz >= 0.0 && args.frame_hz.is_finite(),
+        "--frame-hz must be ≥ 0"
+    );
     let out = args.out.unwrap_or_else(|| {
         let secs = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)

@@ -67,7 +67,12 @@ mod tests {
         let accepted: Vec<bool> = (0..10).map(|i| q.push(i)).collect();
         // Generous: a blocking push would never return at all (nobody reads yet).
         assert!(start.elapsed() < Duration::from_secs(5));
-        assert_eq!(accepted, [true, true, true, true, false, false, false, false, false, false]);
+        assert_eq!(
+            accepted,
+            [
+                true, true, true, true, false, false, false, false, false, false
+            ]
+        );
         assert_eq!(q.dropped(), 6);
         assert!(!q.writer_gone());
         // The writer gets the oldest records, in order; once it catches up, pushes succeed again.

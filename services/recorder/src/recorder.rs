@@ -13,7 +13,7 @@ use gaze_common::clock::now_ns;
 use gaze_common::health::{HEARTBEAT_PERIOD_NS, Heartbeat};
 use gaze_common::msg::{Eye, Health, ProcState};
 use gaze_common::topics::{
-    BusError, Bus, EYE_COMMAND, HEALTH, IMU, Instance, Ipc, MOTOR_STATE, NECK_COMMAND, Pub, TARGET,
+    Bus, BusError, EYE_COMMAND, HEALTH, IMU, Instance, Ipc, MOTOR_STATE, NECK_COMMAND, Pub, TARGET,
     TRUTH,
 };
 use iceoryx2::prelude::*;
@@ -216,11 +216,16 @@ pub fn record(instance: &Instance, opts: &RecordOptions) -> Result<RecordSummary
             }
         }
     });
-    let summary_received: u64 = Channel::ALL.iter().map(|&c| rx_state.stats.received(c)).sum();
+    let summary_received: u64 = Channel::ALL
+        .iter()
+        .map(|&c| rx_state.stats.received(c))
+        .sum();
     let dropped = rx_state.queue.dropped();
-    let final_beat = rx_state
-        .heartbeat
-        .beat(ProcState::Stopped, 0, &rx_state.stats.counters(now_ns(), dropped));
+    let final_beat = rx_state.heartbeat.beat(
+        ProcState::Stopped,
+        0,
+        &rx_state.stats.counters(now_ns(), dropped),
+    );
     let _ = rx_state.health.send(final_beat);
     // Closing the queue ends the writer's loop; it then writes the summary.
     drop(rx_state);

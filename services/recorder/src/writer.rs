@@ -92,16 +92,17 @@ impl<W: Write + Seek> McapSink<W> {
     /// Writes the summary and index: the file is complete and seekable.
     pub fn finish(mut self) -> Result<(), WriteError> {
         self.writer.finish()?;
-        self.writer
-            .into_inner()
-            .flush()?;
+        self.writer.into_inner().flush()?;
         Ok(())
     }
 }
 
 /// The writer thread's body: writes every record until the sender is dropped, then finishes the file.
 /// Returns how many records were written.
-pub fn run<W: Write + Seek>(mut sink: McapSink<W>, rx: Receiver<Record>) -> Result<u64, WriteError> {
+pub fn run<W: Write + Seek>(
+    mut sink: McapSink<W>,
+    rx: Receiver<Record>,
+) -> Result<u64, WriteError> {
     let mut written = 0;
     for record in rx {
         sink.write(&record)?;

@@ -178,7 +178,9 @@ fn records_what_is_published_and_finishes_on_sigterm() {
         "/camera/left",
         "/camera/right",
     ] {
-        let c = by_topic.get(topic).unwrap_or_else(|| panic!("no channel {topic}"));
+        let c = by_topic
+            .get(topic)
+            .unwrap_or_else(|| panic!("no channel {topic}"));
         assert_eq!(c.message_encoding, "json");
         let s = c.schema.as_ref().unwrap();
         assert_eq!(s.encoding, "jsonschema");
