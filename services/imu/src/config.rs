@@ -130,14 +130,29 @@ impl Validate for XsensConfig {
         in_range("limits.max_acc_m_s2", l.max_acc_m_s2, 1.0, 10_000.0)?;
         in_range("limits.max_gyr_rad_s", l.max_gyr_rad_s, 0.1, 1_000.0)?;
         in_range("limits.max_mag", l.max_mag, 0.1, 1_000.0)?;
-        in_range("limits.quat_norm_tolerance", l.quat_norm_tolerance, 1e-6, 0.5)?;
+        in_range(
+            "limits.quat_norm_tolerance",
+            l.quat_norm_tolerance,
+            1e-6,
+            0.5,
+        )?;
         let t = &self.timing;
         in_range_u("timing.reply_timeout_ms", t.reply_timeout_ms, 10, 10_000)?;
         in_range_u("timing.setup_attempts", t.setup_attempts as u64, 1, 100)?;
         in_range_u("timing.poll_ms", t.poll_ms, 1, 1_000)?;
-        in_range_u("timing.silence_timeout_ms", t.silence_timeout_ms, 50, 60_000)?;
+        in_range_u(
+            "timing.silence_timeout_ms",
+            t.silence_timeout_ms,
+            50,
+            60_000,
+        )?;
         in_range_u("timing.reopen_min_ms", t.reopen_min_ms, 1, 60_000)?;
-        in_range_u("timing.reopen_max_ms", t.reopen_max_ms, t.reopen_min_ms, 60_000)?;
+        in_range_u(
+            "timing.reopen_max_ms",
+            t.reopen_max_ms,
+            t.reopen_min_ms,
+            60_000,
+        )?;
         Ok(())
     }
 }

@@ -107,6 +107,11 @@ impl Decoder {
         self.stats
     }
 
+    /// Stream offset of the first byte not yet consumed (returned in a frame or skipped).
+    pub fn consumed(&self) -> u64 {
+        self.base + self.pos as u64
+    }
+
     /// Stream offset one past the last byte pushed.
     pub fn offset(&self) -> u64 {
         self.base + self.buf.len() as u64

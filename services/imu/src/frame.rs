@@ -32,7 +32,10 @@ pub struct Frame<'a> {
 
 /// The checksum byte for the bytes after the preamble.
 pub fn checksum(bytes: &[u8]) -> u8 {
-    bytes.iter().fold(0u8, |s, b| s.wrapping_add(*b)).wrapping_neg()
+    bytes
+        .iter()
+        .fold(0u8, |s, b| s.wrapping_add(*b))
+        .wrapping_neg()
 }
 
 /// Appends one complete message to `out`.

@@ -179,24 +179,28 @@ pub enum Reply<'a> {
     /// Sent after a Reset; the host answers WakeUpAck to keep the device in config state.
     WakeUp,
     /// The acknowledgement of the command with MID `of`, with the value asked for (if any).
-    Ack { of: u8, data: &'a [u8] },
-    Other { mid: u8, data: &'a [u8] },
+    Ack {
+        of: u8,
+        data: &'a [u8],
+    },
+    Other {
+        mid: u8,
+        data: &'a [u8],
+    },
 }
 
 impl<'a> Reply<'a> {
     pub fn from_frame(f: &Frame<'a>) -> Reply<'a> {
-        match f.mid {
-            mid::MT_DATA => Reply::MtData(f.data),
-            mid::ERROR => Reply::Error(f.data.first().map(|c| ErrorCode(*c))),
+        Reply::new(f.mid, f.data)
+    }
+
+    pub fn new(mid: u8, data: &'a [u8]) -> Reply<'a> {
+        match mid {
+            mid::MT_DATA => Reply::MtData(data),
+            mid::ERROR => Reply::Error(data.first().map(|c| ErrorCode(*c))),
             mid::WAKE_UP => Reply::WakeUp,
-            m if m & 1 == 1 => Reply::Ack {
-                of: m - 1,
-                data: f.data,
-            },
-            m => Reply::Other {
-                mid: m,
-                data: f.data,
-            },
+            m if m & 1 == 1 => Reply::Ack { of: m - 1, data },
+            m => Reply::Other { mid: m, data },
         }
     }
 }
@@ -232,7 +236,10 @@ mod tests {
                 )),
                 &[0xFA, 0xFF, 0xD2, 0x04, 0x00, 0x00, 0x00, 0x05, 0x26],
             ),
-            (Command::SetBaudrate(0x02), &[0xFA, 0xFF, 0x18, 0x01, 0x02, 0xE6]),
+            (
+                Command::SetBaudrate(0x02),
+                &[0xFA, 0xFF, 0x18, 0x01, 0x02, 0xE6],
+            ),
             (Command::ReqData, &[0xFA, 0xFF, 0x34, 0x00, 0xCD]),
         ];
         for (cmd, bytes) in cases {

@@ -78,7 +78,8 @@ impl Orientation {
     pub fn to_wxyz(&self) -> Option<[f64; 4]> {
         let q = match *self {
             Orientation::Quaternion(q) => {
-                let q = nalgebra::Quaternion::new(q[0] as f64, q[1] as f64, q[2] as f64, q[3] as f64);
+                let q =
+                    nalgebra::Quaternion::new(q[0] as f64, q[1] as f64, q[2] as f64, q[3] as f64);
                 UnitQuaternion::try_new(q, 1e-6)?
             }
             Orientation::Euler([r, p, y]) => UnitQuaternion::from_euler_angles(
@@ -131,7 +132,9 @@ pub struct OutputFormat {
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum MtDataError {
-    #[error("output mode {0:#06x} has bits this driver does not decode (supported: temp, calib, orient, status)")]
+    #[error(
+        "output mode {0:#06x} has bits this driver does not decode (supported: temp, calib, orient, status)"
+    )]
     UnsupportedMode(u16),
     #[error("output settings {0:#010x}: only the float data format is decoded")]
     UnsupportedFormat(u32),

@@ -16,7 +16,9 @@ pub enum Progress {
     /// Nothing to do: the reply was not the one awaited (e.g. MTData still streaming).
     Waiting,
     /// The device is measuring with the requested configuration.
-    Done { device_id: Option<u32> },
+    Done {
+        device_id: Option<u32>,
+    },
     Failed(SetupError),
 }
 
@@ -96,7 +98,9 @@ impl Setup {
                 mid: cmd.mid(),
                 code,
             }),
-            Reply::Error(None) => Progress::Failed(SetupError::RejectedWithoutCode { mid: cmd.mid() }),
+            Reply::Error(None) => {
+                Progress::Failed(SetupError::RejectedWithoutCode { mid: cmd.mid() })
+            }
             // The device reset itself: it is measuring again, start over.
             Reply::WakeUp => {
                 self.attempts = 0;
@@ -147,16 +151,31 @@ mod tests {
             Progress::Send(Command::ReqDid)
         );
         // A duplicate acknowledgement of a retried GoToConfig is not the DeviceID.
-        assert_eq!(s.on_reply(&ack(Command::GoToConfig, &[])), Progress::Waiting);
+        assert_eq!(
+            s.on_reply(&ack(Command::GoToConfig, &[])),
+            Progress::Waiting
+        );
         let p = s.on_reply(&ack(Command::ReqDid, &[0x00, 0x50, 0x01, 0x23]));
         assert!(matches!(p, Progress::Send(Command::SetOutputMode(_))));
-        let p = s.on_reply(&Reply::Ack { of: 0xD0, data: &[] });
+        let p = s.on_reply(&Reply::Ack {
+            of: 0xD0,
+            data: &[],
+        });
         assert!(matches!(p, Progress::Send(Command::SetOutputSettings(_))));
-        let p = s.on_reply(&Reply::Ack { of: 0xD2, data: &[] });
+        let p = s.on_reply(&Reply::Ack {
+            of: 0xD2,
+            data: &[],
+        });
         assert_eq!(p, Progress::Send(Command::SetPeriod(1920)));
-        let p = s.on_reply(&Reply::Ack { of: 0x04, data: &[] });
+        let p = s.on_reply(&Reply::Ack {
+            of: 0x04,
+            data: &[],
+        });
         assert_eq!(p, Progress::Send(Command::GoToMeasurement));
-        let p = s.on_reply(&Reply::Ack { of: 0x10, data: &[] });
+        let p = s.on_reply(&Reply::Ack {
+            of: 0x10,
+            data: &[],
+        });
         assert_eq!(
             p,
             Progress::Done {
@@ -186,8 +205,14 @@ mod tests {
         s.start();
         s.on_reply(&ack(Command::GoToConfig, &[]));
         s.on_reply(&ack(Command::ReqDid, &[0, 0, 0, 1]));
-        s.on_reply(&Reply::Ack { of: 0xD0, data: &[] });
-        s.on_reply(&Reply::Ack { of: 0xD2, data: &[] });
+        s.on_reply(&Reply::Ack {
+            of: 0xD0,
+            data: &[],
+        });
+        s.on_reply(&Reply::Ack {
+            of: 0xD2,
+            data: &[],
+        });
         assert_eq!(
             s.on_reply(&Reply::Error(Some(ErrorCode::INVALID_PERIOD))),
             Progress::Failed(SetupError::Rejected {
@@ -202,7 +227,10 @@ mod tests {
         let mut s = setup();
         s.start();
         s.on_reply(&ack(Command::GoToConfig, &[]));
-        assert_eq!(s.on_reply(&Reply::WakeUp), Progress::Send(Command::GoToConfig));
+        assert_eq!(
+            s.on_reply(&Reply::WakeUp),
+            Progress::Send(Command::GoToConfig)
+        );
         assert_eq!(s.current(), Command::GoToConfig);
     }
 }

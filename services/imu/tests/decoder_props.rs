@@ -24,7 +24,10 @@ fn garbage() -> impl Strategy<Value = Vec<u8>> {
 /// Data without a preamble: data that holds a whole valid frame is ambiguous on the wire (the decoder
 /// takes the inner frame, see `decoder::scan`), so exact recovery is only defined without it.
 fn message() -> impl Strategy<Value = (u8, Vec<u8>)> {
-    (any::<u8>(), prop::collection::vec(no_preamble_byte(), 0..300))
+    (
+        any::<u8>(),
+        prop::collection::vec(no_preamble_byte(), 0..300),
+    )
 }
 
 proptest! {
