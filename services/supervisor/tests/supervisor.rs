@@ -281,6 +281,16 @@ restart = "never"
     // Started by hand, it runs again.
     let resp = sup.call(ControlKind::Start, "crash", "");
     assert!(resp.ok, "{}", control::message(&resp));
+    // Stopped by hand: down and not restarted; started by hand: back.
+    let pid = sup.row("imu").pid;
+    let resp = sup.call(ControlKind::Stop, "imu", "");
+    assert!(resp.ok, "{}", control::message(&resp));
+    assert!(!alive(pid));
+    std::thread::sleep(Duration::from_millis(500));
+    let row = sup.row("imu");
+    assert_eq!((row.state, row.pid, row.restarts), ("stopped", 0, 1));
+    assert!(sup.call(ControlKind::Start, "imu", "").ok);
+    assert_eq!(sup.row("imu").state, "running");
     assert!(!sup.call(ControlKind::Restart, "nosuch", "").ok);
 }
 
@@ -325,8 +335,21 @@ cmd = ["STUB", "--name", "flappy", "--exit-after", "0.2", "--exit-code", "1"]
 
 #[test]
 fn shutdown_request_stops_everything_and_leaves_no_iceoryx2_resource() {
-    let mut sup = Sup::start(THREE);
+    let mut sup = Sup::start(&format!(
+        "{THREE}{}",
+        r#"
+[[process]]
+name = "victim"
+cmd = ["STUB", "--name", "victim", "--publish", "target@10"]
+restart = "never"
+"#
+    ));
     let rows = sup.wait_for(20, "all running", all_running);
+    // A kill -9 leaves the victim's iceoryx2 node behind, and nothing restarts to clean it up.
+    let victim = rows.iter().find(|r| r.name == "victim").unwrap().pid;
+    // SAFETY: kill -9 of a supervised child.
+    unsafe { libc::kill(victim as i32, libc::SIGKILL) };
+    sup.wait_for(20, "victim failed", |r| r[3].state == "failed");
     let resp = sup.call(ControlKind::Shutdown, "", "");
     assert!(resp.ok, "{}", control::message(&resp));
     assert!(sup.wait_exit(20).success(), "{}", sup.log());
@@ -507,4 +530,56 @@ fn bad_process_set_names_file_and_key() {
         !out.status.success() && err.contains("process[0].cmd[0]") && err.contains("BINDIR"),
         "{err}"
     );
+}
+
+#[test]
+fn stub_faults_arrive_as_asked() {
+    let instance = unique_instance();
+    let bus = Bus::open(&instance, "faults").unwrap();
+    let imu = bus.subscriber(&topics::IMU).unwrap();
+    let mut stub = Command::new(stub_bin())
+        .args([
+            "--name",
+            "imu",
+            "--publish",
+            "imu@100",
+            "--nan-every",
+            "5",
+            "--gap-every",
+            "10",
+            "--gap-len",
+            "2",
+        ])
+        .args(["--exit-after", "2"])
+        .env(Instance::ENV, instance.name())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut got = Vec::new();
+    let end = Instant::now() + Duration::from_secs(15);
+    while stub.try_wait().unwrap().is_none() && Instant::now() < end {
+        if let Some(s) = imu.receive_timeout(Duration::from_millis(20)).unwrap() {
+            got.push(s);
+        }
+    }
+    let _ = stub.kill();
+    let _ = stub.wait();
+    while let Some(s) = imu.receive().unwrap() {
+        got.push(s);
+    }
+    assert!(got.len() > 50, "{} samples", got.len());
+    // Ticks k with k % 10 in {0, 1} are gaps: the sequence jumps by 3 there, never elsewhere.
+    let jumps: Vec<u64> = got
+        .windows(2)
+        .map(|w| w[1].seq - w[0].seq)
+        .filter(|&d| d != 1)
+        .collect();
+    assert!(
+        !jumps.is_empty() && jumps.iter().all(|&d| d == 3),
+        "{jumps:?}"
+    );
+    // Every 5th tick is poisoned unless it fell in a gap (k % 10 == 0 does): the odd multiples of 5.
+    for s in &got {
+        assert_eq!(s.gyr[0].is_nan(), s.seq % 10 == 5, "seq {}", s.seq);
+    }
 }
