@@ -171,10 +171,24 @@ impl Drive {
         self.limit_neg.map_or(c, |n| c.max(n))
     }
 
-    /// Executes one command; the reply this drive would send, if any (before the answer mode is applied to
-    /// confirmations).
+    /// Executes one command; the reply this drive sends, if any. Queries are always answered (with the
+    /// value or an error); anything else is confirmed (`OK` or an error) only in answer mode 2, so in mode 0
+    /// a drive speaks only when asked, which is what keeps a shared line readable.
     fn execute(&mut self, cmd: Cmd) -> Option<Reply> {
-        if self.overtemperature {
+        let reply = self.apply(cmd);
+        match reply {
+            Some(_) if cmd.is_query() => reply,
+            _ if self.answer == 2 => reply.or(Some(Reply::Ok)),
+            _ => None,
+        }
+    }
+
+    /// The command's effect, and its value or error (`None` = plain success).
+    fn apply(&mut self, cmd: Cmd) -> Option<Reply> {
+        // Overheated: queries and anything that would move the shaft are answered with the error;
+        // configuration still works.
+        let moves = matches!(cmd, Cmd::En | Cmd::M | Cmd::V(_) | Cmd::La(_) | Cmd::Lr(_));
+        if self.overtemperature && (moves || cmd.is_query()) {
             return Some(Reply::Error(DriveError::Overtemperature));
         }
         let value = |v: i64| Some(Reply::Value(v));
@@ -208,7 +222,8 @@ impl Drive {
                     return Some(Reply::Error(DriveError::CommandNotAvailable));
                 }
                 self.mode = DriveMode::Position;
-                self.servo.set_target((self.loaded - self.offset) as f64 / self.cpr());
+                self.servo
+                    .set_target((self.loaded - self.offset) as f64 / self.cpr());
                 self.starts += 1;
             }
             Cmd::V(rpm) => {
@@ -241,7 +256,7 @@ impl Drive {
             Cmd::Answ(a) => self.answer = a,
             Cmd::NodeAdr(a) => self.node.address = a,
         }
-        (self.answer == 2).then_some(Reply::Ok)
+        None
     }
 
     /// Target = where the shaft is (enable, velocity start): no jump.
@@ -362,7 +377,11 @@ impl DriveBus {
         let mut replies = Vec::new();
         match Command::parse(line) {
             Ok(c) => {
-                for d in self.drives.iter_mut().filter(|d| c.node.is_none_or(|n| n == d.node.address)) {
+                for d in self
+                    .drives
+                    .iter_mut()
+                    .filter(|d| c.node.is_none_or(|n| n == d.node.address))
+                {
                     let reply = d.execute(c.cmd);
                     if !d.silent {
                         replies.extend(reply);
@@ -374,12 +393,15 @@ impl DriveBus {
             }
             Err(e) => {
                 self.stats.bad_lines += 1;
-                // Only the addressed drive (if the node number itself is readable) answers with its error.
+                // The addressed drive (if the node number itself is readable) answers with its error, in
+                // answer mode 2 like any confirmation.
                 let node = leading_node(line);
                 replies.extend(
                     self.drives
                         .iter()
-                        .filter(|d| !d.silent && node.is_none_or(|n| n == d.node.address))
+                        .filter(|d| {
+                            !d.silent && d.answer == 2 && node.is_none_or(|n| n == d.node.address)
+                        })
                         .map(|_| Reply::Error(e)),
                 );
             }
@@ -552,14 +574,22 @@ impl FaulhaberBus {
     }
 
     pub fn set_observer(&self, f: PositionObserver) {
-        *self.shared.observer.lock().unwrap_or_else(|e| e.into_inner()) = Some(f);
+        *self
+            .shared
+            .observer
+            .lock()
+            .unwrap_or_else(|e| e.into_inner()) = Some(f);
     }
 
     pub fn inject(&self, fault: Fault) {
         match fault {
             Fault::Garbage(bytes) => {
                 self.bus().stats.garbage_injected += 1;
-                self.shared.garbage.lock().unwrap_or_else(|e| e.into_inner()).extend(bytes);
+                self.shared
+                    .garbage
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .extend(bytes);
             }
             Fault::Silence(a) => self.bus().with_drive(a, |d| d.silent = true),
             Fault::Answer(a) => self.bus().with_drive(a, |d| d.silent = false),
@@ -597,7 +627,14 @@ fn run(mut master: TTYPort, _slave: TTYPort, byte: Duration, s: &Shared) {
     while !s.stop.load(Ordering::Relaxed) {
         let n = match master.read(&mut buf) {
             Ok(n) => n,
-            Err(e) if matches!(e.kind(), ErrorKind::TimedOut | ErrorKind::Interrupted | ErrorKind::WouldBlock) => 0,
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    ErrorKind::TimedOut | ErrorKind::Interrupted | ErrorKind::WouldBlock
+                ) =>
+            {
+                0
+            }
             // EIO: no one has the slave open right now; wait for the driver to (re)open it.
             Err(_) => {
                 std::thread::sleep(TICK);
@@ -612,7 +649,10 @@ fn run(mut master: TTYPort, _slave: TTYPort, byte: Duration, s: &Shared) {
                 sleep_until(rx_clock);
                 step(s, &mut last);
             }
-            s.bus.lock().unwrap_or_else(|e| e.into_inner()).push(b, &mut out);
+            s.bus
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .push(b, &mut out);
             if !out.is_empty() {
                 send(s, &mut master, &mut out, byte, &mut tx_clock);
             }
@@ -627,13 +667,23 @@ fn run(mut master: TTYPort, _slave: TTYPort, byte: Duration, s: &Shared) {
 }
 
 /// Writes `out` when its last byte would have left the wire.
-fn send(s: &Shared, master: &mut TTYPort, out: &mut Vec<u8>, byte: Duration, tx_clock: &mut Instant) {
+fn send(
+    s: &Shared,
+    master: &mut TTYPort,
+    out: &mut Vec<u8>,
+    byte: Duration,
+    tx_clock: &mut Instant,
+) {
     *tx_clock = (*tx_clock).max(Instant::now()) + byte * out.len() as u32;
     sleep_until(*tx_clock);
     // A failed write means no one has the line open: the bytes are lost, as on a real wire.
     let _ = master.write_all(out);
     let _ = master.flush();
-    s.bus.lock().unwrap_or_else(|e| e.into_inner()).stats.tx_bytes += out.len() as u64;
+    s.bus
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .stats
+        .tx_bytes += out.len() as u64;
     out.clear();
 }
 
@@ -646,7 +696,12 @@ fn step(s: &Shared, last: &mut Instant) {
         bus.advance(dt.as_secs_f64());
         bus.joint_positions()
     };
-    if let Some(f) = s.observer.lock().unwrap_or_else(|e| e.into_inner()).as_mut() {
+    if let Some(f) = s
+        .observer
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .as_mut()
+    {
         f(&positions);
     }
 }
@@ -690,9 +745,17 @@ mod tests {
     fn confirmations_follow_the_answer_mode() {
         let mut b = bus(2);
         assert_eq!(say(&mut b, "1EN\r"), "OK\r\n");
-        assert_eq!(say(&mut b, "1ANSW0\r"), "", "mode 0 after the command: no OK");
+        assert_eq!(
+            say(&mut b, "1ANSW0\r"),
+            "",
+            "mode 0 after the command: no OK"
+        );
         assert_eq!(say(&mut b, "1LA100\r"), "");
-        assert_eq!(say(&mut b, "1TPOS\r"), "100\r\n", "queries answer in every mode");
+        assert_eq!(
+            say(&mut b, "1TPOS\r"),
+            "100\r\n",
+            "queries answer in every mode"
+        );
         assert_eq!(say(&mut b, "1ANSW2\r"), "OK\r\n");
     }
 
@@ -718,8 +781,20 @@ mod tests {
         let mut b = bus(2);
         assert_eq!(say(&mut b, "1FOO\r"), "Unknown command\r\n");
         assert_eq!(say(&mut b, "2LA1x\r"), "Invalid parameter\r\n");
-        assert_eq!(say(&mut b, "1M\r"), "Command not available\r\n", "not enabled");
+        assert_eq!(
+            say(&mut b, "1M\r"),
+            "Command not available\r\n",
+            "not enabled"
+        );
         assert_eq!(say(&mut b, "7POS\r"), "", "no such node");
+        say(&mut b, "1ANSW0\r");
+        assert_eq!(
+            say(&mut b, "1FOO\r"),
+            "",
+            "mode 0: errors are confirmations too"
+        );
+        assert_eq!(say(&mut b, "1M\r"), "");
+        assert_eq!(say(&mut b, "1LA5\r1TPOS\r"), "5\r\n");
         let garbled = say(&mut b, "POS\r");
         assert!(garbled.starts_with('\u{fffd}'), "{garbled:?}");
         assert_eq!(b.stats().collisions, 1);
@@ -750,8 +825,20 @@ mod tests {
             d.overtemperature = true;
             d.enabled = false;
         });
-        assert_eq!(say(&mut b, "1POS\r"), "Overtemperature - drive disabled\r\n");
-        assert_eq!(say(&mut b, "1GST\r"), "Overtemperature - drive disabled\r\n");
+        assert_eq!(
+            say(&mut b, "1POS\r"),
+            "Overtemperature - drive disabled\r\n"
+        );
+        assert_eq!(
+            say(&mut b, "1LA5\r"),
+            "Overtemperature - drive disabled\r\n"
+        );
+        say(&mut b, "1ANSW0\r");
+        assert_eq!(say(&mut b, "1LA5\r"), "", "mode 0: only queries answer");
+        assert_eq!(
+            say(&mut b, "1GST\r"),
+            "Overtemperature - drive disabled\r\n"
+        );
         b.with_drive(1, |d| d.overtemperature = false);
         assert_eq!(say(&mut b, "1GST\r"), "0\r\n");
     }

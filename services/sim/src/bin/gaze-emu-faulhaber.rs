@@ -99,7 +99,10 @@ fn main() -> anyhow::Result<()> {
                     }
                 }
                 None if line.trim().is_empty() => {}
-                None => tracing::warn!(line, "unknown fault; use garbage/silence/answer/overtemp/cool"),
+                None => tracing::warn!(
+                    line,
+                    "unknown fault; use garbage/silence/answer/overtemp/cool"
+                ),
             }
         }
     });

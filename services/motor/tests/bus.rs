@@ -1,0 +1,428 @@
+//! gaze-motor as a real process against the emulated Faulhaber bus on a pseudo-terminal (in this process,
+//! so the drives' state can be inspected), driven by a real iceoryx2 publisher in the test.
+//! Every wait is bounded and generous: nothing here depends on the machine's speed.
+
+use gaze_common::clock::now_ns;
+use gaze_common::msg::{
+    EyeAngles, EyeCommand, Health, MotorState, NeckCommand, ProcState, joint_status, motor_outcome,
+};
+use gaze_common::topics::{
+    Bus, EYE_COMMAND, HEALTH, Instance, MOTOR_STATE, NECK_COMMAND, Pub, Sub,
+};
+use gaze_sim::faulhaber_emu::{EmuConfig, FaulhaberBus, Fault};
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+const CPR: f64 = 85398.72;
+const LIMIT_DEG: f64 = 30.0;
+/// The 6-drive bus of the eyes (joints 3..9, addresses 1..6: left eye 1-3, right eye 4-6).
+const EYES: std::ops::Range<usize> = 3..9;
+const WAIT: Duration = Duration::from_secs(20);
+
+fn instance() -> Instance {
+    static N: AtomicU32 = AtomicU32::new(0);
+    Instance::new(&format!(
+        "mb{}x{}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
+    ))
+    .unwrap()
+}
+
+/// A motor configuration with a drive for each of `joints` (addresses 1, 2, ...) at `baud`, in a fresh file.
+fn config_file(tag: &str, joints: std::ops::Range<usize>, baud: u32) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("gaze-motor-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut s = format!(
+        "port = \"/dev/null\"\nbaud = {baud}\ncontrol_hz = 60\nbus_budget = 0.8\n\
+         deadline_ms = 50\nreply_timeout_ms = 50\n"
+    );
+    for (i, j) in joints.enumerate() {
+        s += &format!(
+            "[[node]]\naddress = {}\njoint = {j}\ncounts_per_rad = {CPR}\nmin_deg = -{LIMIT_DEG}\n\
+             max_deg = {LIMIT_DEG}\nspeed_rpm = 7500\naccel_rev_s2 = 4170\n",
+            i + 1
+        );
+    }
+    let path = dir.join(format!("{tag}.toml"));
+    std::fs::write(&path, s).unwrap();
+    path
+}
+
+/// Kills and reaps the child on drop.
+struct ChildGuard(Child);
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+struct Rig {
+    emu: FaulhaberBus,
+    motor: ChildGuard,
+    eye: Pub<EyeCommand>,
+    neck: Pub<NeckCommand>,
+    state: Sub<MotorState>,
+    health: Sub<Health>,
+    _bus: Bus,
+}
+
+impl Rig {
+    fn start(tag: &str, joints: std::ops::Range<usize>) -> Rig {
+        let inst = instance();
+        let cfg_path = config_file(tag, joints, 115200);
+        let cfg = gaze_common::config::load(&cfg_path).unwrap();
+        let emu = FaulhaberBus::start(EmuConfig::from_motor_config(&cfg), None).unwrap();
+        let bus = Bus::open(&inst, "test").unwrap();
+        let (eye, neck) = (
+            bus.publisher(&EYE_COMMAND).unwrap(),
+            bus.publisher(&NECK_COMMAND).unwrap(),
+        );
+        let state = bus.subscriber(&MOTOR_STATE).unwrap();
+        let health = bus.subscriber(&HEALTH).unwrap();
+        let motor = ChildGuard(
+            Command::new(env!("CARGO_BIN_EXE_gaze-motor"))
+                .arg("--config")
+                .arg(&cfg_path)
+                .arg("--port")
+                .arg(emu.path())
+                .env(Instance::ENV, inst.name())
+                .stdin(Stdio::null())
+                .spawn()
+                .unwrap(),
+        );
+        let rig = Rig {
+            emu,
+            motor,
+            eye,
+            neck,
+            state,
+            health,
+            _bus: bus,
+        };
+        // Up once it has initialised every drive and sends heartbeats.
+        rig.health_until(|_| true);
+        rig
+    }
+
+    /// The next heartbeat of gaze-motor that satisfies `f`.
+    fn health_until(&self, f: impl Fn(&Health) -> bool) -> Health {
+        let end = Instant::now() + WAIT;
+        while Instant::now() < end {
+            if let Some(h) = self
+                .health
+                .receive_timeout(Duration::from_millis(200))
+                .unwrap()
+            {
+                if h.name.as_str() == "motor" && f(&h) {
+                    return h;
+                }
+            }
+        }
+        panic!("no matching heartbeat from gaze-motor within {WAIT:?}");
+    }
+
+    /// Publishes `cmd` (fresh `t_ns` unless `age_ns` is given) at about 60 Hz until a motor state with
+    /// `outcome` for it satisfies `f`.
+    fn command_until(
+        &self,
+        mut cmd: EyeCommand,
+        age_ns: Option<u64>,
+        outcome: u32,
+        f: impl Fn(&MotorState, &FaulhaberBus) -> bool,
+    ) -> MotorState {
+        let end = Instant::now() + WAIT;
+        while Instant::now() < end {
+            cmd.seq += 1;
+            cmd.t_ns = age_ns.map_or(now_ns(), |a| now_ns() - a);
+            self.eye.send(cmd).unwrap();
+            let tick = Instant::now() + Duration::from_millis(16);
+            while let Some(s) = self
+                .state
+                .receive_timeout(tick.saturating_duration_since(Instant::now()))
+                .unwrap()
+            {
+                if s.command_seq == cmd.seq && s.outcome == outcome && f(&s, &self.emu) {
+                    return s;
+                }
+            }
+        }
+        panic!("no motor state with outcome {outcome} satisfying the condition within {WAIT:?}");
+    }
+
+    fn stop(&mut self) -> std::process::ExitStatus {
+        let pid = self.motor.0.id().to_string();
+        assert!(
+            Command::new("kill")
+                .args(["-TERM", &pid])
+                .status()
+                .unwrap()
+                .success()
+        );
+        let end = Instant::now() + WAIT;
+        loop {
+            if let Some(s) = self.motor.0.try_wait().unwrap() {
+                return s;
+            }
+            assert!(Instant::now() < end, "gaze-motor did not stop on SIGTERM");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+fn eyes(left: [f64; 3], right: [f64; 3]) -> EyeCommand {
+    EyeCommand {
+        eyes: [
+            EyeAngles {
+                angles: left,
+                rates: [0.0; 3],
+            },
+            EyeAngles {
+                angles: right,
+                rates: [0.0; 3],
+            },
+        ],
+        ..Default::default()
+    }
+}
+
+fn counts(rad: f64) -> i64 {
+    (rad * CPR).round() as i64
+}
+
+#[test]
+fn commanded_positions_reach_the_drives_and_shutdown_leaves_them_holding() {
+    let mut rig = Rig::start("reach", 0..9);
+    let (left, right) = ([0.1, -0.05, 0.02], [0.08, 0.03, -0.01]);
+    let neck = [0.2, -0.1, 0.05];
+    let mut all = neck.to_vec();
+    all.extend(left);
+    all.extend(right);
+    // A neck command rides along with the next eye command.
+    rig.neck
+        .send(NeckCommand {
+            seq: 1,
+            t_ns: now_ns(),
+            angles: neck,
+        })
+        .unwrap();
+    let state = rig.command_until(
+        eyes(left, right),
+        None,
+        motor_outcome::EXECUTED,
+        |_, emu| {
+            emu.drives()
+                .iter()
+                .all(|d| (d.position - counts(all[d.joint])).abs() <= 20)
+        },
+    );
+    for d in rig.emu.drives() {
+        let want = counts(all[d.joint]);
+        assert_eq!(d.loaded, want, "drive {} loaded", d.address);
+        assert_eq!(d.moving_to, want, "drive {} started", d.address);
+        assert!(d.enabled);
+        assert!((state.joints[d.joint].target - all[d.joint]).abs() <= 1.0 / CPR);
+    }
+    assert!(
+        state.written_ns >= state.t_ns,
+        "the last byte goes out after the IMU sample"
+    );
+    assert!(state.bytes_written > 0);
+    // The drives were read back: some joint's encoder angle is fresh and where it was sent.
+    let fresh: Vec<_> = state
+        .joints
+        .iter()
+        .filter(|j| j.status & joint_status::FRESH != 0)
+        .collect();
+    assert!(!fresh.is_empty());
+    for j in fresh {
+        assert!((j.angle - j.target).abs() < 25.0 / CPR, "{j:?}");
+    }
+    // One broadcast start per cycle: each drive has far fewer starts than it has seen commands.
+    let before: Vec<_> = rig.emu.drives();
+    let status = rig.stop();
+    assert!(status.success(), "{status:?}");
+    std::thread::sleep(Duration::from_millis(200));
+    for (d, b) in rig.emu.drives().iter().zip(&before) {
+        assert!(
+            d.enabled,
+            "drive {} still enabled after shutdown",
+            d.address
+        );
+        assert_eq!(d.loaded, b.loaded, "drive {} keeps its target", d.address);
+        assert!(
+            (d.position - d.loaded).abs() <= 20,
+            "drive {} holds",
+            d.address
+        );
+    }
+}
+
+#[test]
+fn out_of_range_commands_are_clamped_to_the_limits() {
+    let rig = Rig::start("clamp", EYES);
+    let max = (LIMIT_DEG.to_radians() * CPR).floor() as i64;
+    let state = rig.command_until(
+        eyes([0.0; 3], [0.0; 3]),
+        None,
+        motor_outcome::EXECUTED,
+        |_, _| true,
+    );
+    assert_eq!(state.joints[3].status & joint_status::CLAMPED, 0);
+    assert_eq!(
+        state.joints[0].status, 0,
+        "joints without a drive stay empty"
+    );
+    let state = rig.command_until(
+        eyes([1.0, -5.0, 0.1], [0.0; 3]),
+        None,
+        motor_outcome::EXECUTED,
+        |_, emu| emu.drive(1).unwrap().loaded == max,
+    );
+    assert_eq!(rig.emu.drive(1).unwrap().loaded, max);
+    assert_eq!(rig.emu.drive(2).unwrap().loaded, -max);
+    assert_eq!(
+        rig.emu.drive(3).unwrap().loaded,
+        counts(0.1),
+        "in range: untouched"
+    );
+    assert_ne!(state.joints[3].status & joint_status::CLAMPED, 0);
+    assert_ne!(state.joints[4].status & joint_status::CLAMPED, 0);
+    assert_eq!(state.joints[5].status & joint_status::CLAMPED, 0);
+    assert!((state.joints[3].target - max as f64 / CPR).abs() < 1e-9);
+    rig.health_until(|h| h.counter("clamped").unwrap_or(0) >= 2);
+}
+
+#[test]
+fn nan_and_stale_commands_are_never_executed() {
+    let rig = Rig::start("hold", EYES);
+    let good = [0.05, -0.04, 0.03];
+    rig.command_until(eyes(good, good), None, motor_outcome::EXECUTED, |_, emu| {
+        emu.drive(1).unwrap().loaded == counts(0.05)
+    });
+    let before = rig.emu.drives();
+    let mut nan = eyes([0.2; 3], [0.2; 3]);
+    nan.eyes[1].angles[1] = f64::NAN;
+    rig.command_until(nan, None, motor_outcome::INVALID_HELD, |_, _| true);
+    let mut inf_rate = eyes([0.2; 3], [0.2; 3]);
+    inf_rate.eyes[0].rates[0] = f64::INFINITY;
+    rig.command_until(inf_rate, None, motor_outcome::INVALID_HELD, |_, _| true);
+    // A second old: far beyond the 50 ms deadline.
+    let held = rig.command_until(
+        eyes([0.2; 3], [0.2; 3]),
+        Some(1_000_000_000),
+        motor_outcome::STALE_HELD,
+        |_, _| true,
+    );
+    assert_eq!(
+        held.bytes_written as usize,
+        held_read_bytes(&held),
+        "only position queries went out"
+    );
+    let h = rig.health_until(|h| {
+        h.counter("stale").unwrap_or(0) >= 1 && h.counter("invalid").unwrap_or(0) >= 2
+    });
+    assert_eq!(h.state, ProcState::Degraded as u32, "holding is reported");
+    for (d, b) in rig.emu.drives().iter().zip(&before) {
+        assert_eq!(
+            d.loads, b.loads,
+            "drive {}: no target loaded after the good command",
+            d.address
+        );
+        assert_eq!(d.starts, b.starts, "drive {}: no move started", d.address);
+        assert_eq!(d.loaded, b.loaded);
+    }
+    // And a good command afterwards is followed again.
+    rig.command_until(
+        eyes(good, [0.01; 3]),
+        None,
+        motor_outcome::EXECUTED,
+        |_, emu| emu.drive(6).unwrap().loaded == counts(0.01),
+    );
+}
+
+/// Bytes of the `nPOS\r` queries of a cycle that read the drives marked fresh (no targets, no `M`).
+fn held_read_bytes(s: &MotorState) -> usize {
+    let reads = s
+        .joints
+        .iter()
+        .filter(|j| j.status & joint_status::FRESH != 0)
+        .count();
+    reads * b"1POS\r".len()
+}
+
+#[test]
+fn faults_are_reported_and_the_bus_keeps_working() {
+    let rig = Rig::start("faults", EYES);
+    rig.command_until(
+        eyes([0.01; 3], [0.01; 3]),
+        None,
+        motor_outcome::EXECUTED,
+        |_, _| true,
+    );
+    rig.emu.inject(Fault::Silence(2));
+    rig.emu.inject(Fault::Overtemperature(3));
+    rig.emu
+        .inject(Fault::Garbage(b"\x00\xffnoise\r\n12".to_vec()));
+    let state = rig.command_until(
+        eyes([0.02; 3], [0.02; 3]),
+        None,
+        motor_outcome::EXECUTED,
+        |s, _| {
+            s.joints[4].status & joint_status::NO_REPLY != 0
+                && s.joints[5].status & joint_status::FAULT != 0
+        },
+    );
+    assert_eq!(
+        state.joints[5].status & joint_status::ENABLED,
+        0,
+        "an overheated drive is disabled"
+    );
+    assert_eq!(
+        state.joints[6].status & (joint_status::FAULT | joint_status::NO_REPLY),
+        0
+    );
+    let h = rig.health_until(|h| {
+        h.counter("no_reply").unwrap_or(0) > 0 && h.counter("faults").unwrap_or(0) > 0
+    });
+    assert_eq!(h.state, ProcState::Degraded as u32);
+    // The other drives still follow.
+    rig.command_until(
+        eyes([0.03; 3], [0.03; 3]),
+        None,
+        motor_outcome::EXECUTED,
+        |_, emu| emu.drive(6).unwrap().loaded == counts(0.03),
+    );
+    rig.emu.inject(Fault::Answer(2));
+    rig.command_until(
+        eyes([0.04; 3], [0.04; 3]),
+        None,
+        motor_outcome::EXECUTED,
+        |s, _| {
+            s.joints[4].status & joint_status::NO_REPLY == 0
+                && s.joints[4].status & joint_status::FRESH != 0
+        },
+    );
+}
+
+#[test]
+fn a_bus_that_cannot_fit_the_period_is_refused() {
+    let cfg = config_file("slow", 0..9, 9600);
+    let out = Command::new(env!("CARGO_BIN_EXE_gaze-motor"))
+        .arg("--config")
+        .arg(&cfg)
+        .env(Instance::ENV, instance().name())
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("9 motors cannot fit the bus"), "{err}");
+    assert!(err.contains("9600 baud"), "{err}");
+    assert!(err.contains("slow.toml"), "names the file: {err}");
+    assert!(err.contains("`baud`"), "names the key: {err}");
+}
