@@ -468,9 +468,17 @@ mod tests {
         let sim = load(&dir.join("sim.toml")).unwrap();
         let mut names: Vec<&str> = sim.process.iter().map(|p| p.name.as_str()).collect();
         names.sort_unstable();
-        assert_eq!(names, ["fusion", "imu", "motor", "recorder", "sim", "tracker"]);
+        assert_eq!(
+            names,
+            ["fusion", "imu", "motor", "recorder", "sim", "tracker"]
+        );
         let order = start_order(&sim.process).unwrap();
-        let pos = |n: &str| order.iter().position(|&i| sim.process[i].name == n).unwrap();
+        let pos = |n: &str| {
+            order
+                .iter()
+                .position(|&i| sim.process[i].name == n)
+                .unwrap()
+        };
         // Stopped in reverse: fusion before motor.
         assert!(pos("fusion") > pos("motor"));
         let robot = load(&dir.join("robot.toml")).unwrap();

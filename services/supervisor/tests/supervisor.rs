@@ -454,10 +454,10 @@ fn swap_is_make_before_break_and_the_target_stream_never_pauses() {
     let end = Instant::now() + Duration::from_secs(5);
     let mut active = None;
     while active != Some(2) && Instant::now() < end {
-        if let Some(h) = health.receive_timeout(Duration::from_millis(200)).unwrap() {
-            if h.name.as_str() == SUPERVISOR_NAME {
-                active = h.counter(ACTIVE_TRACKER_COUNTER);
-            }
+        if let Some(h) = health.receive_timeout(Duration::from_millis(200)).unwrap()
+            && h.name.as_str() == SUPERVISOR_NAME
+        {
+            active = h.counter(ACTIVE_TRACKER_COUNTER);
         }
     }
     assert_eq!(active, Some(2));
