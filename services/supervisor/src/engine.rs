@@ -664,7 +664,7 @@ impl Engine {
                 let why = if c.run.ready_ns.is_none() {
                     "sent no heartbeat"
                 } else {
-                    "published no target observation with its tracker id"
+                    "published no target observation with its tracker id (does its command pass --id ${TRACKER_ID}?)"
                 };
                 tracing::error!(
                     pid = c.run.pid,

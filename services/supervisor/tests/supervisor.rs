@@ -216,6 +216,31 @@ fn set_comes_up_pinned_and_sigint_stops_it_leaving_nothing() {
         "pinned before it ran"
     );
     let pids: Vec<u32> = rows.iter().map(|r| r.pid).collect();
+    // `scripts/gaze status --json` as the user runs it.
+    let out = Command::new(supervisor_bin())
+        .args(["ctl", "status", "--json"])
+        .env(Instance::ENV, sup.instance.name())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let first = &json.as_array().unwrap()[0];
+    for key in [
+        "name",
+        "pid",
+        "state",
+        "restarts",
+        "cpu_percent",
+        "heartbeat_age_ms",
+    ] {
+        assert!(first.get(key).is_some(), "{key} missing in {json}");
+    }
+    assert_eq!(first["name"], "sim");
+    assert_eq!(first["pid"], sim.pid);
     // Ctrl-C on `scripts/gaze up`.
     // SAFETY: plain kill on our own child.
     unsafe { libc::kill(sup.child.id() as i32, libc::SIGINT) };
