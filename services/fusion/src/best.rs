@@ -27,6 +27,9 @@ pub struct ImuStep {
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct State {
     p: Vec3,
+    /// Where the target would be had the head only rotated since the last observation: what the lVOR
+    /// decays to without vision (an accelerometer is trusted for a few seconds only).
+    anchor: Vec3,
     v: Vec3,
     up: Vec3,
     bias: Vec3,
@@ -37,6 +40,8 @@ pub struct Best {
     cfg: BestConfig,
     order: JointOrder,
     eyes: [Vec3; 2],
+    /// The configured target distance: the prior on the range, which two eyes 7 cm apart barely observe.
+    depth: f64,
     latency_s: f64,
     actuation_s: f64,
     state: State,
@@ -64,10 +69,12 @@ impl Best {
             cfg: cfg.best.clone(),
             order: cfg.joint_order,
             eyes: [cfg.eye_offset(0), cfg.eye_offset(1)],
+            depth: cfg.target_depth_m,
             latency_s: cfg.imu_latency_s,
             actuation_s: cfg.actuation_delay_s,
             state: State {
                 p: cfg.initial_target(),
+                anchor: cfg.initial_target(),
                 v: Vec3::zeros(),
                 up: Vec3::z(),
                 bias: Vec3::zeros(),
@@ -118,6 +125,8 @@ impl Best {
             if st.max_rate.to_degrees() <= self.cfg.startup_max_rate_deg_s {
                 self.state.bias = st.gyr_sum / st.n;
                 self.state.up = (st.acc_sum / st.n).normalize();
+                // Older states know nothing of this: an observation must not re-propagate from them.
+                self.history.clear();
             }
         }
     }
@@ -125,25 +134,41 @@ impl Best {
     fn propagate(&self, x: &State, s: &ImuStep) -> State {
         let w = s.gyr - x.bias;
         let inv = rodrigues(&w, s.dt).inverse();
-        // Specific force = acceleration − gravity; gravity is −G·up in the head frame.
-        let a = s.acc - G * x.up;
+        // Specific force = acceleration − gravity; gravity is −G·up in the head frame. The IMU's mean specific
+        // force belongs to the middle of the step: take up there (a quarter degree at 28°/s is 0.04 m/s²).
+        let a = s.acc - G * (rodrigues(&w, s.dt / 2.0).inverse() * x.up);
         let mut v = inv * (x.v + a * s.dt);
-        if !self.vision {
-            v *= 1.0 - (s.dt / self.cfg.velocity_leak_s).min(1.0);
+        let mut p = inv * (x.p - x.v * s.dt - 0.5 * a * s.dt * s.dt);
+        let anchor = inv * x.anchor;
+        let k = (s.dt / self.cfg.velocity_leak_s).min(1.0);
+        if self.vision {
+            // The range is seen only through vergence (7 cm baseline): leak it, and its velocity, to the prior.
+            let mid = (self.eyes[0] + self.eyes[1]) / 2.0;
+            let sight = (p - mid).normalize();
+            let range = (p - mid).norm();
+            p += k * (self.depth - range) * sight;
+            v -= k * v.dot(&sight) * sight;
+        } else {
+            v *= 1.0 - k;
+            p += k * (anchor - p);
         }
-        let p = inv * (x.p - x.v * s.dt - 0.5 * a * s.dt * s.dt);
         // Tilt: the specific force points up on average; trust it only slowly (it also carries acceleration).
+        // A PI loop, critically damped (k_i = k_p²/4): its integral is the gyro bias about the horizontal axes.
         let mut up = inv * x.up;
+        let mut bias = x.bias;
         let f = s.acc.norm();
         if f > 0.5 * G && f < 1.5 * G {
-            let k = (s.dt / self.cfg.tilt_time_constant_s).min(1.0);
-            up += k * (s.acc / f - up);
+            let kp = 1.0 / self.cfg.tilt_time_constant_s;
+            let measured = s.acc / f;
+            bias += kp * kp / 4.0 * s.dt * up.cross(&measured);
+            up += (kp * s.dt).min(1.0) * (measured - up);
         }
         State {
             p,
+            anchor,
             v,
             up: up.normalize(),
-            bias: x.bias,
+            bias,
         }
     }
 
@@ -179,16 +204,16 @@ impl Best {
         };
         // The state at exposure: from the last step before it, over the part of the next step before `t`.
         let base = self.history[k].1;
-        let at_exposure = match self.history.get(k + 1) {
-            Some((next, _)) => self.propagate(
-                &base,
-                &ImuStep {
-                    dt: t - self.history[k].0.t,
-                    ..*next
-                },
-            ),
-            None => base,
-        };
+        // (Past the newest step, extrapolate with its rates.)
+        let last = self.history[k].0;
+        let next = self.history.get(k + 1).map_or(last, |h| h.0);
+        let at_exposure = self.propagate(
+            &base,
+            &ImuStep {
+                dt: t - last.t,
+                ..next
+            },
+        );
         let c = &self.cfg;
         let u = at_exposure.p - self.eyes[eye];
         let m = measured * Vec3::x();
@@ -196,9 +221,11 @@ impl Best {
         let dp = self.eyes[eye] + range * m - at_exposure.p;
         let mut x = base;
         x.p += c.position_gain * dp;
+        x.anchor = x.p;
         x.v -= c.velocity_gain / c.frame_period_s * dp;
-        // The rotation that would explain the direction error, and the torsion about the line of sight.
-        let mut dtheta = u.cross(&dp) / u.norm_squared();
+        // Torsion about the line of sight: corrects `up`, and its persistent part is gyro bias. (A yaw or pitch
+        // bias looks like a constant velocity to the position estimate, which the velocity state absorbs; feeding
+        // those innovations to the bias too would make two integrators fight.)
         if has_roll {
             let predicted = upright_look(&u, &at_exposure.up);
             let roll = self
@@ -209,11 +236,10 @@ impl Best {
             x.up =
                 Rot::from_axis_angle(&nalgebra::Unit::new_unchecked(axis), c.torsion_gain * roll)
                     * x.up;
-            dtheta += roll * axis;
-        }
-        if self.vision {
-            // A bias b turns the estimate by −b·t relative to the truth: the measurement appears turned by +b·t.
-            x.bias += c.bias_gain * c.frame_period_s * dtheta;
+            if self.vision {
+                // A bias b turns the estimate by −b·t against the truth: the measurement appears turned by +b·t.
+                x.bias += c.bias_gain * c.frame_period_s * roll * axis;
+            }
         }
         self.history[k].1 = x;
         for i in k + 1..self.history.len() {
@@ -221,5 +247,80 @@ impl Best {
             self.history[i].1 = self.propagate(&prev, &self.history[i].0);
         }
         self.state = self.history.back().map(|h| h.1).unwrap_or(x);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    pub(crate) fn config() -> FusionConfig {
+        let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/fusion.toml")).unwrap();
+        gaze_common::config::parse(&text, std::path::Path::new("config/fusion.toml")).unwrap()
+    }
+
+    #[test]
+    fn startup_learns_the_gyro_bias_and_the_tilt() {
+        let cfg = config();
+        let mut b = Best::new(&cfg);
+        let bias = Vec3::new(0.01, -0.008, 0.005);
+        let tilt = Rot::from_scaled_axis(Vec3::new(0.02, 0.0, 0.0));
+        let f = tilt.inverse() * Vec3::new(0.0, 0.0, G);
+        let dt = cfg.imu_period_s;
+        for k in 1..200 {
+            b.step(&ImuStep { t: k as f64 * dt, dt, gyr: bias, acc: f });
+        }
+        assert!((b.gyro_bias() - bias).norm() < 1e-9, "{:?}", b.gyro_bias());
+        assert!((b.state.up - f.normalize()).norm() < 1e-9);
+        // Held still with its bias removed, the target stays where it was.
+        assert!((b.state.p - cfg.initial_target()).norm() < 1e-9, "{:?}", b.state.p);
+    }
+
+    #[test]
+    fn observations_pull_the_target_estimate_onto_the_truth() {
+        let cfg = config();
+        let mut b = Best::new(&cfg);
+        let truth = cfg.initial_target() + Vec3::new(0.0, 0.03, -0.01);
+        let f = Vec3::new(0.0, 0.0, G);
+        let dt = cfg.imu_period_s;
+        for k in 1..600 {
+            let t = k as f64 * dt;
+            b.step(&ImuStep { t, dt, gyr: Vec3::zeros(), acc: f });
+            if k % 4 == 0 {
+                for e in 0..2 {
+                    let m = upright_look(&(truth - b.eyes[e]), &Vec3::z());
+                    b.observe(e, t - 0.07, &m, true, None);
+                }
+            }
+        }
+        for e in 0..2 {
+            let err = (b.state.p - b.eyes[e]).angle(&(truth - b.eyes[e]));
+            assert!(err < 1e-4, "eye {e}: {err} rad");
+        }
+        assert!(b.state.v.norm() < 1e-4, "{:?}", b.state.v);
+    }
+
+    #[test]
+    fn vision_bounds_an_accelerometer_bias() {
+        let cfg = config();
+        let mut b = Best::new(&cfg);
+        let truth = cfg.initial_target();
+        let f = Vec3::new(0.02, 0.02, G);
+        let dt = cfg.imu_period_s;
+        let mut worst: f64 = 0.0;
+        for k in 1..1200 {
+            let t = k as f64 * dt;
+            b.step(&ImuStep { t, dt, gyr: Vec3::zeros(), acc: f });
+            if k % 4 == 0 {
+                for e in 0..2 {
+                    let m = upright_look(&(truth - b.eyes[e]), &Vec3::z());
+                    b.observe(e, t - 0.07, &m, true, None);
+                }
+            }
+            if k > 300 {
+                worst = worst.max((b.state.p - b.eyes[0]).angle(&(truth - b.eyes[0])));
+            }
+        }
+        assert!(worst < 1e-3, "{worst} rad");
     }
 }

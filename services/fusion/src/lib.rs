@@ -102,6 +102,8 @@ impl Fusion {
     pub fn new(cfg: &FusionConfig, scheme: Scheme) -> Self {
         let okr = Okr::new(cfg);
         let home = okr.command();
+        let mut best = Best::new(cfg);
+        best.set_vision(scheme == Scheme::Best);
         Self {
             scheme,
             order: cfg.joint_order,
@@ -110,7 +112,7 @@ impl Fusion {
             limits: cfg.limits_rad(),
             imu_ok: true,
             vision_ok: true,
-            best: Best::new(cfg),
+            best,
             paper: Paper::new(cfg),
             okr,
             encoders: EncoderHistory::default(),

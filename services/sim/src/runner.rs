@@ -1,0 +1,267 @@
+//! The offline runner: the plant and the control law in one process, event by event on simulated time,
+//! deterministic from the seed and much faster than real time.
+//!
+//! Timing as on the robot: the IMU averages each period and its frame arrives `imu.latency_s` later; the
+//! fusion answers at once; the six eye commands go out one after another on the motor bus and act when their
+//! bytes arrive; the encoders are read back after them. Each camera exposes at `fps`, and its observation
+//! reaches the fusion half an exposure plus `processing_delay_s` after the exposure's middle.
+
+use crate::plant::camera::{Vision, View};
+use crate::plant::imu::ImuModel;
+use crate::plant::stimulus::{Component, Stimulus};
+use crate::plant::{Plant, PlantConfig, from_ns, to_ns};
+use gaze_common::config::{Invalid, Validate, in_range};
+use gaze_common::geometry::to_wxyz;
+use gaze_common::msg::{
+    EYE_JOINT_BASE, Eye, ImuSample, MotorState, TargetObs, Truth, imu_flags, joint_status,
+};
+use gaze_fusion::{Fusion, FusionConfig, Scheme};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Deserialize;
+use std::cmp::Ordering;
+use std::collections::BinaryHeap;
+
+/// `config/experiments/NAME.toml`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Experiment {
+    pub description: String,
+    pub duration_s: f64,
+    /// Head still at the start (sensor start-up), s.
+    pub settle_s: f64,
+    /// Fade-in of the motion, s.
+    pub ramp_s: f64,
+    /// Metrics count from here, s.
+    pub steady_after_s: f64,
+    /// Stimulated eye axis for gain and phase: "yaw", "pitch" or "roll".
+    pub axis: String,
+    pub target_distance_m: f64,
+    /// Default stimulus frequency (`--freq` overrides it).
+    pub freq_hz: f64,
+    pub stimulus: Vec<Component>,
+    pub sweep: Sweep,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Sweep {
+    pub freqs_hz: Vec<f64>,
+    /// Periods simulated per frequency after the settle time (bounded below and above).
+    pub periods: f64,
+    pub min_duration_s: f64,
+    pub max_duration_s: f64,
+    /// Above this frequency the amplitude scales as 1/f, keeping peak velocity constant, Hz.
+    pub constant_velocity_above_hz: f64,
+}
+
+impl Validate for Experiment {
+    fn validate(&self) -> Result<(), Invalid> {
+        in_range("duration_s", self.duration_s, 1.0, 36_000.0)?;
+        in_range("settle_s", self.settle_s, 0.0, 60.0)?;
+        in_range("ramp_s", self.ramp_s, 0.0, 60.0)?;
+        in_range("steady_after_s", self.steady_after_s, 0.0, self.duration_s)?;
+        in_range("target_distance_m", self.target_distance_m, 0.1, 100.0)?;
+        in_range("freq_hz", self.freq_hz, 0.001, 50.0)?;
+        if self.axis_index().is_none() {
+            return Err(Invalid::new("axis", "expected yaw, pitch or roll"));
+        }
+        for (i, c) in self.stimulus.iter().enumerate() {
+            c.validate().map_err(|e| e.within(&format!("stimulus[{i}]")))?;
+        }
+        for (i, f) in self.sweep.freqs_hz.iter().enumerate() {
+            in_range(&format!("sweep.freqs_hz[{i}]"), *f, 0.001, 50.0)?;
+        }
+        in_range("sweep.periods", self.sweep.periods, 1.0, 1000.0)?;
+        in_range("sweep.min_duration_s", self.sweep.min_duration_s, 1.0, 3600.0)?;
+        in_range("sweep.max_duration_s", self.sweep.max_duration_s, self.sweep.min_duration_s, 36_000.0)?;
+        in_range("sweep.constant_velocity_above_hz", self.sweep.constant_velocity_above_hz, 0.01, 50.0)
+    }
+}
+
+impl Experiment {
+    /// Index of the stimulated axis in the (default Zyx) joint order.
+    pub fn axis_index(&self) -> Option<usize> {
+        ["yaw", "pitch", "roll"].iter().position(|a| *a == self.axis)
+    }
+}
+
+/// One run's settings beyond the experiment file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunOptions {
+    pub freq_hz: f64,
+    pub amplitude_scale: f64,
+    pub duration_s: f64,
+    pub seed: u64,
+    /// IMU and command rate override (the sweep's "fast" variant), Hz.
+    pub imu_rate_hz: Option<f64>,
+    /// Truth sampling period, s.
+    pub truth_period_s: f64,
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Event {
+    Imu(u64),
+    Exposure(Eye, u64),
+    Observation(TargetObs),
+    Effect { eye: usize, joint: usize, rad: f64 },
+    Readback,
+    Truth,
+}
+
+struct Scheduled {
+    t_ns: u64,
+    order: u64,
+    ev: Event,
+}
+
+impl PartialEq for Scheduled {
+    fn eq(&self, o: &Self) -> bool {
+        self.cmp(o) == Ordering::Equal
+    }
+}
+impl Eq for Scheduled {}
+impl PartialOrd for Scheduled {
+    fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
+        Some(self.cmp(o))
+    }
+}
+impl Ord for Scheduled {
+    /// Earliest first (BinaryHeap is a max-heap), ties in scheduling order.
+    fn cmp(&self, o: &Self) -> Ordering {
+        (o.t_ns, o.order).cmp(&(self.t_ns, self.order))
+    }
+}
+
+#[derive(Default)]
+struct Queue {
+    heap: BinaryHeap<Scheduled>,
+    n: u64,
+}
+
+impl Queue {
+    fn push(&mut self, t_ns: u64, ev: Event) {
+        self.n += 1;
+        self.heap.push(Scheduled { t_ns, order: self.n, ev });
+    }
+}
+
+/// The configurations as a run uses them: the experiment's target distance and the rate override applied.
+pub fn effective_configs(
+    plant: &PlantConfig,
+    fusion: &FusionConfig,
+    exp: &Experiment,
+    opts: &RunOptions,
+) -> (PlantConfig, FusionConfig) {
+    let mut p = plant.clone();
+    let mut f = fusion.clone();
+    f.target_depth_m = exp.target_distance_m;
+    if let Some(rate) = opts.imu_rate_hz {
+        p.imu.rate_hz = rate;
+        f.imu_period_s = 1.0 / rate;
+    }
+    (p, f)
+}
+
+/// Runs one scheme and returns the truth sampled every `truth_period_s`.
+pub fn run(
+    plant_cfg: &PlantConfig,
+    fusion_cfg: &FusionConfig,
+    exp: &Experiment,
+    opts: &RunOptions,
+    scheme: Scheme,
+    vision: &mut dyn Vision,
+) -> Vec<Truth> {
+    let (pc, fc) = effective_configs(plant_cfg, fusion_cfg, exp, opts);
+    let stimulus = Stimulus::new(
+        &exp.stimulus,
+        opts.freq_hz,
+        opts.amplitude_scale,
+        exp.settle_s,
+        exp.ramp_s,
+        opts.duration_s,
+    );
+    let mut plant = Plant::new(pc.clone(), stimulus, exp.target_distance_m);
+    let mut imu = ImuModel::new(pc.imu.clone(), ChaCha8Rng::seed_from_u64(opts.seed));
+    let mut fusion = Fusion::new(&fc, scheme);
+    let period = imu.period_s();
+    let frame_period = 1.0 / pc.camera.fps;
+    let end_ns = to_ns(opts.duration_s);
+    let mut q = Queue::default();
+    q.push(to_ns(period + pc.imu.latency_s), Event::Imu(1));
+    for eye in Eye::BOTH {
+        q.push(to_ns(pc.camera.first_frame_s), Event::Exposure(eye, 0));
+    }
+    q.push(to_ns(0.0), Event::Truth);
+    let mut truth = Vec::with_capacity((opts.duration_s / opts.truth_period_s) as usize + 2);
+    let mut command_seq = 0u64;
+    while let Some(Scheduled { t_ns, ev, .. }) = q.heap.pop() {
+        if t_ns > end_ns {
+            break;
+        }
+        plant.advance_to(from_ns(t_ns));
+        match ev {
+            Event::Imu(k) => {
+                let t_data = k as f64 * period;
+                let r = imu.read(&plant.imu_truth(t_data, period));
+                let sample = ImuSample {
+                    seq: k,
+                    t_ns,
+                    sensor_counter: (k & 0xffff) as u32,
+                    flags: imu_flags::HAS_ORIENTATION,
+                    acc: r.acc.into(),
+                    gyr: r.gyr.into(),
+                    mag: [0.0; 3],
+                    quat: to_wxyz(&r.orientation),
+                };
+                let cmd = fusion.step_imu(&sample);
+                command_seq = cmd.seq;
+                for e in 0..2 {
+                    for j in 0..3 {
+                        let delay = pc.bus.command_delay_s(e * 3 + j);
+                        let rad = cmd.eyes[e].angles[j];
+                        q.push(t_ns + (delay * 1e9) as u64, Event::Effect { eye: e, joint: j, rad });
+                    }
+                }
+                q.push(t_ns + (pc.bus.readback_delay_s() * 1e9) as u64, Event::Readback);
+                q.push(to_ns((k + 1) as f64 * period + pc.imu.latency_s), Event::Imu(k + 1));
+            }
+            Event::Exposure(eye, n) => {
+                let view: View = plant.view(eye, t_ns, n);
+                if let Some(obs) = vision.observe(&view) {
+                    let arrive = pc.camera.exposure_s / 2.0 + pc.camera.processing_delay_s;
+                    q.push(t_ns + (arrive * 1e9) as u64, Event::Observation(obs));
+                }
+                q.push(
+                    to_ns(pc.camera.first_frame_s + (n + 1) as f64 * frame_period),
+                    Event::Exposure(eye, n + 1),
+                );
+            }
+            Event::Observation(obs) => fusion.observe(&obs),
+            Event::Effect { eye, joint, rad } => plant.set_joint_target(eye, joint, rad),
+            Event::Readback => {
+                let mut st = MotorState {
+                    command_seq,
+                    ..MotorState::default()
+                };
+                for (e, base) in EYE_JOINT_BASE.iter().enumerate() {
+                    let enc = plant.encoder_angles(e);
+                    let tgt = plant.servo_targets(e);
+                    for j in 0..3 {
+                        let js = &mut st.joints[base + j];
+                        js.angle = enc[j];
+                        js.target = tgt[j];
+                        js.read_ns = t_ns;
+                        js.status = joint_status::ENABLED | joint_status::FRESH;
+                    }
+                }
+                fusion.motor_state(&st);
+            }
+            Event::Truth => {
+                truth.push(plant.truth());
+                q.push(t_ns + (opts.truth_period_s * 1e9) as u64, Event::Truth);
+            }
+        }
+    }
+    truth
+}
