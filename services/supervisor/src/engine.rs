@@ -519,6 +519,22 @@ impl Engine {
         }
         let wait_ns =
             (self.set.supervisor.stop_timeout_ms + self.set.supervisor.ready_timeout_ms) * MS;
+        // The swapped process changes hands at commit; stopping it meanwhile would race the swap.
+        let swapping = self.candidate.is_some() && self.find(&name) == self.swap_proc;
+        if swapping
+            && matches!(
+                kind,
+                Some(ControlKind::Stop | ControlKind::Restart | ControlKind::Start)
+            )
+        {
+            respond(
+                &req,
+                false,
+                "a swap of this process is in progress; try again when it is done",
+                &status,
+            );
+            return;
+        }
         match kind {
             Some(ControlKind::Status) => respond(&req, true, "", &status),
             Some(ControlKind::Shutdown) => {
