@@ -23,6 +23,14 @@ struct Cli {
 enum Command {
     /// Record until SIGTERM/SIGINT (the default).
     Record(RecordArgs),
+    /// Write metrics.json and PNG plots from a recording.
+    Report {
+        /// The recording (.mcap).
+        recording: PathBuf,
+        /// Output directory (default: the recording's directory).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
 }
 
 #[derive(Args, Clone)]
@@ -44,6 +52,17 @@ fn main() -> anyhow::Result<()> {
     match cli.command {
         None => run_record(cli.record),
         Some(Command::Record(args)) => run_record(args),
+        Some(Command::Report { recording, out }) => {
+            let out = out.unwrap_or_else(|| {
+                recording
+                    .parent()
+                    .map(PathBuf::from)
+                    .unwrap_or_else(|| PathBuf::from("."))
+            });
+            let m = gaze_recorder::report::write_report(&recording, &out)?;
+            print_report(&m, &out);
+            Ok(())
+        }
     }
 }
 
@@ -68,4 +87,34 @@ fn run_record(args: RecordArgs) -> anyhow::Result<()> {
     let s = record(&instance, &opts).with_context(|| format!("recording to {}", out.display()))?;
     tracing::info!(received = s.received, written = s.written, dropped = s.dropped, out = %out.display(), "recording finished");
     Ok(())
+}
+
+fn print_report(m: &gaze_recorder::report::Metrics, out: &std::path::Path) {
+    println!("recording {} ({:.1} s)", m.recording, m.duration_s);
+    for (topic, c) in &m.channels {
+        println!("  {topic:16} {:8} messages {:8.2} Hz", c.count, c.rate_hz);
+    }
+    if let Some(l) = &m.wire_to_wire_us {
+        println!(
+            "  wire-to-wire µs: p50 {:.1}  p99 {:.1}  p99.9 {:.1}  max {:.1}  ({} commands)",
+            l.p50, l.p99, l.p999, l.max, l.count
+        );
+    }
+    if let Some(g) = &m.gaze_error_deg {
+        for (eye, e) in g {
+            println!(
+                "  gaze error {eye:5} deg: rms {:.3}  max {:.3}",
+                e.rms, e.max
+            );
+        }
+    }
+    println!(
+        "  mode changes {}, restarts {}",
+        m.mode_changes.len(),
+        m.restarts.len()
+    );
+    println!("report: {}", out.join("metrics.json").display());
+    for p in &m.plots {
+        println!("plot:   {}", out.join(p).display());
+    }
 }

@@ -1,0 +1,434 @@
+//! `gaze-recorder report RUN.mcap`: reads a recording back into time series and writes `metrics.json` and
+//! the plots (see `plot`).
+//!
+//! What is computed here is what the recording alone says: rates, wire-to-wire latency, mode changes,
+//! restarts, the gaze error series. The stabilization figures (residual ratio, gain and phase) are defined
+//! once, in `gaze_sim::metrics`; `metrics.json` has a `stabilization` key for them, `null` until the
+//! report calls that module on `Recording::truth` (the seam is `stabilization`, below).
+
+use crate::channel::Channel;
+use gaze_common::geometry::{JointOrder, from_wxyz};
+use gaze_common::msg::motor_outcome;
+use hdrhistogram::Histogram;
+use serde::Serialize;
+use serde_json::Value;
+use std::collections::BTreeMap;
+use std::path::Path;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    #[error("{path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("{path}: not a readable MCAP file: {source}")]
+    Mcap {
+        path: String,
+        source: mcap::McapError,
+    },
+    #[error("{path}: the recording has no messages")]
+    Empty { path: String },
+    #[error("plot {file}: {detail}")]
+    Plot { file: String, detail: String },
+    #[error("json: {0}")]
+    Json(#[from] serde_json::Error),
+}
+
+/// Per-axis angles, degrees, in plot order: roll (x), pitch (y), yaw (z).
+pub type Rpy = [f64; 3];
+
+/// One `truth` message, as the plots need it. Times are seconds since the first message of the recording.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TruthRow {
+    pub t_s: f64,
+    pub head: Rpy,
+    pub eye_in_head: [Rpy; 2],
+    pub eye_in_space: [Rpy; 2],
+    /// Geodesic gaze error per eye, degrees.
+    pub gaze_error_deg: [f64; 2],
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ModeChange {
+    pub t_s: f64,
+    pub from: Option<String>,
+    pub to: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Restart {
+    pub t_s: f64,
+    pub name: String,
+    pub old_pid: u64,
+    pub new_pid: u64,
+}
+
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ChannelStats {
+    pub count: u64,
+    pub first_ns: u64,
+    pub last_ns: u64,
+}
+
+/// A recording, read back.
+#[derive(Debug, Clone, Default)]
+pub struct Recording {
+    pub t0_ns: u64,
+    pub end_ns: u64,
+    pub channels: BTreeMap<String, ChannelStats>,
+    pub truth: Vec<TruthRow>,
+    /// Wire-to-wire latency of each executed command, µs, with its time.
+    pub latency_us: Vec<(f64, f64)>,
+    pub motor_outcomes: BTreeMap<&'static str, u64>,
+    pub mode_changes: Vec<ModeChange>,
+    pub restarts: Vec<Restart>,
+    /// The recorder's own drop counter at the end of the recording.
+    pub recorder_dropped: Option<u64>,
+}
+
+impl Recording {
+    pub fn read(path: &Path) -> Result<Self, ReportError> {
+        let p = || path.display().to_string();
+        let bytes = std::fs::read(path).map_err(|source| ReportError::Io { path: p(), source })?;
+        let mut rec = Recording::default();
+        let mut messages = Vec::new();
+        let stream = mcap::MessageStream::new(&bytes)
+            .map_err(|source| ReportError::Mcap { path: p(), source })?;
+        for m in stream {
+            let m = m.map_err(|source| ReportError::Mcap { path: p(), source })?;
+            let s = rec.channels.entry(m.channel.topic.clone()).or_default();
+            if s.count == 0 {
+                s.first_ns = m.log_time;
+            }
+            s.count += 1;
+            s.last_ns = s.last_ns.max(m.log_time);
+            let Some(channel) = Channel::from_topic(&m.channel.topic).filter(|c| !c.is_camera())
+            else {
+                continue;
+            };
+            // A message that is not JSON (another tool's channel) is counted above and skipped here.
+            if let Ok(v) = serde_json::from_slice::<Value>(&m.data) {
+                messages.push((m.log_time, channel, v));
+            }
+        }
+        let t0 = rec.channels.values().map(|s| s.first_ns).min();
+        let Some(t0) = t0 else {
+            return Err(ReportError::Empty { path: p() });
+        };
+        rec.t0_ns = t0;
+        rec.end_ns = rec.channels.values().map(|s| s.last_ns).max().unwrap_or(t0);
+        messages.sort_by_key(|(t, _, _)| *t);
+        let mut last_pid: BTreeMap<String, u64> = BTreeMap::new();
+        let mut mode: Option<String> = None;
+        for (t, channel, v) in &messages {
+            let t_s = (*t as f64 - t0 as f64) / 1e9;
+            match channel {
+                Channel::Truth => rec.truth.push(truth_row(t_s, v)),
+                Channel::MotorState => {
+                    let outcome = v["outcome"].as_u64().unwrap_or(u64::MAX);
+                    *rec.motor_outcomes.entry(outcome_name(outcome)).or_default() += 1;
+                    if outcome == motor_outcome::EXECUTED as u64
+                        && let Some(us) = v["wire_to_wire_us"].as_f64()
+                    {
+                        rec.latency_us.push((t_s, us));
+                    }
+                }
+                Channel::EyeCommand => {
+                    let name = v["mode_name"].as_str().unwrap_or("unknown").to_string();
+                    if mode.as_deref() != Some(name.as_str()) {
+                        rec.mode_changes.push(ModeChange {
+                            t_s,
+                            from: mode.replace(name.clone()),
+                            to: name,
+                        });
+                    }
+                }
+                Channel::Health => {
+                    let name = v["name"].as_str().unwrap_or("").to_string();
+                    let pid = v["pid"].as_u64().unwrap_or(0);
+                    if name == crate::recorder::PROCESS {
+                        rec.recorder_dropped =
+                            v["counters"]["dropped"].as_u64().or(rec.recorder_dropped);
+                    }
+                    match last_pid.insert(name.clone(), pid) {
+                        Some(old) if old != pid => rec.restarts.push(Restart {
+                            t_s,
+                            name,
+                            old_pid: old,
+                            new_pid: pid,
+                        }),
+                        _ => {}
+                    }
+                }
+                _ => {}
+            }
+        }
+        Ok(rec)
+    }
+
+    pub fn duration_s(&self) -> f64 {
+        (self.end_ns - self.t0_ns) as f64 / 1e9
+    }
+}
+
+fn outcome_name(outcome: u64) -> &'static str {
+    match outcome as u32 {
+        motor_outcome::EXECUTED => "executed",
+        motor_outcome::STALE_HELD => "stale_held",
+        motor_outcome::INVALID_HELD => "invalid_held",
+        motor_outcome::NECK => "neck",
+        _ => "unknown",
+    }
+}
+
+/// A JSON array of numbers; `null` (a non-finite value on the bus) reads as NaN.
+fn floats<const N: usize>(v: &Value) -> [f64; N] {
+    std::array::from_fn(|i| v[i].as_f64().unwrap_or(f64::NAN))
+}
+
+/// Roll, pitch, yaw (degrees) of a rotation, read off as a yaw-pitch-roll (Fick) sequence.
+fn rpy_deg(r: &gaze_common::geometry::Rot) -> Rpy {
+    let [yaw, pitch, roll] = JointOrder::Zyx.decompose(r).angles;
+    [roll.to_degrees(), pitch.to_degrees(), yaw.to_degrees()]
+}
+
+/// Head, eye-in-head and eye-in-space angles all read the same way off the true orientations, so the
+/// three series are comparable whatever joint order the gimbals are configured with.
+fn truth_row(t_s: f64, v: &Value) -> TruthRow {
+    let head = from_wxyz(floats::<4>(&v["head_quat"]));
+    let eyes = [0, 1].map(|i| from_wxyz(floats::<4>(&v["eye_quat"][i])));
+    TruthRow {
+        t_s,
+        head: rpy_deg(&head),
+        eye_in_head: eyes.map(|e| rpy_deg(&(head.inverse() * e))),
+        eye_in_space: eyes.map(|e| rpy_deg(&e)),
+        gaze_error_deg: floats::<2>(&v["gaze_error"]).map(f64::to_degrees),
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct LatencyMetrics {
+    pub p50: f64,
+    pub p90: f64,
+    pub p99: f64,
+    pub p999: f64,
+    pub max: f64,
+    pub count: u64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ErrorMetrics {
+    pub rms: f64,
+    pub mean: f64,
+    pub max: f64,
+    pub samples: usize,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ChannelMetrics {
+    pub count: u64,
+    pub rate_hz: f64,
+}
+
+/// `metrics.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct Metrics {
+    pub recording: String,
+    pub duration_s: f64,
+    pub channels: BTreeMap<String, ChannelMetrics>,
+    pub wire_to_wire_us: Option<LatencyMetrics>,
+    pub motor_outcomes: BTreeMap<&'static str, u64>,
+    pub mode_changes: Vec<ModeChange>,
+    pub time_in_mode_s: BTreeMap<String, f64>,
+    pub restarts: Vec<Restart>,
+    pub gaze_error_deg: Option<BTreeMap<&'static str, ErrorMetrics>>,
+    pub recorder_dropped: Option<u64>,
+    /// Residual ratio, gain and phase from `gaze_sim::metrics`; null until that module is wired in.
+    pub stabilization: Option<Value>,
+    pub plots: Vec<String>,
+}
+
+impl Metrics {
+    pub fn of(rec: &Recording, source: &Path) -> Metrics {
+        let channels = rec
+            .channels
+            .iter()
+            .map(|(topic, s)| {
+                let span = (s.last_ns - s.first_ns) as f64 / 1e9;
+                // n messages span n−1 periods.
+                let rate_hz = if s.count > 1 && span > 0.0 {
+                    (s.count - 1) as f64 / span
+                } else {
+                    0.0
+                };
+                (
+                    topic.clone(),
+                    ChannelMetrics {
+                        count: s.count,
+                        rate_hz,
+                    },
+                )
+            })
+            .collect();
+        Metrics {
+            recording: source.display().to_string(),
+            duration_s: rec.duration_s(),
+            channels,
+            wire_to_wire_us: latency_metrics(&rec.latency_us),
+            motor_outcomes: rec.motor_outcomes.clone(),
+            mode_changes: rec.mode_changes.clone(),
+            time_in_mode_s: time_in_mode(rec),
+            restarts: rec.restarts.clone(),
+            gaze_error_deg: gaze_error_metrics(&rec.truth),
+            recorder_dropped: rec.recorder_dropped,
+            stabilization: stabilization(rec),
+            plots: Vec::new(),
+        }
+    }
+}
+
+/// The seam for `gaze_sim::metrics` (residual ratio, gain/phase on the stimulated axis); not yet wired in.
+fn stabilization(_rec: &Recording) -> Option<Value> {
+    None
+}
+
+fn latency_metrics(samples: &[(f64, f64)]) -> Option<LatencyMetrics> {
+    if samples.is_empty() {
+        return None;
+    }
+    // Tenths of a microsecond, up to 10 s.
+    let mut h = Histogram::<u64>::new_with_bounds(1, 100_000_000, 3).expect("static bounds");
+    for &(_, us) in samples {
+        h.saturating_record(((us * 10.0).round() as u64).clamp(1, 100_000_000));
+    }
+    let q = |x: f64| h.value_at_quantile(x) as f64 / 10.0;
+    Some(LatencyMetrics {
+        p50: q(0.5),
+        p90: q(0.9),
+        p99: q(0.99),
+        p999: q(0.999),
+        max: h.max() as f64 / 10.0,
+        count: h.len(),
+    })
+}
+
+fn gaze_error_metrics(truth: &[TruthRow]) -> Option<BTreeMap<&'static str, ErrorMetrics>> {
+    if truth.is_empty() {
+        return None;
+    }
+    let per_eye = |i: usize| {
+        let v: Vec<f64> = truth
+            .iter()
+            .map(|r| r.gaze_error_deg[i])
+            .filter(|x| x.is_finite())
+            .collect();
+        let n = v.len().max(1) as f64;
+        ErrorMetrics {
+            rms: (v.iter().map(|x| x * x).sum::<f64>() / n).sqrt(),
+            mean: v.iter().sum::<f64>() / n,
+            max: v.iter().copied().fold(0.0, f64::max),
+            samples: v.len(),
+        }
+    };
+    Some(BTreeMap::from([
+        ("left", per_eye(0)),
+        ("right", per_eye(1)),
+    ]))
+}
+
+/// Seconds spent in each mode, from each change to the next (the last one to the end of the recording).
+fn time_in_mode(rec: &Recording) -> BTreeMap<String, f64> {
+    let mut out = BTreeMap::new();
+    let end = rec.duration_s();
+    for (i, c) in rec.mode_changes.iter().enumerate() {
+        let until = rec.mode_changes.get(i + 1).map_or(end, |n| n.t_s);
+        *out.entry(c.to.clone()).or_insert(0.0) += until - c.t_s;
+    }
+    out
+}
+
+/// Reads `mcap`, writes `out/metrics.json` and the plots; returns the metrics.
+pub fn write_report(mcap: &Path, out: &Path) -> Result<Metrics, ReportError> {
+    let rec = Recording::read(mcap)?;
+    std::fs::create_dir_all(out).map_err(|source| ReportError::Io {
+        path: out.display().to_string(),
+        source,
+    })?;
+    let mut metrics = Metrics::of(&rec, mcap);
+    metrics.plots = crate::plot::all(&rec, out)?;
+    let path = out.join("metrics.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&metrics)? + "\n").map_err(|source| {
+        ReportError::Io {
+            path: path.display().to_string(),
+            source,
+        }
+    })?;
+    Ok(metrics)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    #[test]
+    fn eye_in_head_is_relative_to_the_head() {
+        // Head rolled 10° about x; eye counter-rolled to level in space: eye-in-head −10°, in space 0°.
+        let q = |a: f64| json!([(a / 2.0).cos(), (a / 2.0).sin(), 0.0, 0.0]);
+        let r = 10f64.to_radians();
+        let v = json!({"head_quat": q(r), "eye_quat": [q(0.0), q(r)], "gaze_error": [0.01, null]});
+        let row = truth_row(1.0, &v);
+        assert!((row.head[0] - 10.0).abs() < 1e-9);
+        assert!((row.eye_in_head[0][0] + 10.0).abs() < 1e-9);
+        assert!(row.eye_in_space[0][0].abs() < 1e-9);
+        assert!(row.eye_in_head[1][0].abs() < 1e-9);
+        assert!((row.gaze_error_deg[0] - 0.01f64.to_degrees()).abs() < 1e-12);
+        assert!(row.gaze_error_deg[1].is_nan(), "null reads as NaN");
+    }
+
+    #[test]
+    fn gaze_error_statistics_skip_non_finite_samples() {
+        let row = |e: f64| TruthRow {
+            t_s: 0.0,
+            head: [0.0; 3],
+            eye_in_head: [[0.0; 3]; 2],
+            eye_in_space: [[0.0; 3]; 2],
+            gaze_error_deg: [e, 1.0],
+        };
+        let m = gaze_error_metrics(&[row(3.0), row(f64::NAN), row(4.0)]).unwrap();
+        assert_eq!(m["left"].samples, 2);
+        assert!((m["left"].rms - 12.5f64.sqrt()).abs() < 1e-12);
+        assert_eq!(m["left"].max, 4.0);
+        assert_eq!(m["right"].samples, 3);
+    }
+
+    #[test]
+    fn time_in_mode_runs_to_the_end() {
+        let rec = Recording {
+            t0_ns: 0,
+            end_ns: 10_000_000_000,
+            mode_changes: vec![
+                ModeChange {
+                    t_s: 0.0,
+                    from: None,
+                    to: "full".into(),
+                },
+                ModeChange {
+                    t_s: 4.0,
+                    from: Some("full".into()),
+                    to: "vor-only".into(),
+                },
+                ModeChange {
+                    t_s: 6.0,
+                    from: Some("vor-only".into()),
+                    to: "full".into(),
+                },
+            ],
+            ..Default::default()
+        };
+        let t = time_in_mode(&rec);
+        assert_eq!(t["full"], 8.0);
+        assert_eq!(t["vor-only"], 2.0);
+    }
+}

@@ -1,0 +1,161 @@
+//! `gaze-recorder report` on a small recording made with the recorder's own writer: metrics.json says what
+//! the recording holds (latency, modes, restarts, gaze error, rates) and the PNG plots are written.
+
+use gaze_common::geometry::{rx, to_wxyz};
+use gaze_common::health::Heartbeat;
+use gaze_common::msg::*;
+use gaze_recorder::channel::Record;
+use gaze_recorder::writer::{McapSink, run};
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::process::Command;
+
+const T0: u64 = 1_000_000_000_000;
+const MS: u64 = 1_000_000;
+
+/// 4 s at 60 Hz: head rolling ±10° at 0.5 Hz, the eyes counter-rolling with 10 % residual; a mode change to
+/// VOR-only at 2 s and back at 3 s; the tracker restarted at 2.5 s; commands at 150 µs, one at 900 µs.
+fn make_recording(path: &Path) {
+    let sink = McapSink::create(path, &BTreeMap::new()).unwrap();
+    let (tx, rx_) = std::sync::mpsc::sync_channel(100_000);
+    let writer = std::thread::spawn(move || run(sink, rx_).unwrap());
+    let mut tracker_a = Heartbeat::new("tracker");
+    for i in 0..240u64 {
+        let t = T0 + i * 16_666_667;
+        let t_s = i as f64 / 60.0;
+        let head = (10f64.to_radians()) * (std::f64::consts::PI * t_s).sin();
+        let eye_space = 0.1 * head;
+        let q_head = to_wxyz(&rx(head));
+        let q_eye = to_wxyz(&rx(eye_space));
+        tx.send(Record::Truth(Truth {
+            seq: i,
+            t_ns: t,
+            sim_time_s: t_s,
+            head_quat: q_head,
+            eye_quat: [q_eye, q_eye],
+            gaze_error: [eye_space.abs(), 2.0 * eye_space.abs()],
+            ..Default::default()
+        }))
+        .unwrap();
+        let mode = if (120..180).contains(&i) {
+            Mode::VorOnly
+        } else {
+            Mode::Full
+        };
+        tx.send(Record::EyeCommand(EyeCommand {
+            seq: i,
+            t_ns: t,
+            mode: mode as u32,
+            ..Default::default()
+        }))
+        .unwrap();
+        let w2w = if i == 100 { 900_000 } else { 150_000 };
+        tx.send(Record::MotorState(MotorState {
+            seq: i,
+            t_ns: t,
+            written_ns: t + w2w,
+            outcome: motor_outcome::EXECUTED,
+            ..Default::default()
+        }))
+        .unwrap();
+        if i % 6 == 0 {
+            let mut h = tracker_a.beat(ProcState::Running, 0, &[]);
+            h.t_ns = t;
+            if i >= 150 {
+                h.pid += 1000; // the restarted tracker
+            }
+            tx.send(Record::Health(h)).unwrap();
+        }
+    }
+    // A held command is counted, but is not a latency.
+    tx.send(Record::MotorState(MotorState {
+        seq: 999,
+        t_ns: T0 + 3_990 * MS,
+        written_ns: T0 + 3_990 * MS + 50_000_000,
+        outcome: motor_outcome::STALE_HELD,
+        ..Default::default()
+    }))
+    .unwrap();
+    drop(tx);
+    writer.join().unwrap();
+}
+
+fn is_png(path: &Path) -> bool {
+    let bytes = std::fs::read(path).unwrap_or_default();
+    bytes.len() > 10_000 && bytes.starts_with(b"\x89PNG\r\n\x1a\n")
+}
+
+#[test]
+fn report_writes_metrics_and_plots() {
+    let dir = std::env::temp_dir().join(format!("gaze-report-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mcap = dir.join("run.mcap");
+    make_recording(&mcap);
+    let out = dir.join("report");
+    let status = Command::new(env!("CARGO_BIN_EXE_gaze-recorder"))
+        .args([
+            "report",
+            mcap.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .status()
+        .unwrap();
+    assert!(status.success());
+
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap()).unwrap();
+    let w = &m["wire_to_wire_us"];
+    assert_eq!(w["count"], 240, "the held command is not a latency");
+    assert!((w["p50"].as_f64().unwrap() - 150.0).abs() < 1.0, "{w}");
+    assert!((w["max"].as_f64().unwrap() - 900.0).abs() < 2.0, "{w}");
+    assert_eq!(m["motor_outcomes"]["stale_held"], 1);
+    assert_eq!(m["motor_outcomes"]["executed"], 240);
+
+    let modes: Vec<&str> = m["mode_changes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["to"].as_str().unwrap())
+        .collect();
+    assert_eq!(modes, ["full", "vor-only", "full"]);
+    let vor_at = m["mode_changes"][1]["t_s"].as_f64().unwrap();
+    assert!((vor_at - 2.0).abs() < 0.02, "{vor_at}");
+    assert!((m["time_in_mode_s"]["vor-only"].as_f64().unwrap() - 1.0).abs() < 0.02);
+
+    let restarts = m["restarts"].as_array().unwrap();
+    assert_eq!(restarts.len(), 1);
+    assert_eq!(restarts[0]["name"], "tracker");
+    assert!((restarts[0]["t_s"].as_f64().unwrap() - 2.5).abs() < 0.02);
+
+    let rate = m["channels"]["/truth"]["rate_hz"].as_f64().unwrap();
+    assert!((rate - 60.0).abs() < 0.1, "{rate}");
+    // Gaze error: 10 % of a 10° sine → RMS 1°/√2 (left), twice that (right).
+    let rms_l = m["gaze_error_deg"]["left"]["rms"].as_f64().unwrap();
+    let rms_r = m["gaze_error_deg"]["right"]["rms"].as_f64().unwrap();
+    assert!((rms_l - 1.0 / 2f64.sqrt()).abs() < 0.02, "{rms_l}");
+    assert!((rms_r / rms_l - 2.0).abs() < 1e-6);
+    assert!(m["stabilization"].is_null());
+
+    for png in ["timeseries.png", "gaze_error.png", "latency.png"] {
+        assert!(is_png(&out.join(png)), "{png} missing or empty");
+        assert!(m["plots"].as_array().unwrap().iter().any(|p| p == png));
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn report_on_a_file_that_is_not_mcap_fails_clearly() {
+    let dir = std::env::temp_dir().join(format!("gaze-report-bad-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let bad = dir.join("bad.mcap");
+    std::fs::write(&bad, b"not an mcap file").unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_gaze-recorder"))
+        .args(["report", bad.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("bad.mcap") && err.contains("MCAP"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
