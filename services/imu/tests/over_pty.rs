@@ -1,0 +1,351 @@
+//! The real gaze-imu process against the Xsens emulator on a real pseudo-terminal, observed on the bus.
+//! The emulator runs in this test process (gaze-sim's library), so its own counts are exact and at hand.
+
+use gaze_common::msg::{Health, ImuSample, imu_flags};
+use gaze_common::topics::{Bus, HEALTH, IMU, Instance, Sub};
+use gaze_sim::xsens_emu::{
+    EmuHandle, EmuOptions, Fault, FaultPlan, ImuSource, Measurement, SineMotion, spawn,
+};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
+
+static COUNTER: AtomicUsize = AtomicUsize::new(0);
+
+fn unique() -> String {
+    format!(
+        "ti{}x{}",
+        std::process::id(),
+        COUNTER.fetch_add(1, Ordering::Relaxed)
+    )
+}
+
+/// A run directory for the pty symlink, removed at the end.
+struct RunDir(PathBuf);
+
+impl RunDir {
+    fn new(name: &str) -> Self {
+        let p = std::env::temp_dir().join(format!("gaze-imu-{name}"));
+        std::fs::create_dir_all(&p).unwrap();
+        Self(p)
+    }
+    fn link(&self) -> PathBuf {
+        self.0.join("imu.tty")
+    }
+}
+
+impl Drop for RunDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// The driver process; SIGTERM and reap on drop (kill if it does not stop).
+struct Driver(Child);
+
+impl Driver {
+    fn start(instance: &Instance, link: &Path) -> Self {
+        let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/devices/xsens.toml");
+        let child = Command::new(env!("CARGO_BIN_EXE_gaze-imu"))
+            .arg("--config")
+            .arg(config)
+            .arg("--port")
+            .arg(link)
+            .env(Instance::ENV, instance.name())
+            .env("RUST_LOG", "warn")
+            .spawn()
+            .expect("start gaze-imu");
+        Self(child)
+    }
+}
+
+impl Drop for Driver {
+    fn drop(&mut self) {
+        // SAFETY: kill(2) on our own child's pid.
+        unsafe { libc::kill(self.0.id() as i32, libc::SIGTERM) };
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while Instant::now() < deadline {
+            if let Ok(Some(_)) = self.0.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Everything the driver publishes, as this test saw it.
+struct Observer {
+    _bus: Bus,
+    imu: Sub<ImuSample>,
+    health: Sub<Health>,
+    samples: Vec<ImuSample>,
+    last_health: Option<Health>,
+}
+
+impl Observer {
+    fn new(instance: &Instance) -> Self {
+        let bus = Bus::open(instance, "test").unwrap();
+        Self {
+            imu: bus.subscriber(&IMU).unwrap(),
+            health: bus.subscriber(&HEALTH).unwrap(),
+            _bus: bus,
+            samples: Vec::new(),
+            last_health: None,
+        }
+    }
+
+    fn pump(&mut self) {
+        if let Some(s) = self.imu.receive_timeout(Duration::from_millis(20)).unwrap() {
+            self.samples.push(s);
+        }
+        self.imu.drain(|s| self.samples.push(s)).unwrap();
+        let mut last = None;
+        self.health
+            .drain(|h| {
+                if h.name.as_str() == "imu" {
+                    last = Some(h);
+                }
+            })
+            .unwrap();
+        if last.is_some() {
+            self.last_health = last;
+        }
+    }
+
+    /// Pumps until `done` holds or `timeout` passes; true if it held.
+    fn until(&mut self, timeout: Duration, mut done: impl FnMut(&Self) -> bool) -> bool {
+        let deadline = Instant::now() + timeout;
+        while Instant::now() < deadline {
+            self.pump();
+            if done(self) {
+                return true;
+            }
+        }
+        false
+    }
+
+    fn counter(&self, name: &str) -> u64 {
+        self.last_health
+            .as_ref()
+            .and_then(|h| h.counter(name))
+            .unwrap_or_else(|| panic!("no `{name}` in the imu heartbeat"))
+    }
+
+    /// Waits for the stream to have delivered `n` samples and the heartbeat to say so.
+    fn settle(&mut self, n: usize, timeout: Duration) {
+        let ok = self.until(timeout, |o| {
+            o.samples.len() >= n
+                && o.last_health
+                    .as_ref()
+                    .and_then(|h| h.counter("published"))
+                    .is_some_and(|p| p as usize >= n)
+        });
+        assert!(
+            ok,
+            "got {} samples of {n}; last heartbeat {:?}",
+            self.samples.len(),
+            self.last_health
+        );
+        // Nothing more may come: the emulator has stopped streaming.
+        self.until(Duration::from_millis(500), |_| false);
+    }
+}
+
+fn emulator(link: PathBuf, faults: FaultPlan, slots: u64, reopen: Option<u64>) -> EmuHandle {
+    emulator_with(link, faults, slots, reopen, Box::new(SineMotion::default()))
+}
+
+fn emulator_with(
+    link: PathBuf,
+    faults: FaultPlan,
+    slots: u64,
+    reopen_after: Option<u64>,
+    source: Box<dyn ImuSource>,
+) -> EmuHandle {
+    spawn(
+        EmuOptions {
+            link,
+            faults,
+            max_slots: Some(slots),
+            reopen_after,
+        },
+        source,
+    )
+    .unwrap()
+}
+
+fn counters(samples: &[ImuSample]) -> Vec<u32> {
+    samples.iter().map(|s| s.sensor_counter).collect()
+}
+
+#[test]
+fn ten_seconds_of_streaming_lose_nothing() {
+    let name = unique();
+    let instance = Instance::new(&name).unwrap();
+    let dir = RunDir::new(&name);
+    let mut obs = Observer::new(&instance);
+    let emu = emulator(dir.link(), FaultPlan::default(), 600, None);
+    let _driver = Driver::start(&instance, &dir.link());
+    obs.settle(600, Duration::from_secs(45));
+    let stats = emu.stop().unwrap();
+
+    assert_eq!(stats.good, 600);
+    assert_eq!(obs.samples.len(), 600, "one sample per emulated frame");
+    assert_eq!(counters(&obs.samples), (0..600).collect::<Vec<u32>>());
+    for (i, s) in obs.samples.iter().enumerate() {
+        assert_eq!(s.seq, i as u64 + 1);
+        assert_eq!(s.flags & imu_flags::COUNTER_GAP, 0);
+        assert_ne!(s.flags & imu_flags::HAS_ORIENTATION, 0);
+        let g = s.acc.iter().map(|a| a * a).sum::<f64>().sqrt();
+        assert!((g - 9.81).abs() < 1e-3, "specific force at rest is gravity: {g}");
+        let q = s.quat.iter().map(|a| a * a).sum::<f64>().sqrt();
+        assert!((q - 1.0).abs() < 1e-5);
+    }
+    // Stamped on arrival: increasing, and spread over the emulated 10 s (wide margin: shared machine).
+    assert!(obs.samples.windows(2).all(|w| w[1].t_ns > w[0].t_ns));
+    let span_s = (obs.samples[599].t_ns - obs.samples[0].t_ns) as f64 * 1e-9;
+    assert!((8.0..20.0).contains(&span_s), "600 samples at 60 Hz took {span_s} s");
+    for c in [
+        "bad_checksum",
+        "truncated",
+        "bad_length",
+        "garbage_bytes",
+        "bad_mtdata",
+        "rejected",
+        "counter_gaps",
+        "missed_samples",
+    ] {
+        assert_eq!(obs.counter(c), 0, "{c}");
+    }
+    assert_eq!(obs.counter("published"), 600);
+    assert_eq!(obs.counter("setups"), 1);
+}
+
+#[test]
+fn faulty_frames_are_counted_and_never_published() {
+    let name = unique();
+    let instance = Instance::new(&name).unwrap();
+    let dir = RunDir::new(&name);
+    let plan = FaultPlan {
+        every: 10,
+        kinds: vec![
+            Fault::Garbage,
+            Fault::BadChecksum,
+            Fault::Truncate,
+            Fault::Silence,
+        ],
+        silence_slots: 6,
+    };
+    let slots = 300u64;
+    let delivered: Vec<u32> = (0..slots)
+        .filter(|k| plan.slot(*k).delivers())
+        .map(|k| k as u32)
+        .collect();
+    let lost = slots as usize - delivered.len();
+    // Runs of lost slots: each is one counter gap at the next delivered sample.
+    let gaps = delivered.windows(2).filter(|w| w[1] != w[0] + 1).count() as u64;
+
+    let mut obs = Observer::new(&instance);
+    let emu = emulator(dir.link(), plan, slots, None);
+    let _driver = Driver::start(&instance, &dir.link());
+    obs.settle(delivered.len(), Duration::from_secs(40));
+    let stats = emu.stop().unwrap();
+
+    assert!(stats.bad_checksum > 0 && stats.truncated > 0 && stats.silenced > 0);
+    assert!(stats.garbage_bytes > 0);
+    assert_eq!(stats.good as usize, delivered.len());
+    // Every good frame arrived, and nothing else.
+    assert_eq!(counters(&obs.samples), delivered);
+    assert_eq!(obs.counter("published"), stats.good);
+    // Every bad one is counted as what it was.
+    assert_eq!(obs.counter("bad_checksum"), stats.bad_checksum);
+    assert_eq!(obs.counter("truncated"), stats.truncated);
+    assert!(obs.counter("garbage_bytes") >= stats.garbage_bytes);
+    assert_eq!(obs.counter("counter_gaps"), gaps);
+    assert_eq!(obs.counter("missed_samples"), lost as u64);
+    let flagged = obs
+        .samples
+        .iter()
+        .filter(|s| s.flags & imu_flags::COUNTER_GAP != 0)
+        .count() as u64;
+    assert_eq!(flagged, gaps);
+    assert_eq!(obs.counter("bad_length") + obs.counter("bad_mtdata"), 0);
+}
+
+/// Every 7th measurement has a NaN rate, every 11th an impossible acceleration.
+struct Poisoned {
+    inner: SineMotion,
+    n: u64,
+}
+
+impl ImuSource for Poisoned {
+    fn measure(&mut self, t_s: f64) -> Measurement {
+        let mut m = self.inner.measure(t_s);
+        self.n += 1;
+        if self.n % 7 == 0 {
+            m.gyr[1] = f64::NAN;
+        } else if self.n % 11 == 0 {
+            m.acc[0] = 1e6;
+        }
+        m
+    }
+}
+
+#[test]
+fn non_finite_and_impossible_values_never_reach_the_bus() {
+    let name = unique();
+    let instance = Instance::new(&name).unwrap();
+    let dir = RunDir::new(&name);
+    let mut obs = Observer::new(&instance);
+    let source = Poisoned {
+        inner: SineMotion::default(),
+        n: 0,
+    };
+    let emu = emulator_with(dir.link(), FaultPlan::default(), 120, None, Box::new(source));
+    let _driver = Driver::start(&instance, &dir.link());
+    let ok = obs.until(Duration::from_secs(30), |o| {
+        o.last_health.as_ref().is_some_and(|h| {
+            h.counter("published").unwrap_or(0) + h.counter("rejected").unwrap_or(0) >= 120
+        })
+    });
+    assert!(ok, "heartbeat {:?}", obs.last_health);
+    obs.until(Duration::from_millis(300), |_| false);
+    let stats = emu.stop().unwrap();
+    assert_eq!(stats.good, 120);
+    let rejected = obs.counter("rejected");
+    assert!(
+        rejected >= 120 / 7,
+        "at least every 7th measurement (power-on frames come first): {rejected}"
+    );
+    assert_eq!(obs.samples.len() as u64 + rejected, 120);
+    for s in &obs.samples {
+        assert!(s.gyr.iter().chain(&s.acc).all(|v| v.is_finite() && v.abs() < 1e3));
+    }
+}
+
+#[test]
+fn the_stream_resumes_after_the_pty_closes_and_reopens() {
+    let name = unique();
+    let instance = Instance::new(&name).unwrap();
+    let dir = RunDir::new(&name);
+    let mut obs = Observer::new(&instance);
+    let emu = emulator(dir.link(), FaultPlan::default(), 240, Some(120));
+    let _driver = Driver::start(&instance, &dir.link());
+    obs.settle(240, Duration::from_secs(40));
+    let stats = emu.stop().unwrap();
+
+    assert_eq!(stats.reopens, 1);
+    assert_eq!(stats.good, 240);
+    assert_eq!(obs.samples.len(), 240);
+    // Two sessions, each counted from 0 by the device after GoToMeasurement.
+    let want: Vec<u32> = (0..120).chain(0..120).collect();
+    assert_eq!(counters(&obs.samples), want);
+    assert_eq!(obs.counter("opens"), 2);
+    assert_eq!(obs.counter("setups"), 2);
+    assert_eq!(obs.counter("counter_gaps"), 0, "a new session is not a gap");
+    // seq runs on across the reopen: consumers see one stream.
+    assert!(obs.samples.windows(2).all(|w| w[1].seq == w[0].seq + 1));
+}
