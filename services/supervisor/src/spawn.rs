@@ -121,7 +121,11 @@ mod tests {
     use super::*;
 
     #[test]
-    fn child_is_pinned_before_it_runs_and_fifo_failure_is_not_fatal() {
+    fn child_is_pinned_and_prioritised_before_it_runs_or_runs_anyway() {
+        // Whether this machine grants SCHED_FIFO at all (asked from a throwaway thread).
+        let granted = std::thread::spawn(|| rt::set_fifo(10).is_ok())
+            .join()
+            .unwrap();
         let cpu = rt::allowed_cpus().unwrap()[0];
         let argv = vec!["sleep".to_string(), "5".to_string()];
         let mut child = spawn(&Launch {
@@ -135,6 +139,15 @@ mod tests {
         .unwrap();
         let pid = child.id();
         assert_eq!(cpus_allowed_list(pid), Some(cpu.to_string()));
+        // SAFETY: a query on our own child.
+        let policy = unsafe { libc::sched_getscheduler(pid as i32) };
+        let want = if granted {
+            libc::SCHED_FIFO
+        } else {
+            libc::SCHED_OTHER
+        };
+        assert_eq!(policy, want, "granted={granted}");
+        assert!(child.try_wait().unwrap().is_none(), "runs either way");
         signal_group(pid, libc::SIGKILL);
         let status = child.wait().unwrap();
         assert!(!status.success());

@@ -383,6 +383,15 @@ restart = "never"
     }
     let left = topics::leftover_resources(&sup.instance);
     assert!(left.is_empty(), "{left:?}\n{}", sup.log());
+    // Not even the domain segment is left in shared memory.
+    let prefix = sup.instance.file_prefix();
+    let shm: Vec<String> = std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with(&prefix))
+        .collect();
+    assert!(shm.is_empty(), "{shm:?}");
     assert!(
         sup.log().contains("no iceoryx2 resources left"),
         "{}",
