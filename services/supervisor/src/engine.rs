@@ -172,6 +172,17 @@ struct Candidate {
     request: Option<Request>,
 }
 
+/// A child on its way out: SIGTERM at `term_at_ns`, then the usual escalation.
+struct Retiring {
+    name: String,
+    run: Running,
+    term_at_ns: u64,
+}
+
+/// After a swap the old tracker keeps publishing this long, so that fusion has seen the new active id
+/// (in a supervisor heartbeat) before the old stream ends.
+const OLD_TRACKER_GRACE_NS: u64 = 2 * HEARTBEAT_PERIOD_NS;
+
 /// A control request answered once the process reaches a state.
 struct Pending {
     request: Request,
@@ -192,7 +203,9 @@ struct Engine {
     swaps: u64,
     candidate: Option<Candidate>,
     /// Old trackers after a swap, and abandoned candidates, until reaped.
-    retiring: Vec<(String, Running)>,
+    retiring: Vec<Retiring>,
+    /// Publish a heartbeat in this tick (the active tracker changed).
+    beat_now: bool,
     pending: Vec<Pending>,
     shutdown_requests: Vec<Request>,
     shutting_down: bool,
@@ -324,7 +337,7 @@ impl Engine {
             c.run.ready_ns.get_or_insert(now);
             return;
         }
-        if self.retiring.iter().any(|(_, r)| r.pid == h.pid) {
+        if self.retiring.iter().any(|r| r.run.pid == h.pid) {
             return;
         }
         // By pid; else by name, for a child that runs the real program under a wrapper.
@@ -394,11 +407,15 @@ impl Engine {
                 }
             }
         }
-        self.retiring.retain_mut(|(name, r)| {
-            r.escalate(name, now);
-            match r.try_exit(name) {
+        let t = self.stop_timeout_ns();
+        self.retiring.retain_mut(|r| {
+            if now >= r.term_at_ns {
+                r.run.terminate(now, t);
+            }
+            r.run.escalate(&r.name, now);
+            match r.run.try_exit(&r.name) {
                 Some(status) => {
-                    tracing::info!(process = %name, pid = r.pid, %status, "retired");
+                    tracing::info!(process = %r.name, pid = r.run.pid, %status, "retired");
                     false
                 }
                 None => true,
@@ -687,8 +704,6 @@ impl Engine {
                     tracker_id = c.tracker_id,
                     "swap abandoned: new tracker {why}"
                 );
-                c.run
-                    .terminate(now, self.set.supervisor.stop_timeout_ms * MS);
                 if let Some(req) = c.request.take() {
                     respond(
                         &req,
@@ -697,21 +712,25 @@ impl Engine {
                         &self.status(now),
                     );
                 }
-                self.retiring.push(("tracker candidate".into(), c.run));
+                self.retiring.push(Retiring {
+                    name: "tracker candidate".into(),
+                    run: c.run,
+                    term_at_ns: now,
+                });
             }
             return;
         }
         let mut c = self.candidate.take().expect("candidate present");
-        let t = self.stop_timeout_ns();
         let p = &mut self.procs[i];
         let old_id = self.active_tracker;
-        let mut old = p.run.take();
-        if let Some(o) = old.as_mut() {
-            o.terminate(now, t);
-        }
+        let old = p.run.take();
         let old_pid = old.as_ref().map_or(0, |o| o.pid);
         if let Some(o) = old {
-            self.retiring.push((format!("{} (old)", p.cfg.name), o));
+            self.retiring.push(Retiring {
+                name: format!("{} (old)", p.cfg.name),
+                run: o,
+                term_at_ns: now + OLD_TRACKER_GRACE_NS,
+            });
         }
         let new_pid = c.run.pid;
         p.cfg.cmd = c.cmd.clone();
@@ -721,6 +740,7 @@ impl Engine {
         p.budget.reset();
         self.active_tracker = c.tracker_id;
         self.swaps += 1;
+        self.beat_now = true;
         let msg = format!(
             "swapped {}: tracker id {old_id} (pid {old_pid}) -> {} (pid {new_pid})",
             p.cfg.name, c.tracker_id
@@ -809,13 +829,18 @@ impl Engine {
 
     /// Stops the next process in reverse start order; one at a time, so the order holds.
     fn progress_shutdown(&mut self, now: u64) -> bool {
-        let t = self.stop_timeout_ns();
         if let Some(mut c) = self.candidate.take() {
-            c.run.terminate(now, t);
             if let Some(req) = c.request.take() {
                 respond(&req, false, "shutting down", &[]);
             }
-            self.retiring.push(("tracker candidate".into(), c.run));
+            self.retiring.push(Retiring {
+                name: "tracker candidate".into(),
+                run: c.run,
+                term_at_ns: now,
+            });
+        }
+        for r in &mut self.retiring {
+            r.term_at_ns = r.term_at_ns.min(now);
         }
         for p in &mut self.procs {
             if p.run.is_none() && p.state == State::Waiting {
@@ -926,6 +951,7 @@ pub fn run(set: ProcessSet, ctx: Context) -> Result<(), EngineError> {
         swaps: 0,
         candidate: None,
         retiring: Vec::new(),
+        beat_now: false,
         pending: Vec::new(),
         shutdown_requests: Vec::new(),
         shutting_down: false,
@@ -984,7 +1010,8 @@ pub fn run(set: ProcessSet, ctx: Context) -> Result<(), EngineError> {
             e.sample_cpu(now);
             next_cpu = now + 1_000 * MS;
         }
-        if now >= next_beat {
+        if now >= next_beat || e.beat_now {
+            e.beat_now = false;
             if let Err(err) = ports.beat.send(e.heartbeat(&mut hb)) {
                 tracing::warn!("heartbeat: {err}");
             }

@@ -20,8 +20,9 @@
 //!   (a set run without a supervisor) it accepts any id.
 //! - **Hot swap, make before break.** `swap` starts the new tracker beside the old one, waits for its first
 //!   heartbeat and its first `TargetObs` carrying its id (or only the heartbeat when no tracker has
-//!   published for a second: no camera, nothing to join), then publishes the new active id and only then
-//!   stops the old tracker. During the overlap both publish on `TARGET`; fusion follows the active id. If
+//!   published for a second: no camera, nothing to join), then publishes the new active id at once (an
+//!   extra heartbeat), lets the old tracker publish for two more heartbeat periods so fusion has switched,
+//!   and only then stops it. During the overlap both publish on `TARGET`; fusion follows the active id. If
 //!   the new one exits or does not publish within `swap.timeout_ms`, it is stopped and the old one stays.
 //! - **Shutdown.** After the last child is reaped, dead nodes' resources are removed, the instance is checked
 //!   for leftover iceoryx2 files (`gaze_common::topics::leftover_resources`), and the domain segment is
