@@ -113,14 +113,12 @@ impl Rig {
     fn health_until(&self, f: impl Fn(&Health) -> bool) -> Health {
         let end = Instant::now() + WAIT;
         while Instant::now() < end {
-            if let Some(h) = self
+            let h = self
                 .health
                 .receive_timeout(Duration::from_millis(200))
-                .unwrap()
-            {
-                if h.name.as_str() == "motor" && f(&h) {
-                    return h;
-                }
+                .unwrap();
+            if let Some(h) = h.filter(|h| h.name.as_str() == "motor" && f(h)) {
+                return h;
             }
         }
         panic!("no matching heartbeat from gaze-motor within {WAIT:?}");
