@@ -12,6 +12,10 @@ use crate::config::{BestConfig, FusionConfig};
 use gaze_common::geometry::{JointOrder, Rot, Vec3, rodrigues};
 use std::collections::VecDeque;
 
+/// Time constant of the angular acceleration's low-pass, s: passes the head's motion (≤ 5 Hz), not the gyro
+/// noise differentiated at 60 Hz.
+const ANGULAR_ACCEL_FILTER_S: f64 = 0.04;
+
 /// Standard gravity, m/s².
 pub const G: f64 = 9.80665;
 
@@ -49,6 +53,8 @@ pub struct Best {
     history: VecDeque<(ImuStep, State)>,
     startup: Startup,
     vision: bool,
+    last_gyr: Option<Vec3>,
+    angular_accel: Vec3,
     /// Observations older than the history (dropped).
     pub stale_observations: u64,
 }
@@ -82,6 +88,8 @@ impl Best {
             history: VecDeque::new(),
             startup: Startup::default(),
             vision: true,
+            last_gyr: None,
+            angular_accel: Vec3::zeros(),
             stale_observations: 0,
         }
     }
@@ -110,6 +118,7 @@ impl Best {
         {
             self.history.pop_front();
         }
+        self.track_angular_accel(s);
         self.command(s)
     }
 
@@ -152,16 +161,21 @@ impl Best {
             v *= 1.0 - k;
             p += k * (anchor - p);
         }
-        // Tilt: the specific force points up on average; trust it only slowly (it also carries acceleration).
-        // A PI loop, critically damped (k_i = k_p²/4): its integral is the gyro bias about the horizontal axes.
+        // Tilt: the specific force points up on average; trust it only slowly, as it also carries the head's
+        // acceleration. A PI loop, critically damped (k_i = k_p²/4), whose integral is the gyro bias about the
+        // horizontal axes. About the line of sight (where a lateral acceleration tilts it, and where an error is
+        // eye torsion) it is slower still: there the triangle's roll corrects it.
         let mut up = inv * x.up;
         let mut bias = x.bias;
         let f = s.acc.norm();
         if f > 0.5 * G && f < 1.5 * G {
-            let kp = 1.0 / self.cfg.tilt_time_constant_s;
-            let measured = s.acc / f;
-            bias += kp * kp / 4.0 * s.dt * up.cross(&measured);
-            up += (kp * s.dt).min(1.0) * (measured - up);
+            let sight = (p - (self.eyes[0] + self.eyes[1]) / 2.0).normalize();
+            let e = up.cross(&(s.acc / f));
+            let e_sight = e.dot(&sight) * sight;
+            let e_other = e - e_sight;
+            let (kp, kr) = (1.0 / self.cfg.tilt_time_constant_s, 1.0 / self.cfg.tilt_roll_time_constant_s);
+            bias += s.dt / 4.0 * (kp * kp * e_other + kr * kr * e_sight);
+            up = Rot::new(s.dt * (kp * e_other + kr * e_sight)) * up;
         }
         State {
             p,
@@ -173,12 +187,22 @@ impl Best {
     }
 
     /// Eye angles for the state predicted to when the command takes effect.
+    /// Low-passed angular acceleration from successive gyro samples (their difference alone is mostly noise).
+    fn track_angular_accel(&mut self, s: &ImuStep) {
+        if let Some(prev) = self.last_gyr {
+            let k = (s.dt / ANGULAR_ACCEL_FILTER_S).min(1.0);
+            self.angular_accel += k * ((s.gyr - prev) / s.dt - self.angular_accel);
+        }
+        self.last_gyr = Some(s.gyr);
+    }
+
     fn command(&self, s: &ImuStep) -> [[f64; 3]; 2] {
         let h = self.latency_s + self.actuation_s;
         let x = &self.state;
         let w = s.gyr - x.bias;
         let a = s.acc - G * x.up;
-        let inv = rodrigues(&w, h).inverse();
+        // Constant angular acceleration over the horizon: at 0.45 Hz, 10° a constant rate would miss by 0.1°.
+        let inv = Rot::new(w * h + 0.5 * self.angular_accel * h * h).inverse();
         let p = inv * (x.p - x.v * h - 0.5 * a * h * h);
         let up = inv * x.up;
         std::array::from_fn(|e| {

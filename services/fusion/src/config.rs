@@ -17,7 +17,7 @@ pub struct FusionConfig {
     pub target_depth_m: f64,
     /// Centre of rotation of each eye (left, right) in the head frame, relative to the IMU, m.
     pub eye_offset_m: [[f64; 3]; 2],
-    /// Time from the moment the IMU sampled the motion to the `t_ns` stamp of the sample, s.
+    /// Time from the end of the IMU's averaging window to the `t_ns` stamp of the sample (transmission), s.
     pub imu_latency_s: f64,
     /// Time from publishing a command to the shaft being where it was sent: bus + profile + loop lag, s.
     pub actuation_delay_s: f64,
@@ -53,6 +53,8 @@ pub struct BestConfig {
     pub frame_period_s: f64,
     /// Time constant of the accelerometer's tilt correction, s.
     pub tilt_time_constant_s: f64,
+    /// The same about the line of sight (vision's roll corrects that axis too), s.
+    pub tilt_roll_time_constant_s: f64,
     /// Leak of the velocity estimate while vision is lost, s (bounds the lVOR's drift).
     pub velocity_leak_s: f64,
     /// Start-up window over which the gyro bias and the tilt are averaged (head still), s.
@@ -86,6 +88,7 @@ impl Validate for FusionConfig {
             ("bias_gain", b.bias_gain, 0.0, 10.0),
             ("frame_period_s", b.frame_period_s, 1e-3, 1.0),
             ("tilt_time_constant_s", b.tilt_time_constant_s, 0.1, 1e4),
+            ("tilt_roll_time_constant_s", b.tilt_roll_time_constant_s, 0.1, 1e4),
             ("velocity_leak_s", b.velocity_leak_s, 0.05, 1e4),
             ("startup_s", b.startup_s, 0.0, 30.0),
             (

@@ -3,7 +3,10 @@
 //! can be (models, renderer); the emulators and the live simulator do IO.
 
 pub mod faulhaber_emu;
+pub mod metrics;
 pub mod plant;
+pub mod plots;
 pub mod render;
+pub mod runner;
 pub mod stubs;
 pub mod xsens_emu;
