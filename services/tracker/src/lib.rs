@@ -139,7 +139,7 @@ impl Validate for TrackerConfig {
         let k = &self.intrinsics;
         in_range("intrinsics.width", k.width as f64, 2.0, 4096.0)?;
         in_range("intrinsics.height", k.height as f64, 1.0, 4096.0)?;
-        if k.width % 2 != 0 {
+        if !k.width.is_multiple_of(2) {
             return Err(Invalid::new("intrinsics.width", "YUYV needs an even width"));
         }
         in_range("intrinsics.fx", k.fx, 1.0, 1e5)?;

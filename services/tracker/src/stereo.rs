@@ -44,10 +44,78 @@ impl StereoRig {
     }
 }
 
+/// Pairs the latest observation of each eye with the latest eye angles to give a depth for each new
+/// observation. What it holds is only the latest of each stream, so a fresh instance has it back after one
+/// frame of each eye.
+#[derive(Debug, Clone)]
+pub struct DepthEstimator {
+    rig: StereoRig,
+    max_skew_ns: u64,
+    /// Per eye: exposure time and direction in the camera frame of its latest found target.
+    latest: [Option<(u64, Vec3)>; 2],
+    /// Per eye: gimbal angles from the latest motor state.
+    eye_angles: Option<[[f64; 3]; 2]>,
+}
+
+impl DepthEstimator {
+    pub fn new(rig: StereoRig, max_skew_s: f64) -> Self {
+        Self {
+            rig,
+            max_skew_ns: (max_skew_s * 1e9) as u64,
+            latest: [None; 2],
+            eye_angles: None,
+        }
+    }
+
+    /// The eyes' encoder angles (from `MotorState`, joints `EYE_JOINT_BASE[e]..+3`).
+    pub fn set_eye_angles(&mut self, angles: [[f64; 3]; 2]) {
+        if angles.iter().flatten().all(|a| a.is_finite()) {
+            self.eye_angles = Some(angles);
+        }
+    }
+
+    /// Records eye `eye`'s observation (`None`: target not found) and returns the depth if the other eye
+    /// saw the target within the allowed skew.
+    pub fn observe(&mut self, eye: usize, t_ns: u64, dir: Option<Vec3>) -> Option<f64> {
+        self.latest[eye] = dir.map(|d| (t_ns, d));
+        let (_, mine) = self.latest[eye]?;
+        let (t_other, other) = self.latest[1 - eye]?;
+        if t_ns.abs_diff(t_other) > self.max_skew_ns {
+            return None;
+        }
+        let mut dirs = [mine, other];
+        if eye == 1 {
+            dirs.swap(0, 1);
+        }
+        self.rig.depth(dirs, self.eye_angles?)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use gaze_common::geometry::yaw_pitch;
+
+    #[test]
+    fn estimator_pairs_close_observations_only() {
+        let mut est = DepthEstimator::new(rig(), 0.02);
+        let target = Vec3::new(0.8, 0.0, 0.0);
+        let left = target - Vec3::new(0.0, 0.035, 0.0);
+        let right = target + Vec3::new(0.0, 0.035, 0.0);
+        // No eye angles yet: no depth.
+        assert_eq!(est.observe(0, 1_000_000, Some(left)), None);
+        est.set_eye_angles([[0.0; 3]; 2]);
+        let d = est.observe(1, 1_010_000, Some(right)).unwrap();
+        assert!((d - 0.8).abs() < 1e-9, "{d}");
+        // Long after the other eye's latest: too far apart.
+        assert_eq!(est.observe(0, 1_040_000_000, Some(left)), None);
+        // Lost in one eye: no depth until it is seen again.
+        assert_eq!(est.observe(1, 1_041_000_000, None), None);
+        assert_eq!(est.observe(0, 1_042_000_000, Some(left)), None);
+        // NaN angles are ignored, the last good ones stay.
+        est.set_eye_angles([[f64::NAN; 3]; 2]);
+        assert!(est.observe(1, 1_043_000_000, Some(right)).is_some());
+    }
 
     fn rig() -> StereoRig {
         StereoRig {

@@ -1,0 +1,185 @@
+//! Across processes: rendered camera frames published on the real frame services → the real gaze-tracker
+//! binary → `TargetObs` on `target`; wrong frames counted in its heartbeat; SIGTERM stops it cleanly.
+
+use gaze_common::clock::now_ns;
+use gaze_common::msg::{Eye, FOURCC_YUYV, FrameHeader, MotorState, TargetObs};
+use gaze_common::topics::{Bus, HEALTH, Instance, MOTOR_STATE, TARGET};
+use gaze_sim::render::{RenderConfig, Renderer, Scene};
+use nalgebra::Isometry3;
+use std::process::{Child, Command};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+static COUNTER: AtomicU32 = AtomicU32::new(0);
+
+fn instance() -> Instance {
+    let n = COUNTER.fetch_add(1, Ordering::Relaxed);
+    Instance::new(&format!("trk{}x{n}", std::process::id())).unwrap()
+}
+
+/// Kills and reaps the child however the test ends.
+struct ChildGuard(Child);
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn start_tracker(inst: &Instance, algo: &str) -> ChildGuard {
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/tracker.toml");
+    ChildGuard(
+        Command::new(env!("CARGO_BIN_EXE_gaze-tracker"))
+            .args(["--algo", algo, "--config", config])
+            .env("GAZE_INSTANCE", inst.name())
+            .spawn()
+            .expect("start gaze-tracker"),
+    )
+}
+
+fn header(eye: Eye, seq: u64, t_ns: u64, r: &Renderer) -> FrameHeader {
+    let k = r.config().intrinsics;
+    FrameHeader {
+        seq,
+        t_ns,
+        camera: eye.index() as u32,
+        width: k.width,
+        height: k.height,
+        stride: r.stride(),
+        fourcc: FOURCC_YUYV,
+        bytes_used: r.frame_bytes() as u32,
+        ..FrameHeader::default()
+    }
+}
+
+#[test]
+fn rendered_frames_become_observations_with_roll_and_depth() {
+    let inst = instance();
+    let mut child = start_tracker(&inst, "triangle");
+    let bus = Bus::open(&inst, "test").unwrap();
+    let mut renderer = Renderer::new(RenderConfig::default());
+    let cams = Eye::BOTH.map(|e| bus.frame_publisher(e, renderer.frame_bytes()).unwrap());
+    let motor = bus.publisher(&MOTOR_STATE).unwrap();
+    let target = bus.subscriber(&TARGET).unwrap();
+    let health = bus.subscriber(&HEALTH).unwrap();
+
+    // Eyes 7 cm apart, looking straight ahead (all joints at 0); the target rolled by 0.2 rad, 1 m ahead.
+    let scene = Scene {
+        roll_rad: 0.2,
+        ..Scene::default()
+    };
+    let poses = [
+        Isometry3::translation(0.0, 0.035, 0.0),
+        Isometry3::translation(0.0, -0.035, 0.0),
+    ];
+    let mut frames = poses.map(|p| {
+        let mut f = vec![0u8; renderer.frame_bytes()];
+        renderer.render_yuyv(&p, &scene, &mut f).unwrap();
+        f
+    });
+    let expected_px = poses.map(|p| {
+        let t = renderer.target_in_camera(&p, &scene);
+        renderer
+            .config()
+            .intrinsics
+            .direction_to_pixel(&t.centre)
+            .unwrap()
+    });
+
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let mut seen: [Option<TargetObs>; 2] = [None, None];
+    let mut seq = 0;
+    // Depth comes on the observation that completes a pair (here the right eye's: left frames go first).
+    let mut depth = None;
+    while seen.iter().any(|s| s.is_none()) || depth.is_none() {
+        assert!(
+            Instant::now() < deadline,
+            "no observations with depth: {seen:?}"
+        );
+        motor.send(MotorState::default()).unwrap();
+        seq += 1;
+        let t = now_ns();
+        for (e, eye) in Eye::BOTH.into_iter().enumerate() {
+            let f = &mut frames[e];
+            cams[e]
+                .send_with(header(eye, seq, t, &renderer), |buf| buf.copy_from_slice(f))
+                .unwrap();
+        }
+        let until = Instant::now() + Duration::from_millis(60);
+        while let Some(obs) = target
+            .receive_timeout(until.saturating_duration_since(Instant::now()))
+            .unwrap()
+        {
+            let eye = obs.camera as usize;
+            assert!(eye < 2);
+            seen[eye] = Some(obs);
+            if obs.depth_m > 0.0 {
+                depth = Some(obs.depth_m);
+            }
+        }
+    }
+    for (e, obs) in seen.iter().enumerate() {
+        let obs = obs.unwrap();
+        assert!(obs.found && obs.has_roll, "{obs:?}");
+        assert_eq!(obs.tracker_id, 2, "triangle's default id");
+        assert!(obs.t_ns > 0 && obs.frame_seq > 0 && obs.seq > 0);
+        let err = (obs.pixel[0] - expected_px[e][0]).hypot(obs.pixel[1] - expected_px[e][1]);
+        assert!(err < 0.5, "eye {e}: {err} px");
+        assert!(
+            (obs.direction[2] - 0.2).abs() < 2f64.to_radians(),
+            "{obs:?}"
+        );
+    }
+    let depth = depth.unwrap();
+    assert!((depth - 1.0).abs() < 0.1, "depth {depth}");
+
+    // A frame of the wrong size and one of the wrong format: both rejected and counted.
+    let small = FrameHeader {
+        width: 160,
+        height: 120,
+        stride: 320,
+        bytes_used: 160 * 120 * 2,
+        ..header(Eye::Left, seq + 1, now_ns(), &renderer)
+    };
+    cams[0].send_with(small, |buf| buf.fill(128)).unwrap();
+    let mjpg = FrameHeader {
+        fourcc: gaze_common::msg::FOURCC_MJPG,
+        ..header(Eye::Left, seq + 2, now_ns(), &renderer)
+    };
+    cams[0].send_with(mjpg, |buf| buf.fill(0)).unwrap();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        assert!(
+            Instant::now() < deadline,
+            "no heartbeat counting both rejections"
+        );
+        let Some(h) = health.receive_timeout(Duration::from_millis(200)).unwrap() else {
+            continue;
+        };
+        if h.name.as_str().starts_with("tracker-triangle")
+            && h.counter("bad_size") == Some(1)
+            && h.counter("bad_format") == Some(1)
+        {
+            assert_eq!(h.counter("rejected"), Some(2));
+            break;
+        }
+    }
+
+    // SIGTERM: a clean exit, code 0.
+    // SAFETY: kill(2) on our own child's pid.
+    assert_eq!(unsafe { libc::kill(child.0.id() as i32, libc::SIGTERM) }, 0);
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let status = loop {
+        if let Some(s) = child.0.try_wait().unwrap() {
+            break s;
+        }
+        assert!(Instant::now() < deadline, "tracker did not stop on SIGTERM");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(status.success(), "{status:?}");
+    // Nothing of the instance is left behind once both sides are gone.
+    drop((cams, motor, target, health, bus));
+    let left = gaze_common::topics::leftover_resources(&inst);
+    assert!(left.is_empty(), "{left:?}");
+}
