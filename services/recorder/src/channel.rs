@@ -120,6 +120,9 @@ impl Channel {
 }
 
 /// One message taken off the bus, on its way to the writer thread.
+// By value on purpose: records travel through a queue allocated up front, and boxing the large variants
+// would allocate per message on the receiving thread.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 pub enum Record {
     Imu(ImuSample),

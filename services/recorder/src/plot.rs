@@ -76,20 +76,23 @@ fn finite(points: impl Iterator<Item = (f64, f64)>) -> Vec<(f64, f64)> {
         .collect()
 }
 
+/// A named line: (time, value) points.
+struct Series<'a> {
+    name: &'a str,
+    color: RGBColor,
+    points: Vec<(f64, f64)>,
+}
+
 /// One panel of angle-like series against time, with mode changes and restarts marked.
 fn time_panel(
     area: &Area,
     rec: &Recording,
     title: &str,
     y_desc: &str,
-    series: &[(&str, RGBColor, Vec<(f64, f64)>)],
+    series: &[Series],
 ) -> Result<(), String> {
     let t_end = rec.duration_s().max(1e-3);
-    let (lo, hi) = y_range(
-        series
-            .iter()
-            .flat_map(|(_, _, p)| p.iter().map(|&(_, y)| y)),
-    );
+    let (lo, hi) = y_range(series.iter().flat_map(|s| s.points.iter().map(|&(_, y)| y)));
     let mut chart = ChartBuilder::on(area)
         .caption(title, (FAMILY, 18))
         .margin(8)
@@ -138,15 +141,15 @@ fn time_panel(
             )])
             .map_err(|e| e.to_string())?;
     }
-    for (name, color, points) in series {
-        let color = *color;
+    for s in series {
+        let color = s.color;
         chart
             .draw_series(LineSeries::new(
-                points.iter().copied(),
+                s.points.iter().copied(),
                 color.stroke_width(2),
             ))
             .map_err(|e| e.to_string())?
-            .label(*name)
+            .label(s.name)
             .legend(move |(x, y)| PathElement::new([(x, y), (x + 18, y)], color.stroke_width(2)));
     }
     chart
@@ -176,26 +179,20 @@ fn time_series(rec: &Recording, file: &Path) -> Result<(), ReportError> {
         .map_err(|e| err(&e))?;
     let axes = ["roll (about x)", "pitch (about y)", "yaw (about z)"];
     for (axis, panel) in rest.split_evenly((3, 1)).iter().enumerate() {
-        let pts = |f: &dyn Fn(&crate::report::TruthRow) -> f64| {
-            finite(rec.truth.iter().map(|r| (r.t_s, f(r))))
+        let line = |name, color, f: &dyn Fn(&crate::report::TruthRow) -> f64| Series {
+            name,
+            color,
+            points: finite(rec.truth.iter().map(|r| (r.t_s, f(r)))),
         };
         let series = [
-            ("head", HEAD, pts(&|r| r.head[axis])),
-            (
-                "left eye in head",
-                EYE_IN_HEAD,
-                pts(&|r| r.eye_in_head[0][axis]),
-            ),
-            (
-                "left eye in space",
-                EYE_IN_SPACE_L,
-                pts(&|r| r.eye_in_space[0][axis]),
-            ),
-            (
-                "right eye in space",
-                EYE_IN_SPACE_R,
-                pts(&|r| r.eye_in_space[1][axis]),
-            ),
+            line("head", HEAD, &|r| r.head[axis]),
+            line("left eye in head", EYE_IN_HEAD, &|r| r.eye_in_head[0][axis]),
+            line("left eye in space", EYE_IN_SPACE_L, &|r| {
+                r.eye_in_space[0][axis]
+            }),
+            line("right eye in space", EYE_IN_SPACE_R, &|r| {
+                r.eye_in_space[1][axis]
+            }),
         ];
         time_panel(panel, rec, axes[axis], "deg", &series).map_err(|e| err(&e))?;
     }
@@ -207,17 +204,14 @@ fn gaze_error(rec: &Recording, file: &Path) -> Result<(), ReportError> {
     let err = plot_err(file);
     let root = BitMapBackend::new(file, (1200, 450)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
+    let eye = |i: usize, name, color| Series {
+        name,
+        color,
+        points: finite(rec.truth.iter().map(|r| (r.t_s, r.gaze_error_deg[i]))),
+    };
     let series = [
-        (
-            "left eye",
-            EYE_IN_SPACE_L,
-            finite(rec.truth.iter().map(|r| (r.t_s, r.gaze_error_deg[0]))),
-        ),
-        (
-            "right eye",
-            EYE_IN_HEAD,
-            finite(rec.truth.iter().map(|r| (r.t_s, r.gaze_error_deg[1]))),
-        ),
+        eye(0, "left eye", EYE_IN_SPACE_L),
+        eye(1, "right eye", EYE_IN_HEAD),
     ];
     time_panel(&root, rec, "gaze error per eye (geodesic)", "deg", &series).map_err(|e| err(&e))?;
     root.present().map_err(|e| err(&e))?;
