@@ -1,0 +1,279 @@
+//! bench-motor-bus: bytes and wire time per control cycle on the Faulhaber bus, measured through the real
+//! gaze-motor process against the emulated bus (paced at the real baud rate) for the 6-motor (eyes) and
+//! 9-motor (eyes + neck) configurations, with every target changing every cycle (the worst case).
+//!
+//! The figures are gaze-motor's own measurements, from its `health` counters: bytes both ways on the line,
+//! and the time from a cycle's first command byte to its last reply byte. Writes `OUT/motor_bus.json`.
+
+use anyhow::{Context, bail};
+use clap::Parser;
+use gaze_common::clock::{now_ns, sleep_until_ns};
+use gaze_common::msg::{
+    EyeAngles, EyeCommand, Health, MotorState, NeckCommand, joint_status, motor_outcome,
+};
+use gaze_common::topics::{Bus, EYE_COMMAND, HEALTH, Instance, MOTOR_STATE, NECK_COMMAND, Sub};
+use gaze_motor::config::MotorConfig;
+use gaze_sim::faulhaber_emu::{EmuConfig, FaulhaberBus};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+#[derive(Parser)]
+#[command(
+    about = "Bytes and wire time per control cycle on the Faulhaber bus (gaze-motor + emulated bus)"
+)]
+struct Args {
+    #[arg(long, default_value = "runs/bench")]
+    out: PathBuf,
+    /// Measured seconds per configuration (after a 1 s warm-up).
+    #[arg(long, default_value_t = 10.0)]
+    seconds: f64,
+    /// The 6-motor (eyes) configuration.
+    #[arg(long, default_value = "config/devices/motors-6.toml")]
+    config6: PathBuf,
+    /// The 9-motor (eyes + neck) configuration.
+    #[arg(long, default_value = "config/devices/motors.toml")]
+    config9: PathBuf,
+    /// gaze-motor binary (default: beside this one).
+    #[arg(long)]
+    motor_bin: Option<PathBuf>,
+}
+
+struct ChildGuard(Child);
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// What one configuration measured.
+struct Measured {
+    motors: usize,
+    baud: u32,
+    period_ms: f64,
+    bytes_per_cycle: f64,
+    wire_ms_per_cycle: f64,
+    cycles: u64,
+    tx_per_cycle: f64,
+    emu_bytes_per_cycle: f64,
+    reads_per_cycle: f64,
+    executed: usize,
+    sent: usize,
+    latency_us: Vec<f64>,
+}
+
+fn latest_motor_health(sub: &Sub<Health>, wait: Duration) -> anyhow::Result<Health> {
+    let end = Instant::now() + wait;
+    let mut last = None;
+    while Instant::now() < end {
+        sub.drain(|h| {
+            if h.name.as_str() == "motor" {
+                last = Some(h);
+            }
+        })?;
+        if last.is_some() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    last.context("no heartbeat from gaze-motor")
+}
+
+fn counter(h: &Health, name: &str) -> u64 {
+    h.counter(name).unwrap_or(0)
+}
+
+fn run(cfg_path: &Path, motor_bin: &Path, seconds: f64) -> anyhow::Result<Measured> {
+    let cfg: MotorConfig = gaze_common::config::load(cfg_path)?;
+    let motors = cfg.nodes.len();
+    let emu = FaulhaberBus::start(EmuConfig::from_motor_config(&cfg), None)?;
+    let inst = Instance::new(&format!("bmb{}x{motors}", std::process::id()))?;
+    let bus = Bus::open(&inst, "bench-motor-bus")?;
+    let eye = bus.publisher(&EYE_COMMAND)?;
+    let neck = bus.publisher(&NECK_COMMAND)?;
+    let states = bus.subscriber(&MOTOR_STATE)?;
+    let health = bus.subscriber(&HEALTH)?;
+    let mut motor = ChildGuard(
+        Command::new(motor_bin)
+            .arg("--config")
+            .arg(cfg_path)
+            .arg("--port")
+            .arg(emu.path())
+            .env(Instance::ENV, inst.name())
+            .stdin(Stdio::null())
+            .spawn()
+            .with_context(|| format!("starting {}", motor_bin.display()))?,
+    );
+    latest_motor_health(&health, Duration::from_secs(20))?;
+
+    let period_ns = cfg.period_ns();
+    let has_neck = cfg.nodes.iter().any(|n| n.joint < 3);
+    let warmup = (1e9 / period_ns as f64) as u64;
+    let total = warmup + (seconds * 1e9 / period_ns as f64) as u64;
+    let mut start: Option<(Health, gaze_sim::faulhaber_emu::EmuStats)> = None;
+    let (mut executed, mut sent, mut reads, mut tx) = (0usize, 0usize, 0usize, 0u64);
+    let mut latency_us = Vec::new();
+    let mut collect = |s: MotorState, measuring: bool| {
+        if measuring && s.outcome == motor_outcome::EXECUTED {
+            executed += 1;
+            tx += u64::from(s.bytes_written);
+            reads += s
+                .joints
+                .iter()
+                .filter(|j| j.status & joint_status::FRESH != 0)
+                .count();
+            latency_us.push((s.written_ns.saturating_sub(s.t_ns)) as f64 / 1e3);
+        }
+    };
+    let mut next = now_ns();
+    for k in 0..total {
+        if k == warmup {
+            std::thread::sleep(Duration::from_millis(250));
+            states.drain(|s| collect(s, false))?;
+            start = Some((
+                latest_motor_health(&health, Duration::from_secs(2))?,
+                emu.stats(),
+            ));
+        }
+        // A 0.5 Hz sine on every joint, each with its own phase: every target changes every cycle.
+        let t = k as f64 * period_ns as f64 / 1e9;
+        let a = |j: usize| 0.2 * (std::f64::consts::TAU * 0.5 * t + j as f64).sin();
+        if has_neck {
+            neck.send(NeckCommand {
+                seq: k + 1,
+                t_ns: now_ns(),
+                angles: [a(0), a(1), a(2)],
+            })?;
+        }
+        let eyes = [3, 6].map(|b| EyeAngles {
+            angles: [a(b), a(b + 1), a(b + 2)],
+            rates: [0.0; 3],
+        });
+        eye.send(EyeCommand {
+            seq: k + 1,
+            t_ns: now_ns(),
+            origin_imu_seq: k + 1,
+            published_ns: now_ns(),
+            mode: 0,
+            _pad: 0,
+            eyes,
+        })?;
+        if k >= warmup {
+            sent += 1;
+        }
+        let measuring = k >= warmup;
+        states.drain(|s| collect(s, measuring))?;
+        next += period_ns;
+        sleep_until_ns(next);
+    }
+    std::thread::sleep(Duration::from_millis(250));
+    states.drain(|s| collect(s, true))?;
+    let (h0, e0) = start.context("no warm-up")?;
+    let h1 = latest_motor_health(&health, Duration::from_secs(2))?;
+    let e1 = emu.stats();
+    let pid = motor.0.id().to_string();
+    let _ = Command::new("kill").args(["-TERM", &pid]).status();
+    let _ = motor.0.wait();
+
+    let cycles = counter(&h1, "cycles") - counter(&h0, "cycles");
+    if cycles == 0 {
+        bail!("gaze-motor ran no cycles");
+    }
+    let per = |v: u64| v as f64 / cycles as f64;
+    Ok(Measured {
+        motors,
+        baud: cfg.baud,
+        period_ms: period_ns as f64 / 1e6,
+        bytes_per_cycle: per(counter(&h1, "bus_bytes") - counter(&h0, "bus_bytes")),
+        wire_ms_per_cycle: per(counter(&h1, "bus_us") - counter(&h0, "bus_us")) / 1e3,
+        cycles,
+        tx_per_cycle: tx as f64 / executed.max(1) as f64,
+        emu_bytes_per_cycle: per((e1.rx_bytes + e1.tx_bytes) - (e0.rx_bytes + e0.tx_bytes)),
+        reads_per_cycle: reads as f64 / executed.max(1) as f64,
+        executed,
+        sent,
+        latency_us,
+    })
+}
+
+fn percentile(v: &mut [f64], p: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * p).round() as usize]
+}
+
+fn round(v: f64, digits: i32) -> f64 {
+    let m = 10f64.powi(digits);
+    (v * m).round() / m
+}
+
+fn main() -> anyhow::Result<()> {
+    gaze_common::logging::init();
+    let args = Args::parse();
+    let motor_bin = match args.motor_bin {
+        Some(p) => p,
+        None => std::env::current_exe()?
+            .parent()
+            .context("no directory for this binary")?
+            .join("gaze-motor"),
+    };
+    if !motor_bin.exists() {
+        bail!(
+            "{} not found: build gaze-motor (scripts/bench does)",
+            motor_bin.display()
+        );
+    }
+    let mut results = Vec::new();
+    for cfg in [&args.config6, &args.config9] {
+        let mut m = run(cfg, &motor_bin, args.seconds)?;
+        let (p50, p99) = (
+            percentile(&mut m.latency_us, 0.5),
+            percentile(&mut m.latency_us, 0.99),
+        );
+        println!(
+            "motor-bus: {} motors at {} baud, {:.2} ms period: {:.1} bytes/cycle ({:.1} commands+queries, \
+             emulator saw {:.1}), {:.3} ms wire time/cycle = {:.1}% of the period, {:.2} position reads/cycle; \
+             {} cycles; {}/{} commands executed; publish→last byte p50 {:.0} µs, p99 {:.0} µs",
+            m.motors,
+            m.baud,
+            m.period_ms,
+            m.bytes_per_cycle,
+            m.tx_per_cycle,
+            m.emu_bytes_per_cycle,
+            m.wire_ms_per_cycle,
+            100.0 * m.wire_ms_per_cycle / m.period_ms,
+            m.reads_per_cycle,
+            m.cycles,
+            m.executed,
+            m.sent,
+            p50,
+            p99,
+        );
+        results.push(m);
+    }
+    let configs: Vec<serde_json::Value> = results
+        .iter()
+        .map(|m| {
+            serde_json::json!({
+                "motors": m.motors,
+                "bytes_per_cycle": round(m.bytes_per_cycle, 1),
+                "wire_ms_per_cycle": round(m.wire_ms_per_cycle, 3),
+                "utilization": round(m.wire_ms_per_cycle / m.period_ms, 3),
+            })
+        })
+        .collect();
+    let json = serde_json::json!({
+        "baud": results[0].baud,
+        "period_ms": round(results[0].period_ms, 2),
+        "configs": configs,
+    });
+    std::fs::create_dir_all(&args.out)?;
+    let path = args.out.join("motor_bus.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&json)? + "\n")?;
+    println!("motor-bus: wrote {}", path.display());
+    Ok(())
+}
