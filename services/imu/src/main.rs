@@ -165,10 +165,7 @@ impl Driver {
 
     /// Handles every complete frame; returns an error if the device refused the configuration.
     fn handle_frames(&mut self, port: &mut TTYPort, phase: &mut Phase) -> Result<()> {
-        loop {
-            let Some(f) = self.decoder.next_frame() else {
-                break;
-            };
+        while let Some(f) = self.decoder.next_frame() {
             let (mid, end) = (f.mid, f.end);
             // Copy out: the frame borrows the decoder, which `publish` needs for its counters.
             let mut data = [0u8; MAX_STD_LEN];

@@ -194,13 +194,12 @@ impl OutputFormat {
     }
 
     pub fn orientation(&self) -> Option<OrientationKind> {
-        self.mode.has(OutputMode::ORIENT).then(|| {
-            match self.settings.0 & OutputSettings::ORIENT_MASK {
-                OutputSettings::EULER => OrientationKind::Euler,
-                OutputSettings::MATRIX => OrientationKind::Matrix,
-                _ => OrientationKind::Quaternion,
-            }
-        })
+        let kind = match self.settings.0 & OutputSettings::ORIENT_MASK {
+            OutputSettings::EULER => OrientationKind::Euler,
+            OutputSettings::MATRIX => OrientationKind::Matrix,
+            _ => OrientationKind::Quaternion,
+        };
+        self.mode.has(OutputMode::ORIENT).then_some(kind)
     }
 
     pub fn has_counter(&self) -> bool {

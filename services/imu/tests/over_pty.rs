@@ -45,6 +45,21 @@ impl Drop for RunDir {
 struct Driver(Child);
 
 impl Driver {
+    /// SIGTERM, then the exit status (killed after 5 s).
+    fn stop(&mut self) -> std::process::ExitStatus {
+        // SAFETY: kill(2) on our own child's pid.
+        unsafe { libc::kill(self.0.id() as i32, libc::SIGTERM) };
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while Instant::now() < deadline {
+            if let Ok(Some(status)) = self.0.try_wait() {
+                return status;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = self.0.kill();
+        self.0.wait().expect("reap gaze-imu")
+    }
+
     fn start(instance: &Instance, link: &Path) -> Self {
         let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/devices/xsens.toml");
         let child = Command::new(env!("CARGO_BIN_EXE_gaze-imu"))
@@ -62,17 +77,9 @@ impl Driver {
 
 impl Drop for Driver {
     fn drop(&mut self) {
-        // SAFETY: kill(2) on our own child's pid.
-        unsafe { libc::kill(self.0.id() as i32, libc::SIGTERM) };
-        let deadline = Instant::now() + Duration::from_secs(5);
-        while Instant::now() < deadline {
-            if let Ok(Some(_)) = self.0.try_wait() {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(20));
+        if let Ok(None) = self.0.try_wait() {
+            self.stop();
         }
-        let _ = self.0.kill();
-        let _ = self.0.wait();
     }
 }
 
@@ -188,9 +195,10 @@ fn ten_seconds_of_streaming_lose_nothing() {
     let dir = RunDir::new(&name);
     let mut obs = Observer::new(&instance);
     let emu = emulator(dir.link(), FaultPlan::default(), 600, None);
-    let _driver = Driver::start(&instance, &dir.link());
+    let mut driver = Driver::start(&instance, &dir.link());
     obs.settle(600, Duration::from_secs(45));
     let stats = emu.stop().unwrap();
+    assert!(driver.stop().success(), "gaze-imu exits cleanly on SIGTERM");
 
     assert_eq!(stats.good, 600);
     assert_eq!(obs.samples.len(), 600, "one sample per emulated frame");
@@ -200,14 +208,20 @@ fn ten_seconds_of_streaming_lose_nothing() {
         assert_eq!(s.flags & imu_flags::COUNTER_GAP, 0);
         assert_ne!(s.flags & imu_flags::HAS_ORIENTATION, 0);
         let g = s.acc.iter().map(|a| a * a).sum::<f64>().sqrt();
-        assert!((g - 9.81).abs() < 1e-3, "specific force at rest is gravity: {g}");
+        assert!(
+            (g - 9.81).abs() < 1e-3,
+            "specific force at rest is gravity: {g}"
+        );
         let q = s.quat.iter().map(|a| a * a).sum::<f64>().sqrt();
         assert!((q - 1.0).abs() < 1e-5);
     }
     // Stamped on arrival: increasing, and spread over the emulated 10 s (wide margin: shared machine).
     assert!(obs.samples.windows(2).all(|w| w[1].t_ns > w[0].t_ns));
     let span_s = (obs.samples[599].t_ns - obs.samples[0].t_ns) as f64 * 1e-9;
-    assert!((8.0..20.0).contains(&span_s), "600 samples at 60 Hz took {span_s} s");
+    assert!(
+        (8.0..20.0).contains(&span_s),
+        "600 samples at 60 Hz took {span_s} s"
+    );
     for c in [
         "bad_checksum",
         "truncated",
@@ -222,6 +236,9 @@ fn ten_seconds_of_streaming_lose_nothing() {
     }
     assert_eq!(obs.counter("published"), 600);
     assert_eq!(obs.counter("setups"), 1);
+    drop(obs);
+    let left = gaze_common::topics::leftover_resources(&instance);
+    assert!(left.is_empty(), "shared memory left behind: {left:?}");
 }
 
 #[test]
@@ -285,9 +302,9 @@ impl ImuSource for Poisoned {
     fn measure(&mut self, t_s: f64) -> Measurement {
         let mut m = self.inner.measure(t_s);
         self.n += 1;
-        if self.n % 7 == 0 {
+        if self.n.is_multiple_of(7) {
             m.gyr[1] = f64::NAN;
-        } else if self.n % 11 == 0 {
+        } else if self.n.is_multiple_of(11) {
             m.acc[0] = 1e6;
         }
         m
@@ -304,7 +321,13 @@ fn non_finite_and_impossible_values_never_reach_the_bus() {
         inner: SineMotion::default(),
         n: 0,
     };
-    let emu = emulator_with(dir.link(), FaultPlan::default(), 120, None, Box::new(source));
+    let emu = emulator_with(
+        dir.link(),
+        FaultPlan::default(),
+        120,
+        None,
+        Box::new(source),
+    );
     let _driver = Driver::start(&instance, &dir.link());
     let ok = obs.until(Duration::from_secs(30), |o| {
         o.last_health.as_ref().is_some_and(|h| {
@@ -322,7 +345,12 @@ fn non_finite_and_impossible_values_never_reach_the_bus() {
     );
     assert_eq!(obs.samples.len() as u64 + rejected, 120);
     for s in &obs.samples {
-        assert!(s.gyr.iter().chain(&s.acc).all(|v| v.is_finite() && v.abs() < 1e3));
+        assert!(
+            s.gyr
+                .iter()
+                .chain(&s.acc)
+                .all(|v| v.is_finite() && v.abs() < 1e3)
+        );
     }
 }
 

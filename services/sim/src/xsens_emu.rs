@@ -302,7 +302,7 @@ pub struct FaultPlan {
 
 impl FaultPlan {
     fn fault_at(&self, k: u64) -> Option<Fault> {
-        if self.every == 0 || self.kinds.is_empty() || k == 0 || k % self.every != 0 {
+        if self.every == 0 || self.kinds.is_empty() || k == 0 || !k.is_multiple_of(self.every) {
             return None;
         }
         Some(self.kinds[((k / self.every - 1) % self.kinds.len() as u64) as usize])
