@@ -88,7 +88,12 @@ impl Validate for FusionConfig {
             ("bias_gain", b.bias_gain, 0.0, 10.0),
             ("frame_period_s", b.frame_period_s, 1e-3, 1.0),
             ("tilt_time_constant_s", b.tilt_time_constant_s, 0.1, 1e4),
-            ("tilt_roll_time_constant_s", b.tilt_roll_time_constant_s, 0.1, 1e4),
+            (
+                "tilt_roll_time_constant_s",
+                b.tilt_roll_time_constant_s,
+                0.1,
+                1e4,
+            ),
             ("velocity_leak_s", b.velocity_leak_s, 0.05, 1e4),
             ("startup_s", b.startup_s, 0.0, 30.0),
             (

@@ -16,13 +16,13 @@ impl EncoderHistory {
     pub fn push(&mut self, st: &MotorState) -> bool {
         let mut eyes = [[0.0; 3]; 2];
         let mut t = 0u64;
-        for (e, base) in EYE_JOINT_BASE.iter().enumerate() {
-            for j in 0..3 {
+        for (angles, base) in eyes.iter_mut().zip(EYE_JOINT_BASE) {
+            for (j, a) in angles.iter_mut().enumerate() {
                 let js = &st.joints[base + j];
                 if !js.angle.is_finite() {
                     return false;
                 }
-                eyes[e][j] = js.angle;
+                *a = js.angle;
                 t = t.max(js.read_ns);
             }
         }

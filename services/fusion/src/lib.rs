@@ -289,3 +289,206 @@ impl Fusion {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use gaze_common::geometry::{geodesic, rodrigues};
+
+    fn config() -> FusionConfig {
+        let text = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../config/fusion.toml"
+        ))
+        .unwrap();
+        gaze_common::config::parse(&text, std::path::Path::new("config/fusion.toml")).unwrap()
+    }
+
+    fn sample(k: u64, dt: f64, gyr: Vec3, acc: Vec3) -> ImuSample {
+        ImuSample {
+            seq: k,
+            t_ns: 1_000_000_000 + (k as f64 * dt * 1e9) as u64,
+            gyr: gyr.into(),
+            acc: acc.into(),
+            quat: [1.0, 0.0, 0.0, 0.0],
+            flags: imu_flags::HAS_ORIENTATION,
+            ..ImuSample::default()
+        }
+    }
+
+    #[test]
+    fn scheme_names_round_trip() {
+        for s in Scheme::ALL {
+            assert_eq!(s.to_string().parse::<Scheme>().unwrap(), s);
+        }
+        assert!("fast".parse::<Scheme>().is_err());
+    }
+
+    #[test]
+    fn degraded_modes_follow_the_inputs() {
+        let cfg = config();
+        let mut f = Fusion::new(&cfg, Scheme::Best);
+        assert_eq!(f.mode(), Mode::Full);
+        f.set_inputs(true, false);
+        assert_eq!(f.mode(), Mode::VorOnly);
+        f.set_inputs(false, true);
+        assert_eq!(f.mode(), Mode::OkrOnly);
+        f.set_inputs(false, false);
+        assert_eq!(f.mode(), Mode::Hold);
+        assert_eq!(Fusion::new(&cfg, Scheme::Off).mode(), Mode::Hold);
+        assert_eq!(Fusion::new(&cfg, Scheme::Okr).mode(), Mode::OkrOnly);
+        assert_eq!(Fusion::new(&cfg, Scheme::Vor).mode(), Mode::VorOnly);
+    }
+
+    #[test]
+    fn hold_keeps_the_last_command_and_okr_only_follows_vision() {
+        let cfg = config();
+        let dt = cfg.imu_period_s;
+        let mut f = Fusion::new(&cfg, Scheme::Best);
+        let g = Vec3::new(0.0, 0.0, best::G);
+        let mut last = EyeCommand::default();
+        for k in 1..150 {
+            last = f.step_imu(&sample(k, dt, Vec3::new(0.0, 0.0, 0.2), g));
+        }
+        f.set_inputs(false, false);
+        let held = f.step_without_imu(last.t_ns + 10_000_000);
+        assert_eq!(held.mode, Mode::Hold as u32);
+        for e in 0..2 {
+            assert_eq!(held.eyes[e].angles, last.eyes[e].angles);
+        }
+        f.set_inputs(false, true);
+        let obs = TargetObs {
+            t_ns: last.t_ns,
+            camera: 1,
+            found: true,
+            direction: [0.05, -0.02, 0.0],
+            ..TargetObs::default()
+        };
+        f.observe(&obs);
+        let okr = f.step_without_imu(last.t_ns + 20_000_000);
+        assert_eq!(okr.mode, Mode::OkrOnly as u32);
+        // No encoder feedback yet: the eye was where it was last commanded; it turns by the seen offset.
+        let want = cfg.joint_order.compose(last.eyes[1].angles)
+            * JointOrder::Zyx.compose([0.05, -0.02, 0.0]);
+        assert!(geodesic(&cfg.joint_order.compose(okr.eyes[1].angles), &want) < 1e-12);
+    }
+
+    #[test]
+    fn nan_in_never_comes_out() {
+        let cfg = config();
+        let dt = cfg.imu_period_s;
+        for scheme in Scheme::ALL {
+            let mut f = Fusion::new(&cfg, scheme);
+            let g = Vec3::new(0.0, 0.0, best::G);
+            for k in 1..100 {
+                let mut s = sample(k, dt, Vec3::new(0.1, 0.0, 0.0), g);
+                if k % 7 == 0 {
+                    s.gyr[1] = f64::NAN;
+                }
+                if k % 11 == 0 {
+                    s.quat[0] = f64::NAN;
+                }
+                let c = f.step_imu(&s);
+                let obs = TargetObs {
+                    t_ns: s.t_ns,
+                    found: true,
+                    direction: [f64::NAN, 0.0, 0.0],
+                    ..TargetObs::default()
+                };
+                f.observe(&obs);
+                assert!(
+                    c.eyes
+                        .iter()
+                        .all(|e| e.angles.iter().chain(&e.rates).all(|v| v.is_finite())),
+                    "{scheme}: {c:?}"
+                );
+            }
+            assert!(f.counters().imu_rejected >= 14, "{scheme}");
+            assert_eq!(f.counters().observations_rejected, 99, "{scheme}");
+        }
+    }
+
+    /// aVOR with a perfect gyro, rotating about the IMU: the paper's eyes (which it treats as sitting on the IMU)
+    /// keep their orientation in space exactly; ours look at the target from where the eyes really went.
+    #[test]
+    fn avor_holds_gaze_under_pure_rotation() {
+        let mut cfg = config();
+        cfg.best.startup_s = 0.0;
+        cfg.imu_latency_s = 0.0;
+        cfg.actuation_delay_s = 0.0;
+        cfg.limit_deg = [80.0; 3];
+        let dt = cfg.imu_period_s;
+        let g_world = Vec3::new(0.0, 0.0, best::G);
+        for scheme in [Scheme::Paper, Scheme::Vor] {
+            let mut f = Fusion::new(&cfg, scheme);
+            let mut head = Rot::identity();
+            let start = f.step_imu(&sample(1, dt, Vec3::zeros(), g_world));
+            let gaze0 = cfg.joint_order.compose(start.eyes[0].angles);
+            let mut c = start;
+            for k in 2..120 {
+                let t = k as f64 * dt;
+                let w = Vec3::new(0.6 * (3.0 * t).cos(), 0.3 * (2.0 * t).sin(), 0.2);
+                // The IMU reports the mean specific force over the period: gravity seen at its middle.
+                let mid = head * rodrigues(&w, dt / 2.0);
+                head *= rodrigues(&w, dt);
+                let mut s = sample(k, dt, w, mid.inverse() * g_world);
+                // (The paper removes gravity with the device's orientation: give it the one that matches.)
+                s.quat = gaze_common::geometry::to_wxyz(&mid);
+                c = f.step_imu(&s);
+            }
+            let gaze = head * cfg.joint_order.compose(c.eyes[0].angles);
+            let want = match scheme {
+                Scheme::Paper => gaze0,
+                _ => gaze_common::geometry::look_rotation(
+                    &(cfg.initial_target() - head * cfg.eye_offset(0)),
+                ),
+            };
+            // Ours integrates the accelerometer too (second-order terms of the mean over a period): 0.02°.
+            let tol = if scheme == Scheme::Paper { 1e-6 } else { 4e-4 };
+            assert!(
+                geodesic(&gaze, &want) < tol,
+                "{scheme}: {}",
+                geodesic(&gaze, &want)
+            );
+        }
+    }
+
+    /// A static lateral displacement x of the head turns each eye by atan(x/D) towards the target (lVOR).
+    #[test]
+    fn lvor_angle_is_atan_of_displacement_over_depth() {
+        let mut cfg = config();
+        cfg.best.startup_s = 0.0;
+        cfg.best.velocity_leak_s = 1e4;
+        cfg.paper.velocity_leak_s = 1e4;
+        // The accelerometer's tilt correction would take the acceleration for a tilt: not what is tested here.
+        cfg.best.tilt_time_constant_s = 1e4;
+        cfg.best.tilt_roll_time_constant_s = 1e4;
+        let dt = cfg.imu_period_s;
+        let x = 0.05;
+        let move_s = 1.0;
+        for scheme in [Scheme::Paper, Scheme::Vor] {
+            let mut f = Fusion::new(&cfg, scheme);
+            let mut c = EyeCommand::default();
+            for k in 1..=(2.0 * move_s / dt).round() as u64 {
+                let t = k as f64 * dt;
+                // A raised-cosine move over `move_s`: the IMU reports its mean acceleration over each period.
+                let vel = |t: f64| {
+                    let t = t.clamp(0.0, move_s);
+                    x / move_s * (1.0 - (std::f64::consts::TAU * t / move_s).cos())
+                };
+                let acc = (vel(t) - vel(t - dt)) / dt;
+                c = f.step_imu(&sample(k, dt, Vec3::zeros(), Vec3::new(0.0, acc, best::G)));
+            }
+            for e in 0..2 {
+                let eye = cfg.eye_offset(e) + Vec3::new(0.0, x, 0.0);
+                let d = cfg.initial_target() - eye;
+                let want = d.y.atan2(d.x);
+                let got = c.eyes[e].angles[0];
+                assert!(
+                    (got - want).abs() < 2e-4,
+                    "{scheme} eye {e}: {got} vs {want}"
+                );
+            }
+        }
+    }
+}
