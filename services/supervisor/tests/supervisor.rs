@@ -617,3 +617,25 @@ fn stub_faults_arrive_as_asked() {
         assert_eq!(s.gyr[0].is_nan(), s.seq % 10 == 5, "seq {}", s.seq);
     }
 }
+
+#[test]
+fn a_second_supervisor_on_the_same_instance_is_refused_and_harms_nothing() {
+    let sup = Sup::start(THREE);
+    let before = sup.wait_for(20, "all running", all_running);
+    let out = Command::new(supervisor_bin())
+        .args(["run", "--config"])
+        .arg(sup.dir.join("set.toml"))
+        .env(Instance::ENV, sup.instance.name())
+        .env("RUST_BACKTRACE", "0")
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("another supervisor"), "{err}");
+    let after = sup.status();
+    assert_eq!(
+        before.iter().map(|r| r.pid).collect::<Vec<_>>(),
+        after.iter().map(|r| r.pid).collect::<Vec<_>>(),
+        "the running set is untouched"
+    );
+}
