@@ -4,8 +4,9 @@
 //! One thread, one loop: it sleeps on the `health` listener for at most `TICK` and then does everything
 //! that is due, so no state is shared and every child is reaped by the same code path.
 
+use crate::child::{Retiring, Running};
 use crate::config::{self, Output, ProcessConfig, ProcessSet};
-use crate::cpu::{self, CpuMeter};
+use crate::cpu;
 use crate::policy::{Decision, ExitKind, RestartBudget};
 use crate::spawn::{self, Launch};
 use crate::{ACTIVE_TRACKER_COUNTER, SUPERVISOR_NAME, TRACKER_ID_ENV};
@@ -21,7 +22,7 @@ use iceoryx2::node::NodeState;
 use iceoryx2::port::server::Server;
 use iceoryx2::prelude::*;
 use std::path::{Path, PathBuf};
-use std::process::{Child, ExitStatus};
+use std::process::Child;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
@@ -89,68 +90,6 @@ enum StopReason {
     Shutdown,
 }
 
-/// A live child with its signalling state.
-#[derive(Debug)]
-struct Running {
-    child: Child,
-    pid: u32,
-    started_ns: u64,
-    ready_ns: Option<u64>,
-    last_beat_ns: Option<u64>,
-    cpu: CpuMeter,
-    /// When SIGKILL follows the SIGTERM already sent.
-    kill_at_ns: Option<u64>,
-}
-
-impl Running {
-    fn new(child: Child, now: u64) -> Self {
-        Self {
-            pid: child.id(),
-            child,
-            started_ns: now,
-            ready_ns: None,
-            last_beat_ns: None,
-            cpu: CpuMeter::default(),
-            kill_at_ns: None,
-        }
-    }
-
-    fn terminate(&mut self, now: u64, stop_timeout_ns: u64) {
-        if self.kill_at_ns.is_none() {
-            spawn::signal_group(self.pid, libc::SIGTERM);
-            self.kill_at_ns = Some(now + stop_timeout_ns);
-        }
-    }
-
-    /// SIGKILL once the stop timeout has passed.
-    fn escalate(&mut self, name: &str, now: u64) {
-        if self.kill_at_ns.is_some_and(|t| now >= t) {
-            tracing::warn!(
-                process = name,
-                pid = self.pid,
-                "did not stop on SIGTERM; SIGKILL"
-            );
-            spawn::signal_group(self.pid, libc::SIGKILL);
-            self.kill_at_ns = Some(u64::MAX);
-        }
-    }
-
-    fn try_exit(&mut self, name: &str) -> Option<ExitStatus> {
-        match self.child.try_wait() {
-            Ok(s) => s,
-            Err(e) => {
-                tracing::error!(process = name, pid = self.pid, "waitpid: {e}");
-                None
-            }
-        }
-    }
-
-    fn heartbeat_age_ms(&self, now: u64) -> f64 {
-        self.last_beat_ns
-            .map_or(-1.0, |t| now.saturating_sub(t) as f64 / MS as f64)
-    }
-}
-
 struct Proc {
     cfg: ProcessConfig,
     state: State,
@@ -170,13 +109,6 @@ struct Candidate {
     published: bool,
     deadline_ns: u64,
     request: Option<Request>,
-}
-
-/// A child on its way out: SIGTERM at `term_at_ns`, then the usual escalation.
-struct Retiring {
-    name: String,
-    run: Running,
-    term_at_ns: u64,
 }
 
 /// After a swap the old tracker keeps publishing this long, so that fusion has seen the new active id
@@ -218,13 +150,13 @@ impl Engine {
         self.set.supervisor.stop_timeout_ms * MS
     }
 
-    fn vars(&self, name: &str, tracker_id: u32, algo: &str) -> impl Fn(&str) -> Option<String> {
+    /// The variables of a command line (`${ALGO}` is replaced when a swap builds its command).
+    fn vars(&self, name: &str, tracker_id: u32) -> impl Fn(&str) -> Option<String> {
         let run_dir = self.run_dir.display().to_string();
         let config_dir = self.ctx.config_dir.display().to_string();
         let bin_dir = self.ctx.bin_dir.display().to_string();
         let instance = self.ctx.instance.name().to_string();
         let name = name.to_string();
-        let algo = algo.to_string();
         move |v: &str| match v {
             "RUN_DIR" => Some(run_dir.clone()),
             "CONFIG_DIR" => Some(config_dir.clone()),
@@ -232,14 +164,13 @@ impl Engine {
             "INSTANCE" => Some(instance.clone()),
             "NAME" => Some(name.clone()),
             "TRACKER_ID" => Some(tracker_id.to_string()),
-            "ALGO" => Some(algo.clone()),
             _ => None,
         }
     }
 
     fn launch(&self, i: usize, cmd: &[String], tracker_id: u32) -> Result<Child, String> {
         let cfg = &self.procs[i].cfg;
-        let vars = self.vars(&cfg.name, tracker_id, "");
+        let vars = self.vars(&cfg.name, tracker_id);
         let argv = cmd
             .iter()
             .map(|w| config::substitute(w, &vars))
@@ -632,12 +563,11 @@ impl Engine {
         let cmd: Vec<String> = if !cmd_text.is_empty() {
             config::split_command(cmd_text)
         } else if !algo.is_empty() {
-            let vars = |v: &str| (v == "ALGO").then(|| algo.to_string());
-            // ${ALGO} now, the other variables at launch.
+            // ${ALGO} now, the other variables at each launch.
             swap.algo_cmd
                 .iter()
-                .map(|w| config::substitute(w, &|v| vars(v).or_else(|| Some(format!("${{{v}}}")))))
-                .collect::<Result<_, _>>()?
+                .map(|w| w.replace("${ALGO}", algo))
+                .collect()
         } else {
             return Err("swap needs --algo ALGO or --cmd \"...\"".into());
         };

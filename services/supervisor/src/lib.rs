@@ -28,6 +28,7 @@
 //!   for leftover iceoryx2 files (`gaze_common::topics::leftover_resources`), and the domain segment is
 //!   removed when nothing is left; anything left is logged.
 
+mod child;
 pub mod config;
 pub mod control;
 pub mod cpu;
