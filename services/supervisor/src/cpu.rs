@@ -33,20 +33,28 @@ pub fn percent(ticks_before: u64, ticks_now: u64, elapsed_ns: u64, ticks_per_s: 
     100.0 * cpu_s / (elapsed_ns as f64 * 1e-9)
 }
 
-/// The last reading of one process, and the percentage over the last interval.
+/// How many readings the meter averages over: at one a second and 100 ticks/s, 0.2 % resolution.
+const WINDOW: usize = 6;
+
+/// Recent readings of one process, and its CPU % over them.
 #[derive(Debug, Clone, Default)]
 pub struct CpuMeter {
-    last: Option<(u64, u64)>,
+    readings: std::collections::VecDeque<(u64, u64)>,
     percent: f64,
 }
 
 impl CpuMeter {
     /// Feeds a reading (ticks at `now_ns`); the first reading only sets the baseline.
     pub fn update(&mut self, ticks: u64, now_ns: u64, ticks_per_s: u64) {
-        if let Some((t0, n0)) = self.last {
-            self.percent = percent(t0, ticks, now_ns.saturating_sub(n0), ticks_per_s);
+        if self.readings.len() == WINDOW {
+            self.readings.pop_front();
         }
-        self.last = Some((ticks, now_ns));
+        self.readings.push_back((ticks, now_ns));
+        if let (Some(&(t0, n0)), Some(&(t1, n1))) = (self.readings.front(), self.readings.back())
+            && n1 > n0
+        {
+            self.percent = percent(t0, t1, n1 - n0, ticks_per_s);
+        }
     }
 
     pub fn percent(&self) -> f64 {
@@ -77,5 +85,11 @@ mod tests {
         assert_eq!(m.percent(), 0.0);
         m.update(200, 2_000_000_000, 100);
         assert_eq!(m.percent(), 100.0);
+        // One tick a second for a while: the window resolves 1 %, not 0 % or 100 % alternately.
+        let mut m = CpuMeter::default();
+        for s in 0..20u64 {
+            m.update(s, s * 1_000_000_000, 100);
+        }
+        assert!((m.percent() - 1.0).abs() < 1e-9, "{}", m.percent());
     }
 }
