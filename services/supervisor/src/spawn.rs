@@ -154,6 +154,13 @@ mod tests {
     }
 
     #[test]
+    fn cpus_this_machine_lacks_are_skipped_and_none_left_means_unpinned() {
+        let allowed = rt::allowed_cpus().unwrap();
+        assert_eq!(usable_cpus("t", &[allowed[0], 4000]), vec![allowed[0]]);
+        assert_eq!(usable_cpus("t", &[4000]), allowed);
+    }
+
+    #[test]
     fn missing_program_is_an_error() {
         let argv = vec!["/nonexistent/gaze-nothing".to_string()];
         let r = spawn(&Launch {

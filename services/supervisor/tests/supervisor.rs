@@ -216,6 +216,9 @@ fn set_comes_up_pinned_and_sigint_stops_it_leaving_nothing() {
         "pinned before it ran"
     );
     let pids: Vec<u32> = rows.iter().map(|r| r.pid).collect();
+    // output = "files": each child's log under the run directory.
+    let log = std::fs::read_to_string(sup.dir.join("run/logs/imu.log")).unwrap();
+    assert!(log.contains("stub up"), "{log}");
     // `scripts/gaze status --json` as the user runs it.
     let out = Command::new(supervisor_bin())
         .args(["ctl", "status", "--json"])
