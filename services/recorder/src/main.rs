@@ -5,6 +5,7 @@ use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 use gaze_common::topics::Instance;
 use gaze_recorder::recorder::{RecordOptions, record};
+use gaze_recorder::report::{StabilizationSpec, write_report};
 use std::path::PathBuf;
 
 #[derive(Parser)]
@@ -30,7 +31,33 @@ enum Command {
         /// Output directory (default: the recording's directory).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Simulated seconds of transient before the stabilization figures count.
+        #[arg(long, default_value_t = 0.0)]
+        steady_from: f64,
+        /// Stimulus frequency, Hz, for gain and phase.
+        #[arg(long)]
+        freq: Option<f64>,
+        /// Stimulated eye axis.
+        #[arg(long, value_enum, default_value_t = Axis::Roll)]
+        axis: Axis,
+        /// Residual RMS (deg) of the eyes-fixed run of the same stimulus, for the residual ratio.
+        #[arg(long)]
+        baseline_rms_deg: Option<f64>,
     },
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum Axis {
+    Yaw,
+    Pitch,
+    Roll,
+}
+
+impl Axis {
+    /// Joint index in the default (yaw, pitch, roll) gimbal order.
+    fn joint(self) -> usize {
+        self as usize
+    }
 }
 
 #[derive(Args, Clone)]
@@ -52,14 +79,27 @@ fn main() -> anyhow::Result<()> {
     match cli.command {
         None => run_record(cli.record),
         Some(Command::Record(args)) => run_record(args),
-        Some(Command::Report { recording, out }) => {
+        Some(Command::Report {
+            recording,
+            out,
+            steady_from,
+            freq,
+            axis,
+            baseline_rms_deg,
+        }) => {
             let out = out.unwrap_or_else(|| {
                 recording
                     .parent()
                     .map(PathBuf::from)
                     .unwrap_or_else(|| PathBuf::from("."))
             });
-            let m = gaze_recorder::report::write_report(&recording, &out)?;
+            let spec = StabilizationSpec {
+                steady_from_s: steady_from,
+                freq_hz: freq,
+                axis: axis.joint(),
+                baseline_rms_deg,
+            };
+            let m = write_report(&recording, &out, &spec)?;
             print_report(&m, &out);
             Ok(())
         }
@@ -107,6 +147,9 @@ fn print_report(m: &gaze_recorder::report::Metrics, out: &std::path::Path) {
                 e.rms, e.max
             );
         }
+    }
+    if let Some(s) = &m.stabilization {
+        println!("  stabilization: {s}");
     }
     println!(
         "  mode changes {}, restarts {}",

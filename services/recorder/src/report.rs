@@ -2,13 +2,15 @@
 //! the plots (see `plot`).
 //!
 //! What is computed here is what the recording alone says: rates, wire-to-wire latency, mode changes,
-//! restarts, the gaze error series. The stabilization figures (residual ratio, gain and phase) are defined
-//! once, in `gaze_sim::metrics`; `metrics.json` has a `stabilization` key for them, `null` until the
-//! report calls that module on `Recording::truth` (the seam is `stabilization`, below).
+//! restarts, the gaze error series. The stabilization figures (residual RMS, gain and phase, residual
+//! ratio) are defined once, in `gaze_sim::metrics`, and computed by it on the recorded `truth` (the same
+//! code the offline experiments use). A residual ratio needs the eyes-fixed run of the same stimulus: pass
+//! its residual RMS (`StabilizationSpec::baseline_rms_deg`), else the ratio is `null`.
 
 use crate::channel::Channel;
 use gaze_common::geometry::{JointOrder, from_wxyz};
-use gaze_common::msg::motor_outcome;
+use gaze_common::msg::{Truth, motor_outcome};
+use gaze_sim::metrics::{MetricsSpec, compute};
 use hdrhistogram::Histogram;
 use serde::Serialize;
 use serde_json::Value;
@@ -78,6 +80,8 @@ pub struct Recording {
     pub end_ns: u64,
     pub channels: BTreeMap<String, ChannelStats>,
     pub truth: Vec<TruthRow>,
+    /// The same samples as on the bus, for `gaze_sim::metrics`.
+    pub truth_msgs: Vec<Truth>,
     /// Wire-to-wire latency of each executed command, µs, with its time.
     pub latency_us: Vec<(f64, f64)>,
     pub motor_outcomes: BTreeMap<&'static str, u64>,
@@ -124,7 +128,11 @@ impl Recording {
         for (t, channel, v) in &messages {
             let t_s = (*t as f64 - t0 as f64) / 1e9;
             match channel {
-                Channel::Truth => rec.truth.push(truth_row(t_s, v)),
+                Channel::Truth => {
+                    let m = truth_from_json(v);
+                    rec.truth.push(truth_row(t_s, &m));
+                    rec.truth_msgs.push(m);
+                }
                 Channel::MotorState => {
                     let outcome = v["outcome"].as_u64().unwrap_or(u64::MAX);
                     *rec.motor_outcomes.entry(outcome_name(outcome)).or_default() += 1;
@@ -187,6 +195,11 @@ fn floats<const N: usize>(v: &Value) -> [f64; N] {
     std::array::from_fn(|i| v[i].as_f64().unwrap_or(f64::NAN))
 }
 
+/// A per-eye pair of number arrays.
+fn pair<const N: usize>(v: &Value) -> [[f64; N]; 2] {
+    [floats(&v[0]), floats(&v[1])]
+}
+
 /// Roll, pitch, yaw (degrees) of a rotation, read off as a yaw-pitch-roll (Fick) sequence.
 fn rpy_deg(r: &gaze_common::geometry::Rot) -> Rpy {
     let [yaw, pitch, roll] = JointOrder::Zyx.decompose(r).angles;
@@ -195,15 +208,58 @@ fn rpy_deg(r: &gaze_common::geometry::Rot) -> Rpy {
 
 /// Head, eye-in-head and eye-in-space angles all read the same way off the true orientations, so the
 /// three series are comparable whatever joint order the gimbals are configured with.
-fn truth_row(t_s: f64, v: &Value) -> TruthRow {
-    let head = from_wxyz(floats::<4>(&v["head_quat"]));
-    let eyes = [0, 1].map(|i| from_wxyz(floats::<4>(&v["eye_quat"][i])));
+fn truth_row(t_s: f64, m: &Truth) -> TruthRow {
+    let head = from_wxyz(m.head_quat);
+    let eyes = m.eye_quat.map(from_wxyz);
     TruthRow {
         t_s,
         head: rpy_deg(&head),
         eye_in_head: eyes.map(|e| rpy_deg(&(head.inverse() * e))),
         eye_in_space: eyes.map(|e| rpy_deg(&e)),
-        gaze_error_deg: floats::<2>(&v["gaze_error"]).map(f64::to_degrees),
+        gaze_error_deg: m.gaze_error.map(f64::to_degrees),
+    }
+}
+
+/// The inverse of `Record::Truth(..).to_json()`.
+fn truth_from_json(v: &Value) -> Truth {
+    Truth {
+        seq: v["seq"].as_u64().unwrap_or(0),
+        t_ns: v["t_ns"].as_u64().unwrap_or(0),
+        sim_time_s: v["sim_time_s"].as_f64().unwrap_or(f64::NAN),
+        head_quat: floats(&v["head_quat"]),
+        head_pos: floats(&v["head_pos"]),
+        head_rpy: floats(&v["head_rpy"]),
+        eye_quat: pair(&v["eye_quat"]),
+        eye_in_head: pair(&v["eye_in_head"]),
+        target_pos: floats(&v["target_pos"]),
+        gaze_error: floats(&v["gaze_error"]),
+        gaze_error_ypr: pair(&v["gaze_error_ypr"]),
+        retinal_slip_px_s: floats(&v["retinal_slip_px_s"]),
+    }
+}
+
+/// What the stabilization figures are computed over (the experiment's stimulus, which the recording does
+/// not know).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StabilizationSpec {
+    /// Samples before this simulated time are the transient and not counted.
+    pub steady_from_s: f64,
+    /// Stimulus frequency for gain and phase; `None` skips them.
+    pub freq_hz: Option<f64>,
+    /// Stimulated eye joint, in the default (Zyx) gimbal order: 0 yaw, 1 pitch, 2 roll.
+    pub axis: usize,
+    /// Residual RMS of the eyes-fixed run of the same stimulus, for the residual ratio.
+    pub baseline_rms_deg: Option<f64>,
+}
+
+impl Default for StabilizationSpec {
+    fn default() -> Self {
+        Self {
+            steady_from_s: 0.0,
+            freq_hz: None,
+            axis: 2,
+            baseline_rms_deg: None,
+        }
     }
 }
 
@@ -244,13 +300,13 @@ pub struct Metrics {
     pub restarts: Vec<Restart>,
     pub gaze_error_deg: Option<BTreeMap<&'static str, ErrorMetrics>>,
     pub recorder_dropped: Option<u64>,
-    /// Residual ratio, gain and phase from `gaze_sim::metrics`; null until that module is wired in.
+    /// `gaze_sim::metrics` on the recorded truth; null without truth (a run on the robot).
     pub stabilization: Option<Value>,
     pub plots: Vec<String>,
 }
 
 impl Metrics {
-    pub fn of(rec: &Recording, source: &Path) -> Metrics {
+    pub fn of(rec: &Recording, source: &Path, spec: &StabilizationSpec) -> Metrics {
         let channels = rec
             .channels
             .iter()
@@ -282,15 +338,35 @@ impl Metrics {
             restarts: rec.restarts.clone(),
             gaze_error_deg: gaze_error_metrics(&rec.truth),
             recorder_dropped: rec.recorder_dropped,
-            stabilization: stabilization(rec),
+            stabilization: stabilization(rec, spec),
             plots: Vec::new(),
         }
     }
 }
 
-/// The seam for `gaze_sim::metrics` (residual ratio, gain/phase on the stimulated axis); not yet wired in.
-fn stabilization(_rec: &Recording) -> Option<Value> {
-    None
+fn stabilization(rec: &Recording, spec: &StabilizationSpec) -> Option<Value> {
+    if rec.truth_msgs.is_empty() {
+        return None;
+    }
+    let m = compute(
+        &rec.truth_msgs,
+        &MetricsSpec {
+            steady_from_s: spec.steady_from_s,
+            freq_hz: spec.freq_hz,
+            axis: spec.axis,
+            order: JointOrder::Zyx,
+        },
+    );
+    let mut v = match spec.baseline_rms_deg {
+        Some(off) => serde_json::to_value(m.with_baseline(off)),
+        None => serde_json::to_value(m),
+    }
+    .ok()?;
+    if spec.baseline_rms_deg.is_none() {
+        // Without the eyes-fixed run there is no ratio (compute's placeholder is 1).
+        v["residual_ratio"] = Value::Null;
+    }
+    Some(v)
 }
 
 fn latency_metrics(samples: &[(f64, f64)]) -> Option<LatencyMetrics> {
@@ -349,13 +425,17 @@ fn time_in_mode(rec: &Recording) -> BTreeMap<String, f64> {
 }
 
 /// Reads `mcap`, writes `out/metrics.json` and the plots; returns the metrics.
-pub fn write_report(mcap: &Path, out: &Path) -> Result<Metrics, ReportError> {
+pub fn write_report(
+    mcap: &Path,
+    out: &Path,
+    spec: &StabilizationSpec,
+) -> Result<Metrics, ReportError> {
     let rec = Recording::read(mcap)?;
     std::fs::create_dir_all(out).map_err(|source| ReportError::Io {
         path: out.display().to_string(),
         source,
     })?;
-    let mut metrics = Metrics::of(&rec, mcap);
+    let mut metrics = Metrics::of(&rec, mcap, spec);
     metrics.plots = crate::plot::all(&rec, out)?;
     let path = out.join("metrics.json");
     std::fs::write(&path, serde_json::to_string_pretty(&metrics)? + "\n").map_err(|source| {
@@ -378,13 +458,30 @@ mod tests {
         let q = |a: f64| json!([(a / 2.0).cos(), (a / 2.0).sin(), 0.0, 0.0]);
         let r = 10f64.to_radians();
         let v = json!({"head_quat": q(r), "eye_quat": [q(0.0), q(r)], "gaze_error": [0.01, null]});
-        let row = truth_row(1.0, &v);
+        let m = truth_from_json(&v);
+        let row = truth_row(1.0, &m);
         assert!((row.head[0] - 10.0).abs() < 1e-9);
         assert!((row.eye_in_head[0][0] + 10.0).abs() < 1e-9);
         assert!(row.eye_in_space[0][0].abs() < 1e-9);
         assert!(row.eye_in_head[1][0].abs() < 1e-9);
         assert!((row.gaze_error_deg[0] - 0.01f64.to_degrees()).abs() < 1e-12);
         assert!(row.gaze_error_deg[1].is_nan(), "null reads as NaN");
+    }
+
+    #[test]
+    fn truth_survives_the_json_round_trip() {
+        let t = Truth {
+            seq: 9,
+            t_ns: 77,
+            sim_time_s: 1.5,
+            eye_in_head: [[0.1, 0.2, 0.3], [0.4, 0.5, 0.6]],
+            gaze_error_ypr: [[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]],
+            retinal_slip_px_s: [7.0, 8.0],
+            head_quat: [1.0, 0.0, 0.0, 0.0],
+            ..Default::default()
+        };
+        let back = truth_from_json(&crate::channel::Record::Truth(t).to_json());
+        assert_eq!(back, t);
     }
 
     #[test]

@@ -33,7 +33,10 @@ fn make_recording(path: &Path) {
             sim_time_s: t_s,
             head_quat: q_head,
             eye_quat: [q_eye, q_eye],
+            // Gimbal order yaw, pitch, roll.
+            eye_in_head: [[0.0, 0.0, eye_space - head]; 2],
             gaze_error: [eye_space.abs(), 2.0 * eye_space.abs()],
+            gaze_error_ypr: [[0.0, 0.0, eye_space], [0.0, 0.0, 2.0 * eye_space]],
             ..Default::default()
         }))
         .unwrap();
@@ -99,6 +102,8 @@ fn report_writes_metrics_and_plots() {
             "--out",
             out.to_str().unwrap(),
         ])
+        .args(["--freq", "0.5", "--axis", "roll"])
+        .args(["--baseline-rms-deg", "7.0710678"])
         .status()
         .unwrap();
     assert!(status.success());
@@ -135,7 +140,15 @@ fn report_writes_metrics_and_plots() {
     let rms_r = m["gaze_error_deg"]["right"]["rms"].as_f64().unwrap();
     assert!((rms_l - 1.0 / 2f64.sqrt()).abs() < 0.02, "{rms_l}");
     assert!((rms_r / rms_l - 2.0).abs() < 1e-6);
-    assert!(m["stabilization"].is_null());
+    // gaze_sim::metrics on the recorded truth: the worse (right) eye's RMS, over the 10° RMS/√2 baseline.
+    let s = &m["stabilization"];
+    let residual = s["residual_rms_deg"].as_f64().unwrap();
+    assert!((residual - 2f64.sqrt()).abs() < 0.03, "{s}");
+    assert!(
+        (s["residual_ratio"].as_f64().unwrap() - 0.2).abs() < 0.005,
+        "{s}"
+    );
+    assert!(s["gain"].as_f64().is_some(), "{s}");
 
     for png in ["timeseries.png", "gaze_error.png", "latency.png"] {
         assert!(is_png(&out.join(png)), "{png} missing or empty");
