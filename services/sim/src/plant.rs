@@ -114,6 +114,8 @@ pub struct Plant {
     last_pixel: [Option<[f64; 2]>; 2],
     last_truth_t: f64,
     truth_seq: u64,
+    /// Live simulation: the emulated Faulhaber drives move the eyes, not `servos`.
+    driven_eyes: Option<[[f64; 3]; 2]>,
 }
 
 impl Plant {
@@ -136,7 +138,14 @@ impl Plant {
             last_pixel: [None; 2],
             last_truth_t: 0.0,
             truth_seq: 0,
+            driven_eyes: None,
         }
+    }
+
+    /// Hands the eyes to an outside actuator (the live simulator's emulated drives): from now on the true
+    /// gimbal angles are the ones given here, and the plant's own servos are not used.
+    pub fn drive_eyes(&mut self, eye_in_head: [[f64; 3]; 2]) {
+        self.driven_eyes = Some(eye_in_head);
     }
 
     pub fn config(&self) -> &PlantConfig {
@@ -151,9 +160,14 @@ impl Plant {
         self.target
     }
 
+    /// The stimulus (neck angles, platform position) at `t`.
+    pub fn motion(&self, t: f64) -> stimulus::Motion {
+        self.stimulus.at(t)
+    }
+
     /// Head orientation (world ← head) and IMU position at `t`.
     pub fn head_pose(&self, t: f64) -> (Rot, Vec3) {
-        let m = self.stimulus.at(t);
+        let m = self.motion(t);
         let [roll, pitch, yaw] = m.neck_rpy;
         let r = JointOrder::Zyx.compose([yaw, pitch, roll]);
         (r, Vec3::from(m.platform) + r * Vec3::from(self.cfg.geometry.neck_to_imu_m))
@@ -197,7 +211,10 @@ impl Plant {
 
     /// True gimbal angles of an eye.
     pub fn eye_in_head(&self, eye: usize) -> [f64; 3] {
-        std::array::from_fn(|j| self.servos[eye][j].position())
+        match self.driven_eyes {
+            Some(angles) => angles[eye],
+            None => std::array::from_fn(|j| self.servos[eye][j].position()),
+        }
     }
 
     /// Encoder angles of an eye (quantized).
