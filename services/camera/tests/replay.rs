@@ -1,0 +1,187 @@
+//! Across processes: the real gaze-camera binary replays a file of frames through its publishing path onto
+//! the real frame service; a subscriber here reads them in place and checks pixels and headers.
+
+use gaze_common::msg::{Eye, FOURCC_YUYV, FrameHeader};
+use gaze_common::topics::{Bus, HEALTH, Instance};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+static COUNTER: AtomicU32 = AtomicU32::new(0);
+
+fn unique() -> String {
+    format!(
+        "cam{}x{}",
+        std::process::id(),
+        COUNTER.fetch_add(1, Ordering::Relaxed)
+    )
+}
+
+/// Kills and reaps the child however the test ends.
+struct ChildGuard(Child);
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// A temporary file removed on drop.
+struct TempFile(PathBuf);
+
+impl Drop for TempFile {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
+fn shipped_config() -> String {
+    std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../config/cameras.toml"
+    ))
+    .unwrap()
+}
+
+fn start_camera(inst: &Instance, config: &Path, file: &Path, format: &str) -> ChildGuard {
+    ChildGuard(
+        Command::new(env!("CARGO_BIN_EXE_gaze-camera"))
+            .args(["--eye", "left", "--repeat", "--file-format", format])
+            .arg("--config")
+            .arg(config)
+            .arg("--file")
+            .arg(file)
+            .env("GAZE_INSTANCE", inst.name())
+            .spawn()
+            .expect("start gaze-camera"),
+    )
+}
+
+/// Collects `n` frames (header, pixels copied out for checking) within a generous deadline.
+fn collect(bus: &Bus, n: usize) -> Vec<(FrameHeader, Vec<u8>)> {
+    let sub = bus.frame_subscriber(Eye::Left).unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let mut got = Vec::new();
+    while got.len() < n {
+        assert!(Instant::now() < deadline, "only {} frames", got.len());
+        sub.drain(|h, px| got.push((*h, px.to_vec()))).unwrap();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    got
+}
+
+fn stop(mut child: ChildGuard) {
+    // SAFETY: kill(2) on our own child's pid.
+    assert_eq!(unsafe { libc::kill(child.0.id() as i32, libc::SIGTERM) }, 0);
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        if let Some(s) = child.0.try_wait().unwrap() {
+            assert!(s.success(), "{s:?}");
+            return;
+        }
+        assert!(Instant::now() < deadline, "camera did not stop on SIGTERM");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[test]
+fn raw_yuyv_frames_arrive_intact_in_order_with_their_headers() {
+    let name = unique();
+    let inst = Instance::new(&name).unwrap();
+    // Three 320×240 frames, each a different ramp, so order and content can be checked.
+    let frame = |k: u8| -> Vec<u8> {
+        (0..320 * 240 * 2)
+            .map(|i| (i as u8).wrapping_mul(3).wrapping_add(k * 50))
+            .collect()
+    };
+    let frames: Vec<Vec<u8>> = (0..3).map(frame).collect();
+    let file = TempFile(std::env::temp_dir().join(format!("{name}.yuyv")));
+    std::fs::write(&file.0, frames.concat()).unwrap();
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/cameras.toml");
+    let bus = Bus::open(&inst, "test").unwrap();
+    let health = bus.subscriber(&HEALTH).unwrap();
+    let child = start_camera(&inst, Path::new(config), &file.0, "yuyv");
+
+    let got = collect(&bus, 8);
+    let index = |px: &[u8]| {
+        frames
+            .iter()
+            .position(|f| f.as_slice() == px)
+            .expect("a frame of the file")
+    };
+    for w in got.windows(2) {
+        let (a, b) = (&w[0], &w[1]);
+        // The file's frames in order (it repeats); a frame this slow reader missed shows as a gap in the
+        // sequence, which then says which frame comes next. Exposure times count up.
+        assert!(b.0.seq > a.0.seq);
+        let step = (b.0.seq - a.0.seq) as usize;
+        assert_eq!((index(&a.1) + step) % 3, index(&b.1));
+        assert!(b.0.t_ns > a.0.t_ns);
+    }
+    let h = got[0].0;
+    assert_eq!(
+        (h.width, h.height, h.stride, h.fourcc, h.bytes_used),
+        (320, 240, 640, FOURCC_YUYV, 153_600)
+    );
+    assert_eq!((h.camera, h.dropped), (0, 0));
+
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        assert!(Instant::now() < deadline, "no heartbeat from camera-left");
+        if let Some(b) = health.receive_timeout(Duration::from_millis(200)).unwrap()
+            && b.name.as_str() == "camera-left"
+            && b.counter("frames").is_some_and(|f| f > 0)
+        {
+            break;
+        }
+    }
+    stop(child);
+}
+
+#[test]
+fn an_mjpg_stream_is_published_as_decoded_yuyv() {
+    let name = unique();
+    let inst = Instance::new(&name).unwrap();
+    // The fixture is 32×16: a config for that size.
+    let cfg = TempFile(std::env::temp_dir().join(format!("{name}.toml")));
+    std::fs::write(
+        &cfg.0,
+        shipped_config()
+            .replace("width = 320", "width = 32")
+            .replace("height = 240", "height = 16"),
+    )
+    .unwrap();
+    let mjpg = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/data/two-frames-32x16.mjpg"
+    );
+    let bus = Bus::open(&inst, "test").unwrap();
+    let child = start_camera(&inst, &cfg.0, Path::new(mjpg), "mjpg");
+
+    let got = collect(&bus, 4);
+    for (h, px) in &got {
+        assert_eq!(
+            (h.width, h.height, h.stride, h.fourcc, h.bytes_used),
+            (32, 16, 64, FOURCC_YUYV, 1024)
+        );
+        assert_eq!(px.len(), 1024);
+    }
+    // Red (Cr ≈ 208) alternates between the top-left and top-right quadrants: frame, mirrored frame, …
+    let red_left = |px: &[u8]| px[(2 * 32 + 4) * 2 + 3] > 190 && px[(2 * 32 + 24) * 2 + 3] < 140;
+    let red_right = |px: &[u8]| px[(2 * 32 + 24) * 2 + 3] > 190 && px[(2 * 32 + 4) * 2 + 3] < 140;
+    for w in got.windows(2) {
+        let ((ha, a), (hb, b)) = (&w[0], &w[1]);
+        assert!(red_left(a) || red_right(a));
+        let flipped = (hb.seq - ha.seq) % 2 == 1;
+        assert_eq!(
+            red_left(a) != red_left(b),
+            flipped,
+            "frames {} and {}",
+            ha.seq,
+            hb.seq
+        );
+    }
+    stop(child);
+}
