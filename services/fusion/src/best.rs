@@ -31,8 +31,8 @@ pub struct ImuStep {
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct State {
     p: Vec3,
-    /// Where the target would be had the head only rotated since the last observation: what the lVOR
-    /// decays to without vision (an accelerometer is trusted for a few seconds only).
+    /// Where the target would be had the head only turned about the neck since the last observation: what
+    /// the lVOR decays to without vision (an accelerometer is trusted for a second only).
     anchor: Vec3,
     v: Vec3,
     up: Vec3,
@@ -46,6 +46,8 @@ pub struct Best {
     eyes: [Vec3; 2],
     /// The configured target distance: the prior on the range, which two eyes 7 cm apart barely observe.
     depth: f64,
+    /// The neck's pivot relative to the IMU, head frame.
+    pivot: Vec3,
     latency_s: f64,
     actuation_s: f64,
     state: State,
@@ -76,6 +78,7 @@ impl Best {
             order: cfg.joint_order,
             eyes: [cfg.eye_offset(0), cfg.eye_offset(1)],
             depth: cfg.target_depth_m,
+            pivot: Vec3::from(cfg.neck_pivot_m),
             latency_s: cfg.imu_latency_s,
             actuation_s: cfg.actuation_delay_s,
             state: State {
@@ -148,7 +151,8 @@ impl Best {
         let a = s.acc - G * (rodrigues(&w, s.dt / 2.0).inverse() * x.up);
         let mut v = inv * (x.v + a * s.dt);
         let mut p = inv * (x.p - x.v * s.dt - 0.5 * a * s.dt * s.dt);
-        let anchor = inv * x.anchor;
+        // The head turns about the neck: without the accelerometer, that still moves the IMU (lever arm).
+        let anchor = inv * (x.anchor - self.pivot) + self.pivot;
         let k = (s.dt / self.cfg.velocity_leak_s).min(1.0);
         if self.vision {
             // The range is seen only through vergence (7 cm baseline): leak it, and its velocity, to the prior.
@@ -158,8 +162,12 @@ impl Best {
             p += k * (self.depth - range) * sight;
             v -= k * v.dot(&sight) * sight;
         } else {
-            v *= 1.0 - k;
-            p += k * (anchor - p);
+            // A second-order complementary filter: the accelerometer above 1/τ, the anchor below (so a bias
+            // cannot run away, and the neck's lever arm, which the anchor carries, is not high-passed away).
+            let tau = self.cfg.velocity_leak_s;
+            let e = anchor - p;
+            p += (2.0 * s.dt / tau) * e;
+            v -= (s.dt / (tau * tau)) * e;
         }
         // Tilt: the specific force points up on average; trust it only slowly, as it also carries the head's
         // acceleration. A PI loop, critically damped (k_i = k_p²/4), whose integral is the gyro bias about the

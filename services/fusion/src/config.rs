@@ -17,6 +17,8 @@ pub struct FusionConfig {
     pub target_depth_m: f64,
     /// Centre of rotation of each eye (left, right) in the head frame, relative to the IMU, m.
     pub eye_offset_m: [[f64; 3]; 2],
+    /// The neck's pivot (where roll and pitch turn the head) relative to the IMU, head frame, m.
+    pub neck_pivot_m: [f64; 3],
     /// Time from the end of the IMU's averaging window to the `t_ns` stamp of the sample (transmission), s.
     pub imu_latency_s: f64,
     /// Time from publishing a command to the shaft being where it was sent: bus + profile + loop lag, s.
@@ -71,6 +73,9 @@ impl Validate for FusionConfig {
             for (j, v) in e.iter().enumerate() {
                 in_range(&format!("eye_offset_m[{i}][{j}]"), *v, -0.5, 0.5)?;
             }
+        }
+        for (j, v) in self.neck_pivot_m.iter().enumerate() {
+            in_range(&format!("neck_pivot_m[{j}]"), *v, -0.5, 0.5)?;
         }
         in_range("imu_latency_s", self.imu_latency_s, 0.0, 0.2)?;
         in_range("actuation_delay_s", self.actuation_delay_s, 0.0, 0.3)?;

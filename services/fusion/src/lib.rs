@@ -414,6 +414,7 @@ mod tests {
     fn avor_holds_gaze_under_pure_rotation() {
         let mut cfg = config();
         cfg.best.startup_s = 0.0;
+        cfg.neck_pivot_m = [0.0; 3];
         cfg.imu_latency_s = 0.0;
         cfg.actuation_delay_s = 0.0;
         cfg.limit_deg = [80.0; 3];

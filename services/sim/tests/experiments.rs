@@ -15,7 +15,7 @@ fn config_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config")
 }
 
-pub fn configs(name: &str) -> (PlantConfig, FusionConfig, Experiment) {
+fn configs(name: &str) -> (PlantConfig, FusionConfig, Experiment) {
     let d = config_dir();
     (
         load(&d.join("plant.toml")).unwrap(),
@@ -25,7 +25,7 @@ pub fn configs(name: &str) -> (PlantConfig, FusionConfig, Experiment) {
 }
 
 /// A plant without noise, bias, delay or servo lag.
-pub fn ideal(plant: &mut PlantConfig, fusion: &mut FusionConfig) {
+fn ideal(plant: &mut PlantConfig, fusion: &mut FusionConfig) {
     let i = &mut plant.imu;
     i.latency_s = 0.0;
     i.gyro_noise_density_deg_s_rthz = 0.0;
@@ -50,9 +50,9 @@ pub fn ideal(plant: &mut PlantConfig, fusion: &mut FusionConfig) {
 }
 
 /// The ideal plant's IMU and command rate: fast, so that sample-and-hold costs nothing.
-pub const IDEAL_RATE_HZ: f64 = 480.0;
+const IDEAL_RATE_HZ: f64 = 480.0;
 
-pub fn measure(
+fn measure(
     plant: &PlantConfig,
     fusion: &FusionConfig,
     exp: &Experiment,
@@ -83,17 +83,89 @@ pub fn measure(
         let m = metrics::compute(&truth, &spec);
         let base = *off.get_or_insert(m.residual_rms_deg);
         let m = m.with_baseline(base);
-        if std::env::var("VERBOSE").is_ok() { eprintln!("{s}: {m:?}"); }
+        eprintln!(
+            "{s}: ratio {:.4} rms {:.3}°",
+            m.residual_ratio, m.residual_rms_deg
+        );
         out.push(m);
     }
     out
 }
 
 #[test]
-pub fn ideal_plant_pure_rotation_gives_near_zero_error() {
+fn ideal_plant_pure_rotation_gives_near_zero_error() {
     let (mut p, mut f, e) = configs("avor-roll");
     ideal(&mut p, &mut f);
-    let m = measure(&p, &f, &e, 0.45, 14.0, Some(IDEAL_RATE_HZ), &[Scheme::Vor, Scheme::Best]);
+    let m = measure(
+        &p,
+        &f,
+        &e,
+        0.45,
+        14.0,
+        Some(IDEAL_RATE_HZ),
+        &[Scheme::Vor, Scheme::Best],
+    );
     assert!(m[1].residual_ratio < 0.03, "vor {:?}", m[1]);
     assert!(m[2].residual_ratio < 0.01, "best {:?}", m[2]);
+}
+
+/// The realistic plant, short runs: every experiment's reflexes beat the fixed eyes, ours by a wide margin.
+#[test]
+fn avor_roll_best_beats_off_tenfold_and_the_paper_beats_off() {
+    let (p, f, e) = configs("avor-roll");
+    let m = measure(&p, &f, &e, 0.45, 16.0, None, &[Scheme::Paper, Scheme::Best]);
+    assert!(m[1].residual_ratio < 0.6, "paper {:?}", m[1]);
+    assert!(m[2].residual_ratio < 0.1, "best {:?}", m[2]);
+    let gain = m[2].gain.unwrap();
+    assert!((gain - 1.0).abs() < 0.1, "best gain {gain}");
+}
+
+#[test]
+fn lvor_okr_best_holds_fixation_where_okr_lags() {
+    let (p, f, e) = configs("lvor-okr");
+    let m = measure(&p, &f, &e, 0.5, 16.0, None, &[Scheme::Okr, Scheme::Best]);
+    let (okr, best) = (&m[1], &m[2]);
+    assert!(okr.phase_deg.unwrap() < -5.0, "OKR alone lags: {okr:?}");
+    assert!(best.residual_ratio < 0.2, "best {best:?}");
+    assert!(
+        best.residual_rms_deg < okr.residual_rms_deg / 2.5,
+        "best {best:?} okr {okr:?}"
+    );
+}
+
+#[test]
+fn combined_best_beats_off_tenfold() {
+    let (p, f, e) = configs("combined");
+    let m = measure(&p, &f, &e, 0.25, 16.0, None, &[Scheme::Best]);
+    assert!(m[1].residual_ratio < 0.1, "best {:?}", m[1]);
+}
+
+#[test]
+fn a_run_is_deterministic_from_its_seed() {
+    let (p, f, e) = configs("combined");
+    let opts = RunOptions {
+        freq_hz: 0.25,
+        amplitude_scale: 1.0,
+        duration_s: 4.0,
+        seed: 11,
+        imu_rate_hz: None,
+        truth_period_s: 0.01,
+    };
+    let go = |seed: u64| {
+        let mut vision = ObservationModel::new(p.camera.clone(), ChaCha8Rng::seed_from_u64(seed));
+        run(
+            &p,
+            &f,
+            &e,
+            &RunOptions {
+                seed,
+                ..opts.clone()
+            },
+            Scheme::Best,
+            &mut vision,
+        )
+    };
+    let (a, b, c) = (go(11), go(11), go(12));
+    assert_eq!(a, b);
+    assert_ne!(a, c);
 }
