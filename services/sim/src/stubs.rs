@@ -2,10 +2,13 @@
 //! NaN/inf values, frames of the wrong size). Pure: content is a function of the sample index and time;
 //! the `gaze-stub` binary does the publishing.
 
+use crate::render::{RenderConfig, Renderer, Scene};
+use gaze_common::geometry::Intrinsics;
 use gaze_common::msg::{
     EyeAngles, EyeCommand, FOURCC_YUYV, FrameHeader, ImuSample, JOINTS, JointState, Mode,
     MotorState, NeckCommand, TargetObs, imu_flags, joint_status,
 };
+use nalgebra::Isometry3;
 use std::f64::consts::TAU;
 use std::str::FromStr;
 
@@ -262,16 +265,42 @@ pub fn frame_header(
     }
 }
 
-/// A grey YUYV picture with a bright square that moves with the sway.
-pub fn fill_frame(buf: &mut [u8], ctx: &Context, t_s: f64) {
-    let w = ctx.width as usize;
-    let cx = (w as f64 / 2.0 * (1.0 + 4.0 * sway(t_s))) as usize;
-    let cy = ctx.height as usize / 2;
-    for (i, px) in buf.chunks_exact_mut(2).enumerate() {
-        let (x, y) = (i % w, i / w);
-        let inside = x.abs_diff(cx) < 8 && y.abs_diff(cy) < 8;
-        px[0] = if inside { 235 } else { 96 };
-        px[1] = 128;
+/// Paints stub camera frames with the real target (a triangle with its red dot, `crate::render`), drifting
+/// sideways with the sway, as a camera fixed in the head 1 m from the screen sees it: a real tracker finds it.
+pub struct FramePainter {
+    renderer: Renderer,
+}
+
+impl FramePainter {
+    pub fn new(ctx: &Context) -> Self {
+        Self {
+            renderer: Renderer::new(RenderConfig {
+                intrinsics: Intrinsics::from_hfov(ctx.width, ctx.height, 45f64.to_radians()),
+                ..RenderConfig::default()
+            }),
+        }
+    }
+
+    /// The target's centre on the screen at `t_s` (world y, z), m: a 10 cm, 0.5 Hz sideways drift.
+    pub fn target_centre_m(t_s: f64) -> [f64; 2] {
+        [2.0 * sway(t_s), 0.0]
+    }
+
+    /// Fills `buf` with the frame at `t_s`; a buffer of another size (a wrong-size fault) is filled grey.
+    pub fn paint(&mut self, buf: &mut [u8], t_s: f64) {
+        let scene = Scene {
+            centre_m: Self::target_centre_m(t_s),
+            ..Scene::default()
+        };
+        if self
+            .renderer
+            .render_yuyv(&Isometry3::identity(), &scene, buf)
+            .is_err()
+        {
+            for px in buf.chunks_exact_mut(2) {
+                px.copy_from_slice(&[96, 128]);
+            }
+        }
     }
 }
 
@@ -354,8 +383,24 @@ mod tests {
         assert_eq!(h.stride, 640);
         let bad = frame_header(1, 2, 3, &CTX, true);
         assert_ne!(bad.bytes_used, bad.stride * bad.height);
-        let mut buf = vec![0u8; h.bytes_used as usize];
-        fill_frame(&mut buf, &CTX, 0.0);
-        assert!(buf.chunks(2).any(|p| p[0] == 235) && buf.chunks(2).any(|p| p[0] == 96));
+        // A real tracker finds the painted target, and sees it move.
+        let tracker = gaze_tracker::Tracker::new(
+            gaze_tracker::Algo::Centroid,
+            Intrinsics::from_hfov(320, 240, 45f64.to_radians()),
+            7,
+        );
+        let mut painter = FramePainter::new(&CTX);
+        let mut yaw = Vec::new();
+        for t_s in [0.0, 0.5] {
+            let mut buf = vec![0u8; h.bytes_used as usize];
+            painter.paint(&mut buf, t_s);
+            let obs = tracker.process(&h, &buf).unwrap();
+            assert!(obs.found, "t = {t_s}");
+            yaw.push(obs.direction[0]);
+        }
+        assert!((yaw[0] - yaw[1]).abs() > 0.05, "{yaw:?}");
+        let mut short = vec![0u8; bad.bytes_used as usize];
+        painter.paint(&mut short, 0.0);
+        assert!(short.iter().step_by(2).all(|&y| y == 96));
     }
 }

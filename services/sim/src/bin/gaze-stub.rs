@@ -9,7 +9,7 @@ use gaze_common::clock::{now_ns, sleep_until_ns};
 use gaze_common::health::{HEARTBEAT_PERIOD_NS, Heartbeat};
 use gaze_common::msg::{Eye, ProcState};
 use gaze_common::topics::{self, Bus, FramePub, Instance, Pub};
-use gaze_sim::stubs::{self, Action, Context, Faults, Sample, Stream, StreamSpec};
+use gaze_sim::stubs::{self, Action, Context, Faults, FramePainter, Sample, Stream, StreamSpec};
 use std::time::Duration;
 
 #[derive(Parser, Debug)]
@@ -74,7 +74,7 @@ fn parse_size(s: &str) -> Result<(u32, u32), String> {
 
 enum Port {
     Msg(Stream, PubAny),
-    Frame(u32, FramePub),
+    Frame(u32, FramePub, Box<FramePainter>),
 }
 
 /// One publisher per message type.
@@ -132,7 +132,11 @@ fn open_port(bus: &Bus, stream: Stream, ctx: &Context) -> anyhow::Result<Port> {
         Stream::Camera(c) => {
             let eye = Eye::from_u32(c).context("camera index")?;
             let bytes = (ctx.width * ctx.height * 2) as usize;
-            Port::Frame(c, bus.frame_publisher(eye, bytes)?)
+            Port::Frame(
+                c,
+                bus.frame_publisher(eye, bytes)?,
+                Box::new(FramePainter::new(ctx)),
+            )
         }
     })
 }
@@ -163,7 +167,7 @@ fn tick(
         s.seq += 1;
         let t_ns = s.next_ns;
         let t_s = t_ns.saturating_sub(t0) as f64 * 1e-9;
-        match &s.port {
+        match &mut s.port {
             Port::Msg(stream, p) => {
                 let mut v =
                     stubs::sample(*stream, s.seq, t_ns, t_s, ctx).context("message stream")?;
@@ -173,11 +177,11 @@ fn tick(
                 }
                 p.send(v)?;
             }
-            Port::Frame(c, p) => {
+            Port::Frame(c, p, painter) => {
                 let wrong = action == Action::WrongSize;
                 counts.wrong_size += wrong as u64;
                 let h = stubs::frame_header(*c, s.seq, t_ns, ctx, wrong);
-                p.send_with(h, |buf| stubs::fill_frame(buf, ctx, t_s))?;
+                p.send_with(h, |buf| painter.paint(buf, t_s))?;
             }
         }
         counts.sent += 1;
