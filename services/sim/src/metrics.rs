@@ -96,7 +96,10 @@ pub fn compute(truth: &[Truth], spec: &MetricsSpec) -> ModeMetrics {
     let (gain, phase_deg) = match spec.freq_hz {
         Some(f) if steady.len() > 10 => {
             let ts: Vec<f64> = steady.iter().map(|t| t.sim_time_s).collect();
-            let eye: Vec<f64> = steady.iter().map(|t| t.eye_in_head[worse][spec.axis]).collect();
+            let eye: Vec<f64> = steady
+                .iter()
+                .map(|t| t.eye_in_head[worse][spec.axis])
+                .collect();
             let req: Vec<f64> = steady
                 .iter()
                 .map(|t| required_in_head(t, worse, spec.order)[spec.axis])
@@ -110,7 +113,11 @@ pub fn compute(truth: &[Truth], spec: &MetricsSpec) -> ModeMetrics {
             while dp <= -180.0 {
                 dp += 360.0;
             }
-            if ar > 0.0 { (Some(ae / ar), Some(dp)) } else { (None, None) }
+            if ar > 0.0 {
+                (Some(ae / ar), Some(dp))
+            } else {
+                (None, None)
+            }
         }
         _ => (None, None),
     };
@@ -167,7 +174,10 @@ mod tests {
         let m = compute(&truth, &spec).with_baseline(0.2f64.to_degrees() / 2f64.sqrt());
         assert!((m.gain.unwrap() - 0.5).abs() < 1e-3, "{m:?}");
         assert!(m.phase_deg.unwrap().abs() < 0.5, "{m:?}");
-        assert!((m.residual_rms_deg - 0.1f64.to_degrees() / 2f64.sqrt()).abs() < 0.01, "{m:?}");
+        assert!(
+            (m.residual_rms_deg - 0.1f64.to_degrees() / 2f64.sqrt()).abs() < 0.01,
+            "{m:?}"
+        );
         assert!((m.residual_ratio - 0.5).abs() < 0.01);
         assert!((m.per_axis_rms_deg.roll - m.residual_rms_deg).abs() < 1e-9);
         assert!((m.max_error_deg - 0.1f64.to_degrees()).abs() < 0.01);

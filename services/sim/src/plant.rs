@@ -125,7 +125,10 @@ impl Plant {
         let eye = |e: usize| neck + Vec3::from(cfg.geometry.imu_to_eye_m[e]);
         let target = (eye(0) + eye(1)) / 2.0 + Vec3::new(target_distance_m, 0.0, 0.0);
         let servos = [0, 1].map(|e| {
-            let q = cfg.joint_order.decompose(&look_rotation(&(target - eye(e)))).angles;
+            let q = cfg
+                .joint_order
+                .decompose(&look_rotation(&(target - eye(e))))
+                .angles;
             q.map(|a| Servo::new(cfg.servo, a))
         });
         Self {
@@ -170,7 +173,10 @@ impl Plant {
         let m = self.motion(t);
         let [roll, pitch, yaw] = m.neck_rpy;
         let r = JointOrder::Zyx.compose([yaw, pitch, roll]);
-        (r, Vec3::from(m.platform) + r * Vec3::from(self.cfg.geometry.neck_to_imu_m))
+        (
+            r,
+            Vec3::from(m.platform) + r * Vec3::from(self.cfg.geometry.neck_to_imu_m),
+        )
     }
 
     fn eye_position(&self, head: &(Rot, Vec3), e: usize) -> Vec3 {
@@ -271,7 +277,9 @@ impl Plant {
             tr.eye_in_head[e] = self.eye_in_head(e);
             tr.gaze_error[e] = rotation_angle(&err);
             tr.gaze_error_ypr[e] = o.decompose(&err).angles;
-            let px = self.k.direction_to_pixel(&(cam.inverse() * (self.target - pos)));
+            let px = self
+                .k
+                .direction_to_pixel(&(cam.inverse() * (self.target - pos)));
             tr.retinal_slip_px_s[e] = match (px, self.last_pixel[e]) {
                 (Some(a), Some(b)) if dt > 0.0 => ((a[0] - b[0]).hypot(a[1] - b[1])) / dt,
                 _ => 0.0,

@@ -51,11 +51,18 @@ fn decimate(tr: &[Truth]) -> impl Iterator<Item = &Truth> {
 }
 
 /// Head, eye-in-head and eye-in-space angles (left eye) per axis against time, every mode overlaid.
-pub fn time_series(file: &Path, title: &str, runs: &[Series], order: JointOrder) -> Result<(), PlotError> {
+pub fn time_series(
+    file: &Path,
+    title: &str,
+    runs: &[Series],
+    order: JointOrder,
+) -> Result<(), PlotError> {
     register_font();
     let root = BitMapBackend::new(file, (1800, 1150)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(file, e))?;
-    let root = root.titled(title, ("sans-serif", 26)).map_err(|e| err(file, e))?;
+    let root = root
+        .titled(title, ("sans-serif", 26))
+        .map_err(|e| err(file, e))?;
     let cells = root.split_evenly((3, 3));
     let axes = ["yaw", "pitch", "roll"];
     let kinds = ["head", "eye in head", "eye in space"];
@@ -84,7 +91,10 @@ pub fn time_series(file: &Path, title: &str, runs: &[Series], order: JointOrder)
         }
         let pad = ((hi - lo) * 0.1).max(0.05);
         let mut chart = ChartBuilder::on(cell)
-            .caption(format!("{} {} (deg)", kinds[kind], axes[axis]), ("sans-serif", 18))
+            .caption(
+                format!("{} {} (deg)", kinds[kind], axes[axis]),
+                ("sans-serif", 18),
+            )
             .margin(8)
             .x_label_area_size(28)
             .y_label_area_size(50)
@@ -105,8 +115,9 @@ pub fn time_series(file: &Path, title: &str, runs: &[Series], order: JointOrder)
                 ))
                 .map_err(|e| err(file, e))?;
             if i == 0 {
-                s.label(*name)
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(3)));
+                s.label(*name).legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(3))
+                });
             }
         }
         if i == 0 {
@@ -153,10 +164,15 @@ pub fn gaze_error(file: &Path, title: &str, runs: &[Series]) -> Result<(), PlotE
     for (m, (name, tr)) in runs.iter().enumerate() {
         let color = COLORS[m % COLORS.len()];
         chart
-            .draw_series(LineSeries::new(decimate(tr).map(|t| (t.sim_time_s, y(t))), color.stroke_width(2)))
+            .draw_series(LineSeries::new(
+                decimate(tr).map(|t| (t.sim_time_s, y(t))),
+                color.stroke_width(2),
+            ))
             .map_err(|e| err(file, e))?
             .label(*name)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(3)));
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(3))
+            });
     }
     chart
         .configure_series_labels()
@@ -175,16 +191,31 @@ pub struct Curve {
 }
 
 /// Residual ratio, gain and phase against frequency (log axes), one curve per mode and rate.
-pub fn bode(file: &Path, title: &str, panels: &[(&str, bool, Vec<Curve>)]) -> Result<(), PlotError> {
+pub fn bode(
+    file: &Path,
+    title: &str,
+    panels: &[(&str, bool, Vec<Curve>)],
+) -> Result<(), PlotError> {
     register_font();
     let root = BitMapBackend::new(file, (1400, 400 * panels.len() as u32)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(file, e))?;
-    let root = root.titled(title, ("sans-serif", 24)).map_err(|e| err(file, e))?;
+    let root = root
+        .titled(title, ("sans-serif", 24))
+        .map_err(|e| err(file, e))?;
     let cells = root.split_evenly((panels.len(), 1));
     for (cell, (label, log_y, curves)) in cells.iter().zip(panels) {
-        let pts = || curves.iter().flat_map(|c| c.points.iter()).filter(|p| p.1.is_finite());
-        let (f0, f1) = pts().fold((f64::INFINITY, 0.0f64), |(a, b), p| (a.min(p.0), b.max(p.0)));
-        let (lo, hi) = pts().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.1), b.max(p.1)));
+        let pts = || {
+            curves
+                .iter()
+                .flat_map(|c| c.points.iter())
+                .filter(|p| p.1.is_finite())
+        };
+        let (f0, f1) = pts().fold((f64::INFINITY, 0.0f64), |(a, b), p| {
+            (a.min(p.0), b.max(p.0))
+        });
+        let (lo, hi) = pts().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+            (a.min(p.1), b.max(p.1))
+        });
         if !f0.is_finite() || !lo.is_finite() {
             continue;
         }
@@ -203,12 +234,19 @@ pub fn bode(file: &Path, title: &str, panels: &[(&str, bool, Vec<Curve>)]) -> Re
                     .map_err(|e| err(file, e))?;
                 for (m, c) in curves.iter().enumerate() {
                     let color = COLORS[m % COLORS.len()];
-                    let p: Vec<(f64, f64)> = c.points.iter().copied().filter(|p| p.1.is_finite()).collect();
+                    let p: Vec<(f64, f64)> = c
+                        .points
+                        .iter()
+                        .copied()
+                        .filter(|p| p.1.is_finite())
+                        .collect();
                     chart
                         .draw_series(LineSeries::new(p.clone(), color.stroke_width(2)))
                         .map_err(|e| err(file, e))?
                         .label(c.name.clone())
-                        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(3)));
+                        .legend(move |(x, y)| {
+                            PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(3))
+                        });
                     chart
                         .draw_series(p.into_iter().map(|q| Circle::new(q, 3, color.filled())))
                         .map_err(|e| err(file, e))?;
@@ -224,10 +262,18 @@ pub fn bode(file: &Path, title: &str, panels: &[(&str, bool, Vec<Curve>)]) -> Re
         }
         if *log_y {
             let lo = lo.max(1e-4);
-            draw!(chart.build_cartesian_2d(x, (lo * 0.7..hi * 1.4).log_scale()).map_err(|e| err(file, e))?);
+            draw!(
+                chart
+                    .build_cartesian_2d(x, (lo * 0.7..hi * 1.4).log_scale())
+                    .map_err(|e| err(file, e))?
+            );
         } else {
             let pad = ((hi - lo) * 0.1).max(1.0);
-            draw!(chart.build_cartesian_2d(x, (lo - pad)..(hi + pad)).map_err(|e| err(file, e))?);
+            draw!(
+                chart
+                    .build_cartesian_2d(x, (lo - pad)..(hi + pad))
+                    .map_err(|e| err(file, e))?
+            );
         }
     }
     root.present().map_err(|e| err(file, e))

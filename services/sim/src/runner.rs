@@ -6,7 +6,7 @@
 //! bytes arrive; the encoders are read back after them. Each camera exposes at `fps`, and its observation
 //! reaches the fusion half an exposure plus `processing_delay_s` after the exposure's middle.
 
-use crate::plant::camera::{Vision, View};
+use crate::plant::camera::{View, Vision};
 use crate::plant::imu::ImuModel;
 use crate::plant::stimulus::{Component, Stimulus};
 use crate::plant::{Plant, PlantConfig, from_ns, to_ns};
@@ -67,22 +67,40 @@ impl Validate for Experiment {
             return Err(Invalid::new("axis", "expected yaw, pitch or roll"));
         }
         for (i, c) in self.stimulus.iter().enumerate() {
-            c.validate().map_err(|e| e.within(&format!("stimulus[{i}]")))?;
+            c.validate()
+                .map_err(|e| e.within(&format!("stimulus[{i}]")))?;
         }
         for (i, f) in self.sweep.freqs_hz.iter().enumerate() {
             in_range(&format!("sweep.freqs_hz[{i}]"), *f, 0.001, 50.0)?;
         }
         in_range("sweep.periods", self.sweep.periods, 1.0, 1000.0)?;
-        in_range("sweep.min_duration_s", self.sweep.min_duration_s, 1.0, 3600.0)?;
-        in_range("sweep.max_duration_s", self.sweep.max_duration_s, self.sweep.min_duration_s, 36_000.0)?;
-        in_range("sweep.constant_velocity_above_hz", self.sweep.constant_velocity_above_hz, 0.01, 50.0)
+        in_range(
+            "sweep.min_duration_s",
+            self.sweep.min_duration_s,
+            1.0,
+            3600.0,
+        )?;
+        in_range(
+            "sweep.max_duration_s",
+            self.sweep.max_duration_s,
+            self.sweep.min_duration_s,
+            36_000.0,
+        )?;
+        in_range(
+            "sweep.constant_velocity_above_hz",
+            self.sweep.constant_velocity_above_hz,
+            0.01,
+            50.0,
+        )
     }
 }
 
 impl Experiment {
     /// Index of the stimulated axis in the (default Zyx) joint order.
     pub fn axis_index(&self) -> Option<usize> {
-        ["yaw", "pitch", "roll"].iter().position(|a| *a == self.axis)
+        ["yaw", "pitch", "roll"]
+            .iter()
+            .position(|a| *a == self.axis)
     }
 }
 
@@ -142,7 +160,11 @@ struct Queue {
 impl Queue {
     fn push(&mut self, t_ns: u64, ev: Event) {
         self.n += 1;
-        self.heap.push(Scheduled { t_ns, order: self.n, ev });
+        self.heap.push(Scheduled {
+            t_ns,
+            order: self.n,
+            ev,
+        });
     }
 }
 
@@ -220,11 +242,24 @@ pub fn run(
                     for j in 0..3 {
                         let delay = pc.bus.command_delay_s(e * 3 + j);
                         let rad = cmd.eyes[e].angles[j];
-                        q.push(t_ns + (delay * 1e9) as u64, Event::Effect { eye: e, joint: j, rad });
+                        q.push(
+                            t_ns + (delay * 1e9) as u64,
+                            Event::Effect {
+                                eye: e,
+                                joint: j,
+                                rad,
+                            },
+                        );
                     }
                 }
-                q.push(t_ns + (pc.bus.readback_delay_s() * 1e9) as u64, Event::Readback);
-                q.push(to_ns((k + 1) as f64 * period + pc.imu.latency_s), Event::Imu(k + 1));
+                q.push(
+                    t_ns + (pc.bus.readback_delay_s() * 1e9) as u64,
+                    Event::Readback,
+                );
+                q.push(
+                    to_ns((k + 1) as f64 * period + pc.imu.latency_s),
+                    Event::Imu(k + 1),
+                );
             }
             Event::Exposure(eye, n) => {
                 let view: View = plant.view(eye, t_ns, n);

@@ -82,13 +82,24 @@ impl Setup {
                     self.plant.camera.clone(),
                     ChaCha8Rng::seed_from_u64(self.seed ^ 0x5eed_ca3e),
                 );
-                let truth = run(&self.plant, &self.fusion, &self.exp, opts, scheme, &mut vision);
+                let truth = run(
+                    &self.plant,
+                    &self.fusion,
+                    &self.exp,
+                    opts,
+                    scheme,
+                    &mut vision,
+                );
                 (scheme, truth)
             })
             .collect()
     }
 
-    fn metrics(&self, runs: &[(Scheme, Vec<Truth>)], freq: Option<f64>) -> Vec<(Scheme, ModeMetrics)> {
+    fn metrics(
+        &self,
+        runs: &[(Scheme, Vec<Truth>)],
+        freq: Option<f64>,
+    ) -> Vec<(Scheme, ModeMetrics)> {
         let spec = self.spec(freq);
         let off = metrics::compute(&runs[0].1, &spec).residual_rms_deg;
         runs.iter()
@@ -105,9 +116,16 @@ fn single_frequency(exp: &Experiment) -> bool {
 fn main() -> Result<()> {
     gaze_common::logging::init();
     let args = Args::parse();
-    let exp_file = args.config.join("experiments").join(format!("{}.toml", args.name));
+    let exp_file = args
+        .config
+        .join("experiments")
+        .join(format!("{}.toml", args.name));
     if !exp_file.exists() {
-        bail!("no experiment {}: {} does not exist", args.name, exp_file.display());
+        bail!(
+            "no experiment {}: {} does not exist",
+            args.name,
+            exp_file.display()
+        );
     }
     let setup = Setup {
         plant: load(&args.config.join("plant.toml"))?,
@@ -116,7 +134,10 @@ fn main() -> Result<()> {
         name: args.name.clone(),
         seed: args.seed,
     };
-    let out = args.out.clone().unwrap_or_else(|| PathBuf::from("out").join(&args.name));
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("out").join(&args.name));
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     if args.sweep {
         sweep(&setup, &args, &out)
@@ -125,7 +146,14 @@ fn main() -> Result<()> {
     }
 }
 
-fn options(setup: &Setup, args: &Args, freq: f64, scale: f64, duration: f64, rate: Option<f64>) -> RunOptions {
+fn options(
+    setup: &Setup,
+    args: &Args,
+    freq: f64,
+    scale: f64,
+    duration: f64,
+    rate: Option<f64>,
+) -> RunOptions {
     RunOptions {
         freq_hz: freq,
         amplitude_scale: scale,
@@ -145,8 +173,15 @@ fn single(setup: &Setup, args: &Args, out: &Path) -> Result<()> {
     let wall = started.elapsed().as_secs_f64();
     let fit = single_frequency(&setup.exp).then_some(freq);
     let m = setup.metrics(&runs, fit);
-    let modes: serde_json::Map<String, Value> =
-        m.iter().map(|(s, mm)| (s.to_string(), serde_json::to_value(mm).unwrap_or(Value::Null))).collect();
+    let modes: serde_json::Map<String, Value> = m
+        .iter()
+        .map(|(s, mm)| {
+            (
+                s.to_string(),
+                serde_json::to_value(mm).unwrap_or(Value::Null),
+            )
+        })
+        .collect();
     let doc = json!({
         "experiment": setup.name,
         "runner": "offline",
@@ -168,16 +203,28 @@ fn single(setup: &Setup, args: &Args, out: &Path) -> Result<()> {
             mm.residual_rms_deg,
             mm.residual_ratio,
             mm.gain.map(|g| format!("{g:.3}")).unwrap_or("-".into()),
-            mm.phase_deg.map(|p| format!("{p:.1}°")).unwrap_or("-".into()),
+            mm.phase_deg
+                .map(|p| format!("{p:.1}°"))
+                .unwrap_or("-".into()),
             mm.max_error_deg,
             mm.retinal_slip_rms_px_s
         );
     }
-    let series: Vec<(&str, &[Truth])> = runs.iter().map(|(s, t)| (s.name(), t.as_slice())).collect();
+    let series: Vec<(&str, &[Truth])> =
+        runs.iter().map(|(s, t)| (s.name(), t.as_slice())).collect();
     let title = format!("{} at {freq} Hz ({})", setup.name, setup.exp.description);
-    plots::time_series(&out.join("angles.png"), &title, &series, setup.plant.joint_order)?;
+    plots::time_series(
+        &out.join("angles.png"),
+        &title,
+        &series,
+        setup.plant.joint_order,
+    )?;
     plots::gaze_error(&out.join("gaze_error.png"), &title, &series)?;
-    println!("wrote {} ({wall:.1} s wall for {} runs of {duration} s)", file.display(), runs.len());
+    println!(
+        "wrote {} ({wall:.1} s wall for {} runs of {duration} s)",
+        file.display(),
+        runs.len()
+    );
     Ok(())
 }
 
@@ -188,7 +235,8 @@ fn sweep(setup: &Setup, args: &Args, out: &Path) -> Result<()> {
     for rate in [base_rate, args.fast_rate] {
         for &f in &sw.freqs_hz {
             let scale = (sw.constant_velocity_above_hz / f).min(1.0);
-            let duration = (setup.exp.steady_after_s + sw.periods / f).clamp(sw.min_duration_s, sw.max_duration_s);
+            let duration = (setup.exp.steady_after_s + sw.periods / f)
+                .clamp(sw.min_duration_s, sw.max_duration_s);
             let opts = options(setup, args, f, scale, duration, Some(rate));
             let runs = setup.run_all(&args.modes, &opts);
             for (s, mm) in setup.metrics(&runs, Some(f)) {
@@ -197,7 +245,9 @@ fn sweep(setup: &Setup, args: &Args, out: &Path) -> Result<()> {
                     s.name(),
                     mm.residual_ratio,
                     mm.gain.map(|g| format!("{g:.3}")).unwrap_or("-".into()),
-                    mm.phase_deg.map(|p| format!("{p:.1}")).unwrap_or("-".into())
+                    mm.phase_deg
+                        .map(|p| format!("{p:.1}"))
+                        .unwrap_or("-".into())
                 );
                 rows.push(json!({
                     "freq_hz": f, "mode": s.name(), "imu_rate_hz": rate, "amplitude_scale": scale,
@@ -206,7 +256,8 @@ fn sweep(setup: &Setup, args: &Args, out: &Path) -> Result<()> {
             }
         }
     }
-    let doc = json!({ "experiment": setup.name, "runner": "offline", "seed": setup.seed, "rows": rows });
+    let doc =
+        json!({ "experiment": setup.name, "runner": "offline", "seed": setup.seed, "rows": rows });
     let file = out.join("sweep.json");
     std::fs::write(&file, serde_json::to_string_pretty(&doc)? + "\n")
         .with_context(|| format!("writing {}", file.display()))?;
@@ -220,7 +271,10 @@ fn sweep(setup: &Setup, args: &Args, out: &Path) -> Result<()> {
                     .filter_map(|r| Some((r["freq_hz"].as_f64()?, r["metrics"][key].as_f64()?)))
                     .collect();
                 if !points.is_empty() {
-                    c.push(plots::Curve { name: format!("{} @{rate} Hz", s.name()), points });
+                    c.push(plots::Curve {
+                        name: format!("{} @{rate} Hz", s.name()),
+                        points,
+                    });
                 }
             }
         }

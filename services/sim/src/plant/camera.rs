@@ -118,7 +118,11 @@ impl Vision for ObservationModel {
             let v = px[i] + self.p.pixel_noise_px * noise[i];
             if q > 0.0 { (v / q).round() * q } else { v }
         });
-        if px[0] < 0.0 || px[1] < 0.0 || px[0] > self.k.width as f64 - 1.0 || px[1] > self.k.height as f64 - 1.0 {
+        if px[0] < 0.0
+            || px[1] < 0.0
+            || px[0] > self.k.width as f64 - 1.0
+            || px[1] > self.k.height as f64 - 1.0
+        {
             return Some(obs);
         }
         let dir = self.k.pixel_to_direction(px);
@@ -173,7 +177,12 @@ mod tests {
         assert!(o.found);
         let truth = target_in_camera(&view(rz(0.035) * rx(0.05)));
         for i in 0..3 {
-            assert!((o.direction[i] - truth[i]).abs() < 1e-9, "{:?} {:?}", o.direction, truth);
+            assert!(
+                (o.direction[i] - truth[i]).abs() < 1e-9,
+                "{:?} {:?}",
+                o.direction,
+                truth
+            );
         }
         assert!(o.direction[0] < 0.0 && (o.direction[2] + 0.05).abs() < 1e-3);
         assert_eq!(o.t_ns, 5);
@@ -188,7 +197,9 @@ mod tests {
         for _ in 0..n {
             let o = m.observe(&view(rz(0.01))).unwrap();
             assert_eq!(o.pixel[0].fract(), 0.0, "whole pixels");
-            let e = o.pixel[0] - k.direction_to_pixel(&(rz(0.01).inverse() * Vec3::x())).unwrap()[0];
+            let e = o.pixel[0]
+                - k.direction_to_pixel(&(rz(0.01).inverse() * Vec3::x()))
+                    .unwrap()[0];
             sum += e;
             sq += e * e;
         }

@@ -28,14 +28,49 @@ impl Validate for ImuParams {
     fn validate(&self) -> Result<(), Invalid> {
         in_range("rate_hz", self.rate_hz, 1.0, 512.0)?;
         in_range("latency_s", self.latency_s, 0.0, 0.1)?;
-        in_range("gyro_noise_density_deg_s_rthz", self.gyro_noise_density_deg_s_rthz, 0.0, 10.0)?;
-        in_range("gyro_bias_sigma_deg_s", self.gyro_bias_sigma_deg_s, 0.0, 10.0)?;
-        in_range("gyro_bias_walk_deg_s_rts", self.gyro_bias_walk_deg_s_rts, 0.0, 1.0)?;
-        in_range("acc_noise_density_m_s2_rthz", self.acc_noise_density_m_s2_rthz, 0.0, 1.0)?;
+        in_range(
+            "gyro_noise_density_deg_s_rthz",
+            self.gyro_noise_density_deg_s_rthz,
+            0.0,
+            10.0,
+        )?;
+        in_range(
+            "gyro_bias_sigma_deg_s",
+            self.gyro_bias_sigma_deg_s,
+            0.0,
+            10.0,
+        )?;
+        in_range(
+            "gyro_bias_walk_deg_s_rts",
+            self.gyro_bias_walk_deg_s_rts,
+            0.0,
+            1.0,
+        )?;
+        in_range(
+            "acc_noise_density_m_s2_rthz",
+            self.acc_noise_density_m_s2_rthz,
+            0.0,
+            1.0,
+        )?;
         in_range("acc_bias_sigma_m_s2", self.acc_bias_sigma_m_s2, 0.0, 1.0)?;
-        in_range("acc_bias_walk_m_s2_rts", self.acc_bias_walk_m_s2_rts, 0.0, 0.1)?;
-        in_range("orientation_error_deg", self.orientation_error_deg, 0.0, 10.0)?;
-        in_range("orientation_error_tau_s", self.orientation_error_tau_s, 0.01, 1e4)
+        in_range(
+            "acc_bias_walk_m_s2_rts",
+            self.acc_bias_walk_m_s2_rts,
+            0.0,
+            0.1,
+        )?;
+        in_range(
+            "orientation_error_deg",
+            self.orientation_error_deg,
+            0.0,
+            10.0,
+        )?;
+        in_range(
+            "orientation_error_tau_s",
+            self.orientation_error_tau_s,
+            0.01,
+            1e4,
+        )
     }
 }
 
@@ -103,7 +138,8 @@ impl ImuModel {
         let dt = self.period_s();
         let p = &self.p;
         let bw = (p.rate_hz / 2.0).sqrt();
-        self.gyro_bias += normal3(&mut self.rng) * p.gyro_bias_walk_deg_s_rts.to_radians() * dt.sqrt();
+        self.gyro_bias +=
+            normal3(&mut self.rng) * p.gyro_bias_walk_deg_s_rts.to_radians() * dt.sqrt();
         self.acc_bias += normal3(&mut self.rng) * p.acc_bias_walk_m_s2_rts * dt.sqrt();
         let gyr = truth.mean_rate
             + self.gyro_bias
@@ -156,10 +192,18 @@ mod tests {
         // Many sensors: the turn-on bias spread; one sensor: the white noise around its bias.
         let mut biases = Vec::new();
         for seed in 0..400 {
-            biases.push(ImuModel::new(params(), ChaCha8Rng::seed_from_u64(seed)).gyro_bias().x);
+            biases.push(
+                ImuModel::new(params(), ChaCha8Rng::seed_from_u64(seed))
+                    .gyro_bias()
+                    .x,
+            );
         }
         let sd = (biases.iter().map(|b| b * b).sum::<f64>() / biases.len() as f64).sqrt();
-        assert!((sd.to_degrees() - 0.5).abs() < 0.06, "bias σ {}°/s", sd.to_degrees());
+        assert!(
+            (sd.to_degrees() - 0.5).abs() < 0.06,
+            "bias σ {}°/s",
+            sd.to_degrees()
+        );
 
         let mut m = ImuModel::new(params(), ChaCha8Rng::seed_from_u64(7));
         let b = m.gyro_bias();
@@ -175,6 +219,9 @@ mod tests {
         // σ = density·√(rate/2): 0.1·√30 = 0.548 °/s, 0.004·√30 = 0.0219 m/s².
         assert!((g_sd - 0.548).abs() < 0.02, "gyro σ {g_sd}");
         assert!((a_sd - 0.0219).abs() < 0.001, "acc σ {a_sd}");
-        assert!(ori.to_degrees() > 0.5 && ori.to_degrees() < 4.0, "orientation error {ori}");
+        assert!(
+            ori.to_degrees() > 0.5 && ori.to_degrees() < 4.0,
+            "orientation error {ori}"
+        );
     }
 }

@@ -119,7 +119,8 @@ impl Servo {
 
     /// Advances the drive by `dt` seconds.
     pub fn advance(&mut self, dt: f64) {
-        if !(dt > 0.0) {
+        // (NaN and non-positive steps do nothing.)
+        if dt.is_nan() || dt <= 0.0 {
             return;
         }
         let n = (dt / SUBSTEP_S).ceil().max(1.0);

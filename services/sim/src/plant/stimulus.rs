@@ -126,7 +126,11 @@ impl Stimulus {
                 } else {
                     1.0
                 };
-                let scale = if c.kind == Kind::Step { 1.0 } else { amplitude_scale };
+                let scale = if c.kind == Kind::Step {
+                    1.0
+                } else {
+                    amplitude_scale
+                };
                 let f0 = c.freq_hz.unwrap_or(freq_hz);
                 Part {
                     channel: c.channel,
@@ -208,7 +212,14 @@ mod tests {
 
     #[test]
     fn sine_has_its_amplitude_after_the_ramp_and_nothing_before() {
-        let s = Stimulus::new(&[sine(Channel::Roll, 10.0), sine(Channel::Lateral, 0.1)], 0.5, 1.0, 2.0, 1.0, 60.0);
+        let s = Stimulus::new(
+            &[sine(Channel::Roll, 10.0), sine(Channel::Lateral, 0.1)],
+            0.5,
+            1.0,
+            2.0,
+            1.0,
+            60.0,
+        );
         assert_eq!(s.at(1.0), Motion::default());
         let peak = (0..4000)
             .map(|i| s.at(10.0 + i as f64 * 1e-3).neck_rpy[0])
