@@ -89,6 +89,8 @@ pub struct Driver {
 }
 
 const POLL_CHUNK: usize = 64;
+/// How long an initialisation query may take before the drive counts as absent.
+const INIT_REPLY_TIMEOUT_NS: u64 = 1_000_000_000;
 
 impl Driver {
     /// Opens the configured port (8N1, no flow control).
@@ -199,10 +201,12 @@ impl Driver {
         }
     }
 
+    /// An initialisation query: not time-critical, so it waits long enough for a busy host.
     fn query(&mut self, i: usize, c: Command) -> Result<Reply, DriverError> {
         self.flush_input()?;
         self.write(&c.to_bytes())?;
-        self.await_reply(now_ns() + self.reply_timeout_ns)?
+        let timeout = self.reply_timeout_ns.max(INIT_REPLY_TIMEOUT_NS);
+        self.await_reply(now_ns() + timeout)?
             .ok_or_else(|| DriverError::NoAnswer {
                 address: self.plan.joints()[i].address,
                 joint: self.plan.joints()[i].joint,
@@ -230,10 +234,12 @@ impl Driver {
     }
 
     /// One control cycle: the changed targets and a broadcast start, then position reads round-robin while
-    /// the cycle's time budget lasts. A non-finite target refuses the whole cycle before any byte is written.
+    /// the cycle's time budget lasts and `newer_command()` says no new command is waiting (reads must never
+    /// delay a command). A non-finite target refuses the whole cycle before any byte is written.
     pub fn cycle(
         &mut self,
         targets: &[Option<f64>; JOINTS],
+        mut newer_command: impl FnMut() -> bool,
     ) -> Result<Result<CycleReport, NonFinite>, DriverError> {
         let cycle = match self.plan.cycle(targets) {
             Ok(c) => c,
@@ -267,7 +273,7 @@ impl Driver {
         let read_ns = budget.wire_ns(budget.worst_read_bytes);
         let reads = self.plan.reads(cycle.bytes.len());
         for i in reads {
-            if (now_ns() - start_ns) as f64 + read_ns > budget.cycle_ns {
+            if (now_ns() - start_ns) as f64 + read_ns > budget.cycle_ns || newer_command() {
                 break;
             }
             report.reads += 1;

@@ -13,7 +13,7 @@ use gaze_common::msg::{
     EyeCommand, Health, JOINTS, MotorState, NeckCommand, ProcState, joint_status, motor_outcome,
 };
 use gaze_common::topics::{
-    Bus, EYE_COMMAND, HEALTH, Instance, Ipc, MOTOR_STATE, NECK_COMMAND, Pub,
+    Bus, EYE_COMMAND, HEALTH, Instance, Ipc, MOTOR_STATE, NECK_COMMAND, Pub, Sub,
 };
 use gaze_motor::command::{Verdict, eye_targets, eye_verdict, neck_targets, neck_verdict};
 use gaze_motor::config::MotorConfig;
@@ -77,7 +77,23 @@ struct Origin {
 }
 
 impl Service {
-    fn eye_command(&mut self, c: EyeCommand) -> Result<(), DriverError> {
+    /// Runs the cycle for `c`, then for any newer command that arrived during its reads.
+    fn eye_commands(&mut self, c: EyeCommand, eye: &Sub<EyeCommand>) -> anyhow::Result<()> {
+        let mut next = Some(c);
+        while let Some(c) = next.take() {
+            next = self.eye_command(c, eye)?;
+            if next.is_some() {
+                eye.drain(|newer| next = Some(newer))?;
+            }
+        }
+        Ok(())
+    }
+
+    fn eye_command(
+        &mut self,
+        c: EyeCommand,
+        eye: &Sub<EyeCommand>,
+    ) -> Result<Option<EyeCommand>, DriverError> {
         self.counters.commands += 1;
         let now = now_ns();
         self.last_eye_ns = Some(now);
@@ -115,7 +131,7 @@ impl Service {
             command_seq: c.seq,
             outcome,
         };
-        self.run_cycle(&targets, origin)
+        self.run_cycle(&targets, origin, Some(eye))
     }
 
     fn neck_command(&mut self, c: NeckCommand) -> Result<(), DriverError> {
@@ -151,7 +167,7 @@ impl Service {
             command_seq: c.seq,
             outcome,
         };
-        self.run_cycle(&targets, origin)
+        self.run_cycle(&targets, origin, None).map(|_| ())
     }
 
     fn missed_deadline(&mut self) -> Result<(), DriverError> {
@@ -170,7 +186,7 @@ impl Service {
                 command_seq: 0,
                 outcome: motor_outcome::NECK,
             };
-            self.run_cycle(&targets, origin)?;
+            self.run_cycle(&targets, origin, None)?;
         }
         Ok(())
     }
@@ -182,14 +198,28 @@ impl Service {
         self.hold = hold;
     }
 
-    fn run_cycle(&mut self, targets: &[Option<f64>; JOINTS], o: Origin) -> Result<(), DriverError> {
-        let report = match self.driver.cycle(targets)? {
+    /// One bus cycle, published as `o`. With `eye`, the position reads stop as soon as a newer eye command
+    /// is waiting; that command is returned for the next cycle.
+    fn run_cycle(
+        &mut self,
+        targets: &[Option<f64>; JOINTS],
+        o: Origin,
+        eye: Option<&Sub<EyeCommand>>,
+    ) -> Result<Option<EyeCommand>, DriverError> {
+        let mut newer = None;
+        let newer_command = || {
+            if newer.is_none() {
+                newer = eye.and_then(|e| e.receive().ok().flatten());
+            }
+            newer.is_some()
+        };
+        let report = match self.driver.cycle(targets, newer_command)? {
             Ok(r) => r,
             Err(e) => {
                 // The verdict checks every value first, so this is a second line of defence.
                 tracing::error!("{e}: command refused");
                 self.counters.invalid += 1;
-                return Ok(());
+                return Ok(newer);
             }
         };
         self.counters.cycles += 1;
@@ -210,7 +240,7 @@ impl Service {
         if let Err(e) = self.state_pub.send(state) {
             tracing::warn!("motor_state: {e}");
         }
-        Ok(())
+        Ok(newer)
     }
 
     fn beat(&mut self) {
@@ -298,7 +328,7 @@ fn main() -> anyhow::Result<()> {
                 let mut latest = None;
                 eye.drain(|c| latest = Some(c))?;
                 if let Some(c) = latest {
-                    svc.eye_command(c)?;
+                    svc.eye_commands(c, &eye)?;
                 }
             } else if id.has_missed_deadline(&g_eye) {
                 svc.missed_deadline()?;

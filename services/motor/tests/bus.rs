@@ -95,7 +95,7 @@ impl Rig {
                 .spawn()
                 .unwrap(),
         );
-        let rig = Rig {
+        let mut rig = Rig {
             emu,
             motor,
             eye,
@@ -110,9 +110,12 @@ impl Rig {
     }
 
     /// The next heartbeat of gaze-motor that satisfies `f`.
-    fn health_until(&self, f: impl Fn(&Health) -> bool) -> Health {
+    fn health_until(&mut self, f: impl Fn(&Health) -> bool) -> Health {
         let end = Instant::now() + WAIT;
         while Instant::now() < end {
+            if let Some(status) = self.motor.0.try_wait().unwrap() {
+                panic!("gaze-motor exited: {status}");
+            }
             let h = self
                 .health
                 .receive_timeout(Duration::from_millis(200))
@@ -262,7 +265,7 @@ fn commanded_positions_reach_the_drives_and_shutdown_leaves_them_holding() {
 
 #[test]
 fn out_of_range_commands_are_clamped_to_the_limits() {
-    let rig = Rig::start("clamp", EYES);
+    let mut rig = Rig::start("clamp", EYES);
     let max = (LIMIT_DEG.to_radians() * CPR).floor() as i64;
     let state = rig.command_until(
         eyes([0.0; 3], [0.0; 3]),
@@ -297,7 +300,7 @@ fn out_of_range_commands_are_clamped_to_the_limits() {
 
 #[test]
 fn nan_and_stale_commands_are_never_executed() {
-    let rig = Rig::start("hold", EYES);
+    let mut rig = Rig::start("hold", EYES);
     let good = [0.05, -0.04, 0.03];
     rig.command_until(eyes(good, good), None, motor_outcome::EXECUTED, |_, emu| {
         emu.drive(1).unwrap().loaded == counts(0.05)
@@ -355,7 +358,7 @@ fn held_read_bytes(s: &MotorState) -> usize {
 
 #[test]
 fn faults_are_reported_and_the_bus_keeps_working() {
-    let rig = Rig::start("faults", EYES);
+    let mut rig = Rig::start("faults", EYES);
     rig.command_until(
         eyes([0.01; 3], [0.01; 3]),
         None,
