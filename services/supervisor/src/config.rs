@@ -483,6 +483,8 @@ mod tests {
         assert!(pos("fusion") > pos("motor"));
         let robot = load(&dir.join("robot.toml")).unwrap();
         assert!(robot.process.iter().all(|p| p.name != "sim"));
+        let try_set = Path::new(env!("CARGO_MANIFEST_DIR")).join("sets/swap-real-tracker.toml");
+        assert!(load(&try_set).unwrap().swap.is_some());
     }
 
     #[test]
