@@ -291,3 +291,82 @@ impl Plant {
         tr
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use stimulus::{Channel, Component, Kind};
+
+    fn config() -> PlantConfig {
+        let text = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../config/plant.toml"
+        ))
+        .unwrap();
+        gaze_common::config::parse(&text, std::path::Path::new("config/plant.toml")).unwrap()
+    }
+
+    fn sine(channel: Channel, amplitude: f64) -> Component {
+        Component {
+            channel,
+            kind: Kind::Sine,
+            amplitude,
+            freq_hz: None,
+            phase_deg: 0.0,
+            end_freq_hz: None,
+            at_s: 0.0,
+            rise_s: 0.2,
+        }
+    }
+
+    #[test]
+    fn imu_sees_the_rate_gravity_and_the_acceleration_of_its_own_point() {
+        let f = 0.5;
+        let w = std::f64::consts::TAU * f;
+        let lateral = Plant::new(
+            config(),
+            Stimulus::new(&[sine(Channel::Lateral, 0.1)], f, 1.0, 0.0, 0.0, 100.0),
+            1.0,
+        );
+        // y = 0.1 sin ωt: the mean acceleration over a short period is −0.1 ω² sin ωt.
+        let t = 10.3;
+        let tr = lateral.imu_truth(t, 1e-3);
+        assert!(
+            (tr.mean_specific_force.y + 0.1 * w * w * (w * (t - 5e-4)).sin()).abs() < 1e-4,
+            "{tr:?}"
+        );
+        assert!((tr.mean_specific_force.z - G).abs() < 1e-6);
+        assert!(tr.mean_rate.norm() < 1e-12);
+
+        let roll = Plant::new(
+            config(),
+            Stimulus::new(&[sine(Channel::Roll, 10.0)], f, 1.0, 0.0, 0.0, 100.0),
+            1.0,
+        );
+        let tr = roll.imu_truth(t, 1e-3);
+        let rate = 10f64.to_radians() * w * (w * (t - 5e-4)).cos();
+        assert!((tr.mean_rate.x - rate).abs() < 1e-5, "{tr:?}");
+        // The IMU sits 10 cm above the roll pivot: it swings sideways, tangentially.
+        let angle_acc = -10f64.to_radians() * w * w * (w * t).sin();
+        let (r, _) = roll.head_pose(t);
+        let gravity_y = (r.inverse() * Vec3::new(0.0, 0.0, G)).y;
+        assert!(
+            (tr.mean_specific_force.y - gravity_y + 0.10 * angle_acc).abs() < 2e-3,
+            "{tr:?}"
+        );
+    }
+
+    #[test]
+    fn eyes_start_on_the_target_and_the_error_is_the_rotation_off_it() {
+        let mut p = Plant::new(config(), Stimulus::new(&[], 1.0, 1.0, 0.0, 0.0, 10.0), 1.0);
+        let t0 = p.truth();
+        assert!(t0.gaze_error.iter().all(|e| *e < 1e-12), "{t0:?}");
+        // Turn the left eye's yaw joint by 1°: that eye's error is 1°, all in yaw.
+        p.set_joint_target(0, 0, p.eye_in_head(0)[0] + 1f64.to_radians());
+        p.advance_to(2.0);
+        let t1 = p.truth();
+        assert!((t1.gaze_error[0].to_degrees() - 1.0).abs() < 1e-3, "{t1:?}");
+        assert!((t1.gaze_error_ypr[0][0].to_degrees() - 1.0).abs() < 1e-3);
+        assert!(t1.gaze_error[1] < 1e-12);
+    }
+}
