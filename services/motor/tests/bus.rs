@@ -387,8 +387,10 @@ fn faults_are_reported_and_the_bus_keeps_working() {
         state.joints[6].status & (joint_status::FAULT | joint_status::NO_REPLY),
         0
     );
+    // The noise is counted whether it came in while a reply was awaited (garbage) or between (late bytes).
     let h = rig.health_until(|h| {
-        h.counter("no_reply").unwrap_or(0) > 0 && h.counter("faults").unwrap_or(0) > 0
+        let c = |n| h.counter(n).unwrap_or(0);
+        c("no_reply") > 0 && c("faults") > 0 && c("garbage") + c("late_bytes") > 0
     });
     assert_eq!(h.state, ProcState::Degraded as u32);
     // The other drives still follow.
