@@ -125,7 +125,7 @@ fn run_record(args: RecordArgs) -> anyhow::Result<()> {
         queue_capacity: args.queue,
     };
     let s = record(&instance, &opts).with_context(|| format!("recording to {}", out.display()))?;
-    tracing::info!(received = s.received, written = s.written, dropped = s.dropped, out = %out.display(), "recording finished");
+    tracing::info!(received = s.received, written = s.written, dropped = s.dropped, out = %s.path.display(), "recording finished");
     Ok(())
 }
 

@@ -18,7 +18,7 @@ use gaze_common::topics::{
 };
 use iceoryx2::prelude::*;
 use std::collections::BTreeMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 /// The process name on the bus and in heartbeats.
@@ -46,8 +46,10 @@ pub struct RecordOptions {
 }
 
 /// What a recording session did, for the log line at exit.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct RecordSummary {
+    /// Where the recording went (see `free_path`).
+    pub path: PathBuf,
     pub received: u64,
     pub written: u64,
     pub dropped: u64,
@@ -117,7 +119,23 @@ impl Receiver {
     }
 }
 
-/// Records the instance until SIGTERM/SIGINT, then finishes the file.
+/// `path`, or if that exists (a recorder restarted by the supervisor), the first free `<stem>-N.<ext>`:
+/// a restart must not overwrite the recording of the run so far.
+pub fn free_path(path: &Path) -> PathBuf {
+    if !path.exists() {
+        return path.to_path_buf();
+    }
+    let stem = path.file_stem().unwrap_or_default().to_string_lossy();
+    let ext = path
+        .extension()
+        .map_or(String::new(), |e| format!(".{}", e.to_string_lossy()));
+    (1..)
+        .map(|n| path.with_file_name(format!("{stem}-{n}{ext}")))
+        .find(|p| !p.exists())
+        .expect("some index is free")
+}
+
+/// Records the instance until SIGTERM/SIGINT, then finishes the file (at `free_path(out)`).
 pub fn record(instance: &Instance, opts: &RecordOptions) -> Result<RecordSummary, RecordError> {
     let bus = Bus::open(instance, PROCESS)?;
     let metadata = BTreeMap::from([
@@ -126,7 +144,8 @@ pub fn record(instance: &Instance, opts: &RecordOptions) -> Result<RecordSummary
         ("start_ns".to_string(), now_ns().to_string()),
         ("frame_hz".to_string(), opts.frame_hz.to_string()),
     ]);
-    let sink = McapSink::create(&opts.out, &metadata)?;
+    let out = free_path(&opts.out);
+    let sink = McapSink::create(&out, &metadata)?;
     let (queue, rx) = drop_queue(opts.queue_capacity);
     let writer = std::thread::Builder::new()
         .name("mcap-writer".into())
@@ -176,7 +195,7 @@ pub fn record(instance: &Instance, opts: &RecordOptions) -> Result<RecordSummary
         .attach_interval(Duration::from_nanos(HEARTBEAT_PERIOD_NS))
         .map_err(|e| ws_err(&e))?;
     rx_state.beat();
-    tracing::info!(out = %opts.out.display(), instance = instance.name(), "recording");
+    tracing::info!(out = %out.display(), instance = instance.name(), "recording");
 
     let mut failure = None;
     let result = ws.wait_and_process(|id| {
@@ -235,6 +254,7 @@ pub fn record(instance: &Instance, opts: &RecordOptions) -> Result<RecordSummary
     }
     result.map_err(|e| ws_err(&e))?;
     Ok(RecordSummary {
+        path: out,
         received: summary_received,
         written,
         dropped,
@@ -256,6 +276,19 @@ mod tests {
         assert!(kept.windows(2).all(|w| w[1] - w[0] >= 500_000_000));
         // A camera restart (time goes back) is recorded at once.
         assert!(t.take(10));
+    }
+
+    #[test]
+    fn a_restarted_recorder_does_not_overwrite_the_last_recording() {
+        let dir = std::env::temp_dir().join(format!("gaze-free-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("run.mcap");
+        assert_eq!(free_path(&p), p);
+        std::fs::write(&p, b"x").unwrap();
+        assert_eq!(free_path(&p), dir.join("run-1.mcap"));
+        std::fs::write(dir.join("run-1.mcap"), b"x").unwrap();
+        assert_eq!(free_path(&p), dir.join("run-2.mcap"));
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
