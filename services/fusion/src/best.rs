@@ -50,6 +50,7 @@ pub struct Best {
     pivot: Vec3,
     latency_s: f64,
     actuation_s: f64,
+    period_s: f64,
     state: State,
     /// Steps with the state after each, oldest first.
     history: VecDeque<(ImuStep, State)>,
@@ -81,6 +82,7 @@ impl Best {
             pivot: Vec3::from(cfg.neck_pivot_m),
             latency_s: cfg.imu_latency_s,
             actuation_s: cfg.actuation_delay_s,
+            period_s: cfg.imu_period_s,
             state: State {
                 p: cfg.initial_target(),
                 anchor: cfg.initial_target(),
@@ -208,7 +210,8 @@ impl Best {
     }
 
     fn command(&self, s: &ImuStep) -> [[f64; 3]; 2] {
-        let h = self.latency_s + self.actuation_s;
+        // The command is held for a period: aim at the middle of it.
+        let h = self.latency_s + self.actuation_s + self.period_s / 2.0;
         let x = &self.state;
         let w = s.gyr - x.bias;
         let a = s.acc - G * x.up;
