@@ -437,6 +437,12 @@ mod tests {
                 s.quat = gaze_common::geometry::to_wxyz(&mid);
                 c = f.step_imu(&s);
             }
+            // Ours aims half a held command period ahead (at the last rate).
+            let t = 119.0 * dt;
+            let w = Vec3::new(0.6 * (3.0 * t).cos(), 0.3 * (2.0 * t).sin(), 0.2);
+            if scheme == Scheme::Vor {
+                head *= rodrigues(&w, dt / 2.0);
+            }
             let gaze = head * cfg.joint_order.compose(c.eyes[0].angles);
             let want = match scheme {
                 Scheme::Paper => gaze0,
