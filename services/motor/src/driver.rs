@@ -65,7 +65,9 @@ pub struct DriverStats {
 pub struct CycleReport {
     /// When the cycle started (its first byte was written, if any).
     pub start_ns: u64,
-    /// When its last command byte was handed to the line (= `start_ns` if nothing was written).
+    /// When its last command byte was on the line (= `start_ns` if nothing was written). Writes end in
+    /// `tcdrain` (serialport's `flush`), so on a UART this is when the last bit left; a pty has no wire and
+    /// drains at once, so there it is when the emulator could read it.
     pub written_ns: u64,
     /// When its last reply byte arrived (or the last read gave up).
     pub end_ns: u64,
