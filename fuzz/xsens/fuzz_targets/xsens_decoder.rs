@@ -43,16 +43,22 @@ fuzz_target!(|input: &[u8]| {
                 }
                 d.idle();
             }
+            let pushed = d.offset();
             while let Some(f) = d.next_frame() {
                 frames += 1;
-                assert!(f.end > last_end && f.end <= d.offset());
+                assert!(f.end > last_end && f.end <= pushed);
                 last_end = f.end;
-                // What came out re-encodes to a frame the decoder takes back unchanged.
-                let again = encode(f.mid, f.data).unwrap();
-                let mut d2 = Decoder::default();
-                d2.push(&again);
-                let g = d2.next_frame().unwrap();
-                assert_eq!((g.mid, g.data), (f.mid, f.data));
+                // What came out re-encodes to a frame the decoder takes back unchanged, once the line is
+                // idle (a last data byte `FA` before a checksum `FF` looks like a frame start). Data holding
+                // `FA FF` is left out: with another header or checksum it can hide a frame of its own.
+                if !f.data.windows(2).any(|w| w == [0xFA, 0xFF]) {
+                    let again = encode(f.mid, f.data).unwrap();
+                    let mut d2 = Decoder::default();
+                    d2.push(&again);
+                    d2.idle();
+                    let g = d2.next_frame().unwrap();
+                    assert_eq!((g.mid, g.data), (f.mid, f.data));
+                }
                 let _ = Command::from_frame(&f);
                 if let Reply::MtData(data) = Reply::from_frame(&f) {
                     for fmt in &formats {
