@@ -88,6 +88,9 @@ pub struct Driver {
     /// Per drive (plan order): the state published in `MotorState`.
     state: Vec<JointState>,
     stats: DriverStats,
+    /// How long a position read takes here, query to reply, ns (a running average: the wire time plus the
+    /// turnaround of host and drive), so the reads stop before they overrun the cycle.
+    read_ns: f64,
 }
 
 const POLL_CHUNK: usize = 64;
@@ -124,6 +127,7 @@ impl Driver {
                 .collect(),
             state,
             stats: DriverStats::default(),
+            read_ns: budget.wire_ns(budget.worst_read_bytes),
         }
     }
 
@@ -272,14 +276,20 @@ impl Driver {
         }
         let rx0 = self.stats.rx_bytes;
         let budget = *self.plan.budget();
-        let read_ns = budget.wire_ns(budget.worst_read_bytes);
+        let wire_ns = budget.wire_ns(budget.worst_read_bytes);
         let reads = self.plan.reads(cycle.bytes.len());
         for i in reads {
-            if (now_ns() - start_ns) as f64 + read_ns > budget.cycle_ns || newer_command() {
+            let t = now_ns();
+            let expect_ns = self.read_ns.max(wire_ns);
+            if (t - start_ns) as f64 + expect_ns > budget.cycle_ns || newer_command() {
                 break;
             }
             report.reads += 1;
             let answered = self.read_position(i)?;
+            if answered {
+                // A timeout says nothing about how long a read usually takes.
+                self.read_ns = 0.9 * self.read_ns + 0.1 * (now_ns() - t) as f64;
+            }
             report.tx_bytes += Command::to(self.plan.joints()[i].address, Cmd::Pos)
                 .to_bytes()
                 .len();

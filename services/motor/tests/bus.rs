@@ -240,10 +240,11 @@ fn commanded_positions_reach_the_drives_and_shutdown_leaves_them_holding() {
         .filter(|j| j.status & joint_status::FRESH != 0)
         .collect();
     assert!(!fresh.is_empty());
+    // Targets of different joints differ by ≥ 850 counts, so a reply taken for the wrong drive shows; the
+    // read may date from just before the shaft settled, hence the 200-count margin.
     for j in fresh {
-        assert!((j.angle - j.target).abs() < 25.0 / CPR, "{j:?}");
+        assert!((j.angle - j.target).abs() < 200.0 / CPR, "{j:?}");
     }
-    // One broadcast start per cycle: each drive has far fewer starts than it has seen commands.
     let before: Vec<_> = rig.emu.drives();
     let status = rig.stop();
     assert!(status.success(), "{status:?}");
@@ -428,4 +429,55 @@ fn a_bus_that_cannot_fit_the_period_is_refused() {
     assert!(err.contains("9600 baud"), "{err}");
     assert!(err.contains("slow.toml"), "names the file: {err}");
     assert!(err.contains("`baud`"), "names the key: {err}");
+}
+
+#[test]
+fn neck_commands_alone_get_their_own_cycles_and_stale_ones_are_held() {
+    let mut rig = Rig::start("neck", 0..9);
+    let eye_loads = rig.emu.drive(4).unwrap().loads;
+    let angles = [0.1, -0.2, 0.05];
+    let end = Instant::now() + WAIT;
+    let mut seq = 0;
+    let state = loop {
+        assert!(Instant::now() < end, "no neck cycle within {WAIT:?}");
+        seq += 1;
+        let t_ns = now_ns();
+        rig.neck.send(NeckCommand { seq, t_ns, angles }).unwrap();
+        let s = rig
+            .state
+            .receive_timeout(Duration::from_millis(50))
+            .unwrap();
+        let done = (1..=3).all(|a| {
+            let d = rig.emu.drive(a).unwrap();
+            d.loaded == counts(angles[d.joint])
+        });
+        if let Some(s) = s.filter(|s| s.outcome == motor_outcome::NECK && done) {
+            break s;
+        }
+    };
+    assert!(state.t_ns > 0);
+    assert!((state.joints[1].target + 0.2).abs() <= 1.0 / CPR);
+    assert_eq!(
+        rig.emu.drive(4).unwrap().loads,
+        eye_loads,
+        "the eyes were not touched"
+    );
+    let before: Vec<_> = rig.emu.drives();
+    for k in 0..10 {
+        let old = NeckCommand {
+            seq: seq + 1 + k,
+            t_ns: now_ns() - 1_000_000_000,
+            angles: [0.3; 3],
+        };
+        rig.neck.send(old).unwrap();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    rig.health_until(|h| h.counter("stale").unwrap_or(0) >= 1);
+    for (d, b) in rig.emu.drives().iter().zip(&before) {
+        assert_eq!(
+            d.loads, b.loads,
+            "drive {}: a stale neck command loaded nothing",
+            d.address
+        );
+    }
 }
