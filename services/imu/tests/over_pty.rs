@@ -215,8 +215,9 @@ fn ten_seconds_of_streaming_lose_nothing() {
         let q = s.quat.iter().map(|a| a * a).sum::<f64>().sqrt();
         assert!((q - 1.0).abs() < 1e-5);
     }
-    // Stamped on arrival: increasing, and spread over the emulated 10 s (wide margin: shared machine).
-    assert!(obs.samples.windows(2).all(|w| w[1].t_ns > w[0].t_ns));
+    // Stamped on arrival: never decreasing (frames read in one chunk share its time), and spread over the
+    // emulated 10 s (wide margin: shared machine).
+    assert!(obs.samples.windows(2).all(|w| w[1].t_ns >= w[0].t_ns));
     let span_s = (obs.samples[599].t_ns - obs.samples[0].t_ns) as f64 * 1e-9;
     assert!(
         (8.0..20.0).contains(&span_s),
