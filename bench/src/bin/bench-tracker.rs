@@ -73,6 +73,18 @@ struct Score {
     px_sq: Vec<f64>,
     roll_sq: Vec<f64>,
     ms: Vec<f64>,
+    cpu_ms: Vec<f64>,
+}
+
+/// CPU time of this thread, ms: the tracker's cost without the time other processes took the core.
+fn thread_cpu_ms() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes a timespec; CLOCK_THREAD_CPUTIME_ID exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as f64 * 1e3 + ts.tv_nsec as f64 / 1e6
 }
 
 fn percentile(v: &mut [f64], p: f64) -> f64 {
@@ -106,6 +118,7 @@ fn run_size(
         px_sq: vec![],
         roll_sq: vec![],
         ms: vec![],
+        cpu_ms: vec![],
     });
     let mut render_ms = Vec::new();
     let total = args.frames + args.empty_frames;
@@ -170,9 +183,10 @@ fn run_size(
             ..FrameHeader::default()
         };
         for (tr, sc) in trackers.iter().zip(scores.iter_mut()) {
-            let t0 = Instant::now();
+            let (t0, c0) = (Instant::now(), thread_cpu_ms());
             let obs = tr.process(&hdr, &frame)?;
             sc.ms.push(t0.elapsed().as_secs_f64() * 1e3);
+            sc.cpu_ms.push(thread_cpu_ms() - c0);
             let detected = obs.found && (tr.algo == Algo::Centroid || obs.has_roll);
             sc.frames += 1;
             if !visible {
@@ -190,6 +204,14 @@ fn run_size(
             }
         }
     }
+    // The renderer without motion blur (one pose per frame), the cheapest a live simulator can ask for.
+    let mut sharp_ms = Vec::new();
+    for i in 0..100 {
+        let t = i as f64 / FPS;
+        let t0 = Instant::now();
+        renderer.render_yuyv(&camera_pose(t), &scene(t, true), &mut frame)?;
+        sharp_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+    }
     let results = scores
         .iter_mut()
         .map(|s| {
@@ -204,6 +226,7 @@ fn run_size(
                 "px_error_rms": rms(&s.px_sq),
                 "roll_error_rms_deg": rms(&s.roll_sq).map(f64::to_degrees),
                 "ms_per_frame": {"p50": percentile(&mut s.ms, 0.5), "p99": percentile(&mut s.ms, 0.99)},
+                "cpu_ms_per_frame": {"p50": percentile(&mut s.cpu_ms, 0.5), "p99": percentile(&mut s.cpu_ms, 0.99)},
             })
         })
         .collect();
@@ -215,6 +238,10 @@ fn run_size(
         "ms_per_frame": {"p50": percentile(&mut render_ms, 0.5), "p99": percentile(&mut render_ms, 0.99)},
         // Two cameras at 30 fps: the fraction of one core the renderer needs.
         "core_fraction_2cams_30fps": 60.0 * percentile(&mut render_ms, 0.5) / 1e3,
+        "no_blur": {
+            "ms_per_frame": {"p50": percentile(&mut sharp_ms, 0.5), "p99": percentile(&mut sharp_ms, 0.99)},
+            "core_fraction_2cams_30fps": 60.0 * percentile(&mut sharp_ms, 0.5) / 1e3,
+        },
     });
     Ok((results, render))
 }

@@ -209,14 +209,27 @@ pub struct Renderer {
     cfg: RenderConfig,
     /// Linear RGB radiance per pixel, accumulated over the poses of one exposure.
     acc: Vec<[f32; 3]>,
+    /// Sensor vignetting per pixel (a gain ≤ 1).
+    vignette: Vec<f32>,
     rng: ChaCha8Rng,
 }
 
 impl Renderer {
     pub fn new(cfg: RenderConfig) -> Self {
-        let n = cfg.intrinsics.width as usize * cfg.intrinsics.height as usize;
+        let k = cfg.intrinsics;
+        let n = k.width as usize * k.height as usize;
+        // Fall-off approximated by a quadratic in the radius, normalised to the image corner.
+        let corner2 = (k.cx * k.cx / (k.fx * k.fx) + k.cy * k.cy / (k.fy * k.fy)).max(1e-12);
+        let vignette = (0..n)
+            .map(|i| {
+                let nu = ((i % k.width as usize) as f64 - k.cx) / k.fx;
+                let nv = ((i / k.width as usize) as f64 - k.cy) / k.fy;
+                (1.0 - cfg.lighting.vignetting * (nu * nu + nv * nv) / corner2) as f32
+            })
+            .collect();
         Self {
             acc: vec![[0.0; 3]; n],
+            vignette,
             rng: ChaCha8Rng::seed_from_u64(cfg.seed),
             cfg,
         }
@@ -226,9 +239,13 @@ impl Renderer {
         &self.cfg
     }
 
-    /// Changes the light between frames (a moving shadow, a dimmer room).
+    /// Changes the light on the screen between frames (a moving shadow, a dimmer room). The sensor's
+    /// vignetting stays as configured.
     pub fn set_lighting(&mut self, lighting: Lighting) {
-        self.cfg.lighting = lighting;
+        self.cfg.lighting = Lighting {
+            vignetting: self.cfg.lighting.vignetting,
+            ..lighting
+        };
     }
 
     /// Bytes of one YUYV frame.
@@ -329,7 +346,6 @@ impl Renderer {
         let (sin_r, cos_r) = scene.roll_rad.sin_cos();
         let inradius = scene.circumradius() / 2.0;
         let shadow = light.shadow.map(|s| (s, s.normal_rad.sin_cos()));
-        let corner2 = (k.cx * k.cx / (k.fx * k.fx) + k.cy * k.cy / (k.fy * k.fy)).max(1e-12);
 
         for v in 0..h {
             let row = r0 + dv * v as f64;
@@ -378,11 +394,7 @@ impl Renderer {
                         }
                     }
                 }
-                // Vignetting: cos⁴-like fall-off approximated by a quadratic in the normalised radius.
-                let nu = (u as f64 - k.cx) / k.fx;
-                let nv = (v as f64 - k.cy) / k.fy;
-                let vig = 1.0 - light.vignetting * (nu * nu + nv * nv) / corner2;
-                let gain = (illum.max(0.0) * vig) as f32;
+                let gain = illum.max(0.0) as f32 * self.vignette[v * w + u];
                 let a = &mut self.acc[v * w + u];
                 for c in 0..3 {
                     a[c] += rgb[c] * gain;
