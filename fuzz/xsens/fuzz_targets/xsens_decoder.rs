@@ -12,12 +12,18 @@ use libfuzzer_sys::fuzz_target;
 fn formats() -> [OutputFormat; 3] {
     let f = |m, s| OutputFormat::new(OutputMode(m), OutputSettings(s)).unwrap();
     [
-        f(OutputMode::CALIB | OutputMode::ORIENT, OutputSettings::SAMPLE_COUNTER),
+        f(
+            OutputMode::CALIB | OutputMode::ORIENT,
+            OutputSettings::SAMPLE_COUNTER,
+        ),
         f(
             OutputMode::TEMP | OutputMode::CALIB | OutputMode::ORIENT | OutputMode::STATUS,
             OutputSettings::EULER | OutputSettings::SAMPLE_COUNTER,
         ),
-        f(OutputMode::ORIENT, OutputSettings::MATRIX | OutputSettings::NO_MAG),
+        f(
+            OutputMode::ORIENT,
+            OutputSettings::MATRIX | OutputSettings::NO_MAG,
+        ),
     ]
 }
 
@@ -29,7 +35,11 @@ fuzz_target!(|input: &[u8]| {
     let chunk = 1 + (shape & 0x3F) as usize;
     let idle_every = 1 + (shape >> 6) as usize;
     let small = shape & 1 == 1;
-    let mut d = if small { Decoder::new(254) } else { Decoder::default() };
+    let mut d = if small {
+        Decoder::new(254)
+    } else {
+        Decoder::default()
+    };
     let formats = formats();
     let mut frames = 0u64;
     let mut last_end = 0u64;
