@@ -278,17 +278,21 @@ impl Driver {
         let budget = *self.plan.budget();
         let wire_ns = budget.wire_ns(budget.worst_read_bytes);
         let reads = self.plan.reads(cycle.bytes.len());
+        // The first query waits behind the commands on the wire (the drive reads them first).
+        let commands_ns = budget.wire_ns(cycle.bytes.len());
         for i in reads {
             let t = now_ns();
-            let expect_ns = self.read_ns.max(wire_ns);
-            if (t - start_ns) as f64 + expect_ns > budget.cycle_ns || newer_command() {
+            let behind_ns = if report.reads == 0 { commands_ns } else { 0.0 };
+            let busy_ns = ((t - start_ns) as f64).max(behind_ns);
+            if busy_ns + self.read_ns.max(wire_ns) > budget.cycle_ns || newer_command() {
                 break;
             }
             report.reads += 1;
             let answered = self.read_position(i)?;
-            if answered {
+            let took_ns = (now_ns() - t) as f64 - behind_ns;
+            if answered && took_ns > 0.0 {
                 // A timeout says nothing about how long a read usually takes.
-                self.read_ns = 0.9 * self.read_ns + 0.1 * (now_ns() - t) as f64;
+                self.read_ns = 0.9 * self.read_ns + 0.1 * took_ns;
             }
             report.tx_bytes += Command::to(self.plan.joints()[i].address, Cmd::Pos)
                 .to_bytes()
