@@ -61,7 +61,10 @@ impl Driver {
     }
 
     fn start(instance: &Instance, link: &Path) -> Self {
-        let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/devices/xsens.toml");
+        Self::start_with(instance, link, &shipped_config())
+    }
+
+    fn start_with(instance: &Instance, link: &Path, config: &Path) -> Self {
         let child = Command::new(env!("CARGO_BIN_EXE_gaze-imu"))
             .arg("--config")
             .arg(config)
@@ -81,6 +84,10 @@ impl Drop for Driver {
             self.stop();
         }
     }
+}
+
+fn shipped_config() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/devices/xsens.toml")
 }
 
 /// Everything the driver publishes, as this test saw it.
@@ -377,4 +384,47 @@ fn the_stream_resumes_after_the_pty_closes_and_reopens() {
     assert_eq!(obs.counter("counter_gaps"), 0, "a new session is not a gap");
     // seq runs on across the reopen: consumers see one stream.
     assert!(obs.samples.windows(2).all(|w| w[1].seq == w[0].seq + 1));
+}
+
+/// With Euler angles or a matrix on the wire, the published quaternion still carries the measured gravity
+/// back up: R · acc = (0, 0, g) for the emulator's sensor at rest in position.
+#[test]
+fn euler_and_matrix_outputs_give_the_same_orientation() {
+    for form in ["euler", "matrix"] {
+        let name = unique();
+        let instance = Instance::new(&name).unwrap();
+        let dir = RunDir::new(&name);
+        let text = std::fs::read_to_string(shipped_config()).unwrap();
+        let text = text.replace(
+            "orientation = \"quaternion\"",
+            &format!("orientation = \"{form}\""),
+        );
+        assert!(text.contains(form));
+        let config = dir.0.join("xsens.toml");
+        std::fs::write(&config, text).unwrap();
+        let mut obs = Observer::new(&instance);
+        let emu = emulator(dir.link(), FaultPlan::default(), 90, None);
+        let _driver = Driver::start_with(&instance, &dir.link(), &config);
+        obs.settle(90, Duration::from_secs(30));
+        emu.stop().unwrap();
+        assert_eq!(obs.samples.len(), 90, "{form}");
+        for s in &obs.samples {
+            let [w, x, y, z] = s.quat;
+            let q =
+                nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
+            let up = q * nalgebra::Vector3::from(s.acc);
+            assert!(
+                (up - nalgebra::Vector3::new(0.0, 0.0, 9.81)).norm() < 0.01,
+                "{form}: counter {} gives {up:?}",
+                s.sensor_counter
+            );
+        }
+        // The motion really rotates the sensor (10° about a tilted axis), so this is not trivially true.
+        let tilt = obs
+            .samples
+            .iter()
+            .map(|s| s.acc[2])
+            .fold(f64::INFINITY, f64::min);
+        assert!(tilt < 9.81 * 0.995, "{form}: the sensor never tilted");
+    }
 }
