@@ -14,7 +14,7 @@ use std::collections::VecDeque;
 
 /// Time constant of the angular acceleration's low-pass, s: passes the head's motion (≤ 5 Hz), not the gyro
 /// noise differentiated at 60 Hz.
-const ANGULAR_ACCEL_FILTER_S: f64 = 0.04;
+const ANGULAR_ACCEL_FILTER_S: f64 = 0.01;
 
 /// Standard gravity, m/s².
 pub const G: f64 = 9.80665;
@@ -216,7 +216,9 @@ impl Best {
         let w = s.gyr - x.bias;
         let a = s.acc - G * x.up;
         // Constant angular acceleration over the horizon: at 0.45 Hz, 10° a constant rate would miss by 0.1°.
-        let inv = Rot::new(w * h + 0.5 * self.angular_accel * h * h).inverse();
+        // The gyro's mean over a period is the rate half a period before its end.
+        let rate = w + self.angular_accel * (self.period_s / 2.0);
+        let inv = Rot::new(rate * h + 0.5 * self.angular_accel * h * h).inverse();
         let p = inv * (x.p - x.v * h - 0.5 * a * h * h);
         let up = inv * x.up;
         std::array::from_fn(|e| {
