@@ -121,6 +121,7 @@ fn run_size(
         cpu_ms: vec![],
     });
     let mut render_ms = Vec::new();
+    let mut render_cpu_ms = Vec::new();
     let total = args.frames + args.empty_frames;
     for i in 0..total {
         let visible = i < args.frames;
@@ -147,9 +148,10 @@ fn run_size(
             })
             .collect();
         let sc = scene(t, visible);
-        let t0 = Instant::now();
+        let (t0, c0) = (Instant::now(), thread_cpu_ms());
         renderer.render_exposure_yuyv(&poses, &sc, &mut frame)?;
         render_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+        render_cpu_ms.push(thread_cpu_ms() - c0);
         let mid = camera_pose(t);
         let tc = renderer.target_in_camera(&mid, &sc);
         let truth = Truth {
@@ -205,12 +207,13 @@ fn run_size(
         }
     }
     // The renderer without motion blur (one pose per frame), the cheapest a live simulator can ask for.
-    let mut sharp_ms = Vec::new();
+    let (mut sharp_ms, mut sharp_cpu_ms) = (Vec::new(), Vec::new());
     for i in 0..100 {
         let t = i as f64 / FPS;
-        let t0 = Instant::now();
+        let (t0, c0) = (Instant::now(), thread_cpu_ms());
         renderer.render_yuyv(&camera_pose(t), &scene(t, true), &mut frame)?;
         sharp_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+        sharp_cpu_ms.push(thread_cpu_ms() - c0);
     }
     let results = scores
         .iter_mut()
@@ -236,11 +239,13 @@ fn run_size(
         "frames": total,
         "blur_samples": args.blur_samples,
         "ms_per_frame": {"p50": percentile(&mut render_ms, 0.5), "p99": percentile(&mut render_ms, 0.99)},
-        // Two cameras at 30 fps: the fraction of one core the renderer needs.
-        "core_fraction_2cams_30fps": 60.0 * percentile(&mut render_ms, 0.5) / 1e3,
+        "cpu_ms_per_frame": {"p50": percentile(&mut render_cpu_ms, 0.5), "p99": percentile(&mut render_cpu_ms, 0.99)},
+        // Two cameras at 30 fps: the fraction of one core the renderer needs (from its CPU time).
+        "core_fraction_2cams_30fps": 60.0 * percentile(&mut render_cpu_ms, 0.5) / 1e3,
         "no_blur": {
             "ms_per_frame": {"p50": percentile(&mut sharp_ms, 0.5), "p99": percentile(&mut sharp_ms, 0.99)},
-            "core_fraction_2cams_30fps": 60.0 * percentile(&mut sharp_ms, 0.5) / 1e3,
+            "cpu_ms_per_frame": {"p50": percentile(&mut sharp_cpu_ms, 0.5), "p99": percentile(&mut sharp_cpu_ms, 0.99)},
+            "core_fraction_2cams_30fps": 60.0 * percentile(&mut sharp_cpu_ms, 0.5) / 1e3,
         },
     });
     Ok((results, render))

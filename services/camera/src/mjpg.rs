@@ -72,9 +72,9 @@ impl MjpgDecoder {
 pub fn pack_yuyv(ycbcr: &[u8], out: &mut [u8]) {
     for (px, o) in ycbcr.chunks_exact(6).zip(out.chunks_exact_mut(4)) {
         o[0] = px[0];
-        o[1] = ((px[1] as u16 + px[4] as u16 + 1) / 2) as u8;
+        o[1] = (px[1] as u16 + px[4] as u16).div_ceil(2) as u8;
         o[2] = px[3];
-        o[3] = ((px[2] as u16 + px[5] as u16 + 1) / 2) as u8;
+        o[3] = (px[2] as u16 + px[5] as u16).div_ceil(2) as u8;
     }
 }
 

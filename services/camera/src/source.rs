@@ -105,7 +105,7 @@ impl FileSource {
     ) -> Result<Self, String> {
         let frames = match format.raw_frame_bytes() {
             Some(n) => {
-                if n == 0 || data.is_empty() || data.len() % n != 0 {
+                if n == 0 || data.is_empty() || !data.len().is_multiple_of(n) {
                     return Err(format!(
                         "{} bytes is not a whole number of {n}-byte frames",
                         data.len()

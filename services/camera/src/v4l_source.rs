@@ -54,7 +54,7 @@ fn offers(dev: &Device, cfg: &CameraConfig) -> Result<Vec<Offer>, SourceError> {
                 // A stepwise device serves the configured size if it is on its grid.
                 FrameSizeEnum::Stepwise(s) => {
                     let on = |v: u32, lo: u32, hi: u32, step: u32| {
-                        v >= lo && v <= hi && (v - lo) % step.max(1) == 0
+                        v >= lo && v <= hi && (v - lo).is_multiple_of(step.max(1))
                     };
                     if on(cfg.width, s.min_width, s.max_width, s.step_width)
                         && on(cfg.height, s.min_height, s.max_height, s.step_height)

@@ -2,7 +2,7 @@
 
 use gaze_common::geometry::Intrinsics;
 use gaze_common::msg::{FOURCC_YUYV, FrameHeader};
-use gaze_sim::render::{Lighting, RenderConfig, Renderer, Scene};
+use gaze_sim::render::{RenderConfig, Renderer, Scene};
 use gaze_tracker::FrameError;
 use gaze_tracker::tangent::roll_of_vertices;
 use gaze_tracker::{Algo, Tracker};
@@ -42,20 +42,6 @@ fn run(cfg: RenderConfig, algo: Algo, p: &Isometry3<f64>, scene: &Scene) -> (f64
     let roll = roll_of_vertices(&tc.centre, &tc.vertices);
     let e = ((obs.pixel[0] - px[0]).powi(2) + (obs.pixel[1] - px[1]).powi(2)).sqrt();
     (e, obs.direction[2] - roll, obs.found, obs.has_roll)
-}
-
-fn flat() -> RenderConfig {
-    RenderConfig {
-        noise_luma: 0.0,
-        noise_chroma: 0.0,
-        lighting: Lighting {
-            shadow: None,
-            gradient_per_m: [0.0, 0.0],
-            vignetting: 0.0,
-            ..RenderConfig::default().lighting
-        },
-        ..RenderConfig::default()
-    }
 }
 
 /// Poses and scenes across the field of view, with the default (uneven, noisy) light.
