@@ -31,13 +31,17 @@ fn register_font() {
     });
 }
 
-const COLORS: [RGBColor; 6] = [
+const COLORS: [RGBColor; 10] = [
     RGBColor(120, 120, 120),
     RGBColor(230, 120, 20),
     RGBColor(30, 120, 200),
     RGBColor(200, 40, 40),
     RGBColor(20, 160, 60),
     RGBColor(140, 60, 180),
+    RGBColor(240, 190, 40),
+    RGBColor(20, 190, 200),
+    RGBColor(240, 110, 170),
+    RGBColor(0, 0, 0),
 ];
 
 /// At most this many points per curve.
