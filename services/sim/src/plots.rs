@@ -233,6 +233,8 @@ pub fn bode(
                     .configure_mesh()
                     .x_desc("frequency (Hz)")
                     .y_desc(*label)
+                    .x_label_formatter(&|v: &f64| format!("{v:.3}"))
+                    .y_label_formatter(&|v: &f64| format!("{v:.3}"))
                     .label_style(("sans-serif", 14))
                     .draw()
                     .map_err(|e| err(file, e))?;
