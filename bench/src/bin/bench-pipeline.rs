@@ -3,7 +3,8 @@
 //!
 //! - `ipc_floor_us`: a raw two-hop iceoryx2 relay, source → relay → sink, 64-byte probes, event-driven
 //!   through `gaze_common::topics` (publish + notify, WaitSet on the listener) exactly as the pipeline's
-//!   imu → fusion → motor hops are; no work in the relay. Latency = sink's receive time − source's send time.
+//!   imu → fusion → motor hops are; no work in the relay but a receive stamp. Latency = sink's receive
+//!   time − source's send time; `hops_us` splits it at the relay's stamp.
 //! - `uds_floor_us`: the same two hops over Unix stream sockets with blocking reads, as a user might build it.
 //! - `frame_transport`: a YUYV frame already in the producer's memory delivered to 1 and to 3 consumers.
 //!   iceoryx2: loan, one copy in, send, notify; each consumer reads in place (checksums a sample of the bytes)
@@ -194,6 +195,43 @@ impl Latencies {
     }
 }
 
+/// One floor measurement: source → sink, and each hop (the relay stamps the probe when it receives it).
+#[derive(Debug, Clone, Copy, Serialize)]
+struct FloorCase {
+    #[serde(flatten)]
+    total: Percentiles,
+    /// source → relay, relay → sink.
+    hops_us: [Percentiles; 2],
+}
+
+/// Records a relayed probe: sent by the source, received by the relay, received by the sink.
+struct HopLatencies {
+    total: Latencies,
+    hops: [Latencies; 2],
+}
+
+impl HopLatencies {
+    fn new() -> Self {
+        Self {
+            total: Latencies::new(),
+            hops: [Latencies::new(), Latencies::new()],
+        }
+    }
+
+    fn record(&mut self, sent_ns: u64, relayed_ns: u64, received_ns: u64) {
+        self.total.record(sent_ns, received_ns);
+        self.hops[0].record(sent_ns, relayed_ns);
+        self.hops[1].record(relayed_ns, received_ns);
+    }
+
+    fn case(&self) -> anyhow::Result<FloorCase> {
+        Ok(FloorCase {
+            total: self.total.percentiles()?,
+            hops_us: [self.hops[0].percentiles()?, self.hops[1].percentiles()?],
+        })
+    }
+}
+
 #[derive(Debug, Serialize)]
 struct FloorResult {
     /// The best placement's figures, and which placement that is.
@@ -201,7 +239,7 @@ struct FloorResult {
     p99: f64,
     placement: &'static str,
     /// Every placement measured (a placement that cannot run here, e.g. split on one CPU, is absent).
-    by_placement: std::collections::BTreeMap<&'static str, Percentiles>,
+    by_placement: std::collections::BTreeMap<&'static str, FloorCase>,
 }
 
 #[derive(Debug, Serialize)]
@@ -293,10 +331,11 @@ fn print_summary(j: &BenchJson) {
         ("ipc_floor_us", &j.ipc_floor_us),
         ("uds_floor_us", &j.uds_floor_us),
     ] {
-        for (p, v) in &f.by_placement {
+        for (p, c) in &f.by_placement {
+            let (v, h) = (c.total, c.hops_us);
             println!(
-                "{name:13} {p:9} p50 {:8.1}  p99 {:8.1}  max {:8.1}  n {}",
-                v.p50, v.p99, v.max, v.count
+                "{name:13} {p:9} p50 {:8.1}  p99 {:8.1}  max {:8.1}  n {}  hop p50 {:.1} + {:.1}",
+                v.p50, v.p99, v.max, v.count, h[0].p50, h[1].p50
             );
         }
     }
@@ -445,6 +484,11 @@ fn run_role(role: Role) -> anyhow::Result<()> {
             let mut failure = None;
             ws.wait_and_process(|_| {
                 match sub.drain(|p| {
+                    // The one thing the relay does besides forwarding: stamp the hop.
+                    let p = Probe {
+                        stamps_ns: [now_ns(), 0, 0, 0, 0],
+                        ..p
+                    };
                     if let Err(e) = publisher.send(p) {
                         failure.get_or_insert(e);
                     }
@@ -483,6 +527,7 @@ fn run_role(role: Role) -> anyhow::Result<()> {
             let mut buf = [0u8; PROBE_BYTES];
             // Until the source closes its end.
             while read_full(&mut input, &mut buf)? {
+                buf[16..24].copy_from_slice(&now_ns().to_le_bytes());
                 out.write_all(&buf)?;
             }
             Ok(())
@@ -647,14 +692,14 @@ fn measure_floors(
     Ok((floor_result(ipc)?, floor_result(uds)?))
 }
 
-fn floor_result(by: Vec<(&'static str, Percentiles)>) -> anyhow::Result<FloorResult> {
+fn floor_result(by: Vec<(&'static str, FloorCase)>) -> anyhow::Result<FloorResult> {
     let (placement, best) = *by
         .iter()
-        .min_by(|a, b| a.1.p50.total_cmp(&b.1.p50))
+        .min_by(|a, b| a.1.total.p50.total_cmp(&b.1.total.p50))
         .context("no placement measured")?;
     Ok(FloorResult {
-        p50: best.p50,
-        p99: best.p99,
+        p50: best.total.p50,
+        p99: best.total.p99,
         placement,
         by_placement: by.into_iter().collect(),
     })
@@ -665,7 +710,7 @@ fn run_timeout(rate: f64, count: u64) -> Duration {
     Duration::from_secs_f64(count as f64 / rate + 10.0)
 }
 
-fn ipc_floor(cpus: [Option<usize>; 3], rate: f64, count: u64) -> anyhow::Result<Percentiles> {
+fn ipc_floor(cpus: [Option<usize>; 3], rate: f64, count: u64) -> anyhow::Result<FloorCase> {
     let instance = fresh_instance()?;
     let bus = Bus::open(&instance, "sink")?;
     let sink = bus.subscriber(&PROBE[1])?;
@@ -703,7 +748,7 @@ fn ipc_floor(cpus: [Option<usize>; 3], rate: f64, count: u64) -> anyhow::Result<
     let _guard = ws
         .attach_notification(sink.listener())
         .map_err(|e| anyhow::anyhow!("attach: {e:?}"))?;
-    let mut lat = Latencies::new();
+    let mut lat = HopLatencies::new();
     let mut last_seq = 0;
     let deadline = now_ns() + run_timeout(rate, count).as_nanos() as u64;
     while last_seq < count + WARMUP && now_ns() < deadline {
@@ -714,7 +759,7 @@ fn ipc_floor(cpus: [Option<usize>; 3], rate: f64, count: u64) -> anyhow::Result<
                     let drained = sink.drain(|p| {
                         let now = now_ns();
                         if p.seq > WARMUP {
-                            lat.record(p.t_ns, now);
+                            lat.record(p.t_ns, p.stamps_ns[0], now);
                         }
                         last_seq = last_seq.max(p.seq);
                     });
@@ -737,10 +782,10 @@ fn ipc_floor(cpus: [Option<usize>; 3], rate: f64, count: u64) -> anyhow::Result<
         }
     }
     source.wait(Duration::from_secs(5))?;
-    lat.percentiles().context("iceoryx2 floor")
+    lat.case().context("iceoryx2 floor")
 }
 
-fn uds_floor(cpus: [Option<usize>; 3], rate: f64, count: u64) -> anyhow::Result<Percentiles> {
+fn uds_floor(cpus: [Option<usize>; 3], rate: f64, count: u64) -> anyhow::Result<FloorCase> {
     let dir = fresh_dir()?;
     let listener = UnixListener::bind(dir.join("sink.sock"))?;
     let dir_arg = dir.to_string_lossy().to_string();
@@ -770,21 +815,22 @@ fn uds_floor(cpus: [Option<usize>; 3], rate: f64, count: u64) -> anyhow::Result<
     )?;
     source.ready()?;
     input.set_read_timeout(Some(run_timeout(rate, count)))?;
-    let mut lat = Latencies::new();
+    let mut lat = HopLatencies::new();
     let mut buf = [0u8; PROBE_BYTES];
     // The relay closes its end when the source has finished.
     while read_full(&mut input, &mut buf)? {
         let now = now_ns();
         let seq = u64::from_le_bytes(buf[..8].try_into().expect("8 bytes"));
         let t = u64::from_le_bytes(buf[8..16].try_into().expect("8 bytes"));
+        let relayed = u64::from_le_bytes(buf[16..24].try_into().expect("8 bytes"));
         if seq > WARMUP {
-            lat.record(t, now);
+            lat.record(t, relayed, now);
         }
     }
     source.wait(Duration::from_secs(5))?;
     relay.wait(Duration::from_secs(5))?;
     let _ = std::fs::remove_dir_all(&dir);
-    lat.percentiles().context("UDS floor")
+    lat.case().context("UDS floor")
 }
 
 // ---------------------------------------------------------------------------------------------------------
