@@ -453,8 +453,9 @@ fn gauss(bits: u32) -> f32 {
     (s as f32 - 510.0) / 147.8
 }
 
+/// Rounds to the nearest level (`f32::round` is a libm call on baseline x86-64; this is two instructions).
 fn to_u8(x: f32) -> u8 {
-    x.round().clamp(0.0, 255.0) as u8
+    (x.clamp(0.0, 255.0) + 0.5) as u8
 }
 
 #[cfg(test)]
