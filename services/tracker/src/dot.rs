@@ -97,3 +97,68 @@ pub fn find(f: &Yuyv) -> Option<Dot> {
         compactness: (area / ellipse).min(ellipse / area).clamp(0.0, 1.0),
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use gaze_common::msg::{FOURCC_YUYV, FrameHeader};
+
+    const W: usize = 80;
+    const H: usize = 60;
+
+    /// A grey frame with red discs (Cr raised in proportion to each pixel pair's coverage, 4×4 supersampled).
+    fn frame(discs: &[(f64, f64, f64)]) -> Vec<u8> {
+        let mut f = vec![0u8; W * H * 2];
+        for v in 0..H {
+            for p in 0..W / 2 {
+                let mut cover = 0.0;
+                for s in 0..32 {
+                    let u = 2.0 * p as f64 + (s % 8) as f64 / 4.0 + 0.125 - 0.5;
+                    let y = v as f64 + (s / 8) as f64 / 4.0 + 0.125 - 0.5;
+                    if discs.iter().any(|&(cu, cv, r)| (u - cu).hypot(y - cv) < r) {
+                        cover += 1.0 / 32.0;
+                    }
+                }
+                let i = (v * W + 2 * p) * 2;
+                f[i..i + 4].copy_from_slice(&[150, 128, 150, (128.0 + 90.0 * cover) as u8]);
+            }
+        }
+        f
+    }
+
+    fn find_in(data: &[u8]) -> Option<Dot> {
+        let hdr = FrameHeader {
+            width: W as u32,
+            height: H as u32,
+            stride: 2 * W as u32,
+            fourcc: FOURCC_YUYV,
+            bytes_used: data.len() as u32,
+            ..FrameHeader::default()
+        };
+        find(&Yuyv::new(&hdr, data, W as u32, H as u32).unwrap())
+    }
+
+    #[test]
+    fn one_dot_is_found_at_its_centre() {
+        let d = find_in(&frame(&[(30.3, 25.6, 5.0)])).unwrap();
+        assert!(
+            (d.centre[0] - 30.3).abs() < 0.15 && (d.centre[1] - 25.6).abs() < 0.15,
+            "{d:?}"
+        );
+        assert!((d.radius - 5.0).abs() < 1.0, "{d:?}");
+        assert!(d.compactness > 0.8, "{d:?}");
+    }
+
+    #[test]
+    fn two_red_things_are_not_a_target() {
+        assert_eq!(
+            find_in(&frame(&[(20.0, 20.0, 4.0), (60.0, 40.0, 4.0)])),
+            None
+        );
+    }
+
+    #[test]
+    fn no_red_is_not_a_target() {
+        assert_eq!(find_in(&frame(&[])), None);
+    }
+}
