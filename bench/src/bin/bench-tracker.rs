@@ -8,7 +8,6 @@
 use anyhow::{Context, Result};
 use clap::Parser;
 use gaze_common::geometry::{Intrinsics, JointOrder};
-use gaze_common::msg::{FOURCC_YUYV, FrameHeader};
 use gaze_sim::render::{RenderConfig, Renderer, Scene, Shadow};
 use gaze_tracker::tangent::roll_of_vertices;
 use gaze_tracker::{Algo, Tracker};
@@ -175,15 +174,7 @@ fn run_size(
                 );
             }
         }
-        let hdr = FrameHeader {
-            seq: i as u64,
-            width,
-            height,
-            stride: renderer.stride(),
-            fourcc: FOURCC_YUYV,
-            bytes_used: frame.len() as u32,
-            ..FrameHeader::default()
-        };
+        let hdr = renderer.frame_header(0, i as u64, 0);
         for (tr, sc) in trackers.iter().zip(scores.iter_mut()) {
             let (t0, c0) = (Instant::now(), thread_cpu_ms());
             let obs = tr.process(&hdr, &frame)?;

@@ -11,6 +11,7 @@
 
 use gaze_common::config::{Invalid, Validate, in_range};
 use gaze_common::geometry::{Intrinsics, Vec3};
+use gaze_common::msg::{FOURCC_YUYV, FrameHeader};
 use nalgebra::Isometry3;
 use rand::{RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -256,6 +257,21 @@ impl Renderer {
     /// Bytes per row.
     pub fn stride(&self) -> u32 {
         self.cfg.intrinsics.width * 2
+    }
+
+    /// The header a camera would send with a frame of this renderer (YUYV, its size and stride).
+    pub fn frame_header(&self, camera: u32, seq: u64, t_ns: u64) -> FrameHeader {
+        FrameHeader {
+            seq,
+            t_ns,
+            camera,
+            width: self.cfg.intrinsics.width,
+            height: self.cfg.intrinsics.height,
+            stride: self.stride(),
+            fourcc: FOURCC_YUYV,
+            bytes_used: self.frame_bytes() as u32,
+            ..FrameHeader::default()
+        }
     }
 
     /// The target's centroid and vertices in the camera frame: the truth for this pose.

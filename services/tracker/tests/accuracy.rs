@@ -1,24 +1,12 @@
 //! The trackers on rendered frames with known truth (generous bounds; the benchmark measures the figures).
 
 use gaze_common::geometry::Intrinsics;
-use gaze_common::msg::{FOURCC_YUYV, FrameHeader};
+use gaze_common::msg::FrameHeader;
 use gaze_sim::render::{RenderConfig, Renderer, Scene};
 use gaze_tracker::FrameError;
 use gaze_tracker::tangent::roll_of_vertices;
 use gaze_tracker::{Algo, Tracker};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
-
-fn header(r: &Renderer, len: usize) -> FrameHeader {
-    let k = r.config().intrinsics;
-    FrameHeader {
-        width: k.width,
-        height: k.height,
-        stride: r.stride(),
-        fourcc: FOURCC_YUYV,
-        bytes_used: len as u32,
-        ..FrameHeader::default()
-    }
-}
 
 fn pose(y: f64, yaw: f64, pitch: f64, roll: f64) -> Isometry3<f64> {
     Isometry3::from_parts(
@@ -36,7 +24,7 @@ fn run(cfg: RenderConfig, algo: Algo, p: &Isometry3<f64>, scene: &Scene) -> (f64
     r.render_yuyv(p, scene, &mut f).unwrap();
     let k = cfg.intrinsics;
     let t = Tracker::new(algo, k, 9);
-    let obs = t.process(&header(&r, f.len()), &f).unwrap();
+    let obs = t.process(&r.frame_header(0, 0, 0), &f).unwrap();
     let tc = r.target_in_camera(p, scene);
     let px = k.direction_to_pixel(&tc.centre).unwrap();
     let roll = roll_of_vertices(&tc.centre, &tc.vertices);
@@ -134,7 +122,7 @@ fn roll_has_the_right_sign_and_size() {
     let mut f = vec![0u8; r.frame_bytes()];
     let mut roll_of = |p: Isometry3<f64>, s: Scene| {
         r.render_yuyv(&p, &s, &mut f).unwrap();
-        let obs = t.process(&header(&r, f.len()), &f).unwrap();
+        let obs = t.process(&r.frame_header(0, 0, 0), &f).unwrap();
         assert!(obs.has_roll);
         obs.direction[2]
     };
@@ -167,7 +155,7 @@ fn direction_matches_the_pixel_through_the_intrinsics() {
         ..Scene::default()
     };
     r.render_yuyv(&Isometry3::identity(), &s, &mut f).unwrap();
-    let obs = t.process(&header(&r, f.len()), &f).unwrap();
+    let obs = t.process(&r.frame_header(0, 0, 0), &f).unwrap();
     assert!(
         (obs.direction[0] - 0.05f64.atan()).abs() < 2e-3,
         "{:?}",
@@ -191,17 +179,17 @@ fn frames_of_the_wrong_size_or_format_are_rejected() {
         .unwrap();
     let t = Tracker::new(Algo::Triangle, cfg.intrinsics.scaled(640, 480), 2);
     assert!(matches!(
-        t.process(&header(&r, f.len()), &f),
+        t.process(&r.frame_header(0, 0, 0), &f),
         Err(FrameError::Size { .. })
     ));
     let t = Tracker::new(Algo::Triangle, cfg.intrinsics, 2);
     let mjpg = FrameHeader {
         fourcc: gaze_common::msg::FOURCC_MJPG,
-        ..header(&r, f.len())
+        ..r.frame_header(0, 0, 0)
     };
     assert!(matches!(t.process(&mjpg, &f), Err(FrameError::Format(_))));
     assert!(matches!(
-        t.process(&header(&r, f.len()), &f[..1000]),
+        t.process(&r.frame_header(0, 0, 0), &f[..1000]),
         Err(FrameError::Truncated { .. })
     ));
 }

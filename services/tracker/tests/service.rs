@@ -2,7 +2,7 @@
 //! binary → `TargetObs` on `target`; wrong frames counted in its heartbeat; SIGTERM stops it cleanly.
 
 use gaze_common::clock::now_ns;
-use gaze_common::msg::{Eye, FOURCC_YUYV, FrameHeader, MotorState, TargetObs};
+use gaze_common::msg::{Eye, FrameHeader, MotorState, TargetObs};
 use gaze_common::topics::{Bus, HEALTH, Instance, MOTOR_STATE, TARGET};
 use gaze_sim::render::{RenderConfig, Renderer, Scene};
 use nalgebra::Isometry3;
@@ -36,21 +36,6 @@ fn start_tracker(inst: &Instance, algo: &str) -> ChildGuard {
             .spawn()
             .expect("start gaze-tracker"),
     )
-}
-
-fn header(eye: Eye, seq: u64, t_ns: u64, r: &Renderer) -> FrameHeader {
-    let k = r.config().intrinsics;
-    FrameHeader {
-        seq,
-        t_ns,
-        camera: eye.index() as u32,
-        width: k.width,
-        height: k.height,
-        stride: r.stride(),
-        fourcc: FOURCC_YUYV,
-        bytes_used: r.frame_bytes() as u32,
-        ..FrameHeader::default()
-    }
 }
 
 #[test]
@@ -103,7 +88,9 @@ fn rendered_frames_become_observations_with_roll_and_depth() {
         for (e, eye) in Eye::BOTH.into_iter().enumerate() {
             let f = &mut frames[e];
             cams[e]
-                .send_with(header(eye, seq, t, &renderer), |buf| buf.copy_from_slice(f))
+                .send_with(renderer.frame_header(eye.index() as u32, seq, t), |buf| {
+                    buf.copy_from_slice(f)
+                })
                 .unwrap();
         }
         let until = Instant::now() + Duration::from_millis(60);
@@ -140,12 +127,12 @@ fn rendered_frames_become_observations_with_roll_and_depth() {
         height: 120,
         stride: 320,
         bytes_used: 160 * 120 * 2,
-        ..header(Eye::Left, seq + 1, now_ns(), &renderer)
+        ..renderer.frame_header(Eye::Left.index() as u32, seq + 1, now_ns())
     };
     cams[0].send_with(small, |buf| buf.fill(128)).unwrap();
     let mjpg = FrameHeader {
         fourcc: gaze_common::msg::FOURCC_MJPG,
-        ..header(Eye::Left, seq + 2, now_ns(), &renderer)
+        ..renderer.frame_header(Eye::Left.index() as u32, seq + 2, now_ns())
     };
     cams[0].send_with(mjpg, |buf| buf.fill(0)).unwrap();
     let deadline = Instant::now() + Duration::from_secs(10);
