@@ -599,6 +599,12 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Sub<T> {
         Ok(n)
     }
 
+    /// Sleeps until a publisher notifies or `timeout` passes, consuming no sample (for tools; services use a
+    /// WaitSet).
+    pub fn wait(&self, timeout: Duration) {
+        let _ = self.listener.timed_wait(|_| {}, timeout);
+    }
+
     /// Waits up to `timeout` for the next sample (for tools and tests; services use a WaitSet).
     pub fn receive_timeout(&self, timeout: Duration) -> Result<Option<T>, BusError> {
         let deadline = Instant::now() + timeout;

@@ -26,8 +26,8 @@ struct Args {
     /// Control-law parameters.
     #[arg(long, default_value = "config/fusion.toml")]
     config: PathBuf,
-    /// Scheme: off, okr, vor, paper, best.
-    #[arg(long, default_value = "best")]
+    /// Scheme: off, okr, vor, paper, best (a live experiment sets GAZE_SCHEME for the whole set).
+    #[arg(long, env = "GAZE_SCHEME", default_value = "best")]
     scheme: Scheme,
     /// The IMU is lost when no sample arrives for this long (3 periods at 60 Hz).
     #[arg(long, default_value_t = 50)]

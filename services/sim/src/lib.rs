@@ -3,6 +3,7 @@
 //! can be (models, renderer); the emulators and the live simulator do IO.
 
 pub mod faulhaber_emu;
+pub mod live;
 pub mod metrics;
 pub mod plant;
 pub mod plots;

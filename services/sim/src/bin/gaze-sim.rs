@@ -121,8 +121,11 @@ fn main() -> Result<()> {
     let imu_plant = Plant::new(plant_cfg.clone(), stimulus(), exp.target_distance_m);
     let mut imu_model = ImuModel::new(plant_cfg.imu.clone(), ChaCha8Rng::seed_from_u64(args.seed));
     let imu_epoch = epoch_ns.clone();
-    let source = move |_t_s: f64| {
-        let t = sim_time(&imu_epoch, now_ns());
+    // The emulator hands over each sample's nominal slot time (its own start + k periods), so successive
+    // samples tile time exactly, as a device's own clock does, whatever the scheduling jitter.
+    let emu_start = now_ns();
+    let source = move |t_s: f64| {
+        let t = sim_time(&imu_epoch, emu_start + (t_s * 1e9) as u64);
         let period = imu_model.period_s();
         let r = imu_model.read(&imu_plant.imu_truth(t.max(period), period));
         let mag = r.orientation.inverse() * gaze_common::geometry::Vec3::from(EARTH_FIELD);
