@@ -187,7 +187,7 @@ fn main() -> Result<()> {
             }
             if att.has_event_from(&beat_guard) {
                 let c = &counters;
-                let state = if c.found > 0 {
+                let state = if c.frames > 0 {
                     ProcState::Running
                 } else {
                     ProcState::Starting
