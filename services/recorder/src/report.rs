@@ -89,6 +89,8 @@ pub struct Recording {
     pub restarts: Vec<Restart>,
     /// The recorder's own drop counter at the end of the recording.
     pub recorder_dropped: Option<u64>,
+    /// Why reading stopped before the end of the file (a recording cut short), if it did.
+    pub truncated: Option<String>,
 }
 
 impl Recording {
@@ -100,7 +102,16 @@ impl Recording {
         let stream = mcap::MessageStream::new(&bytes)
             .map_err(|source| ReportError::Mcap { path: p(), source })?;
         for m in stream {
-            let m = m.map_err(|source| ReportError::Mcap { path: p(), source })?;
+            let m = match m {
+                Ok(m) => m,
+                // A recorder that was killed leaves a file cut short: report what is complete.
+                Err(e) if !rec.channels.is_empty() => {
+                    tracing::warn!("{}: read stopped early: {e}", p());
+                    rec.truncated = Some(e.to_string());
+                    break;
+                }
+                Err(source) => return Err(ReportError::Mcap { path: p(), source }),
+            };
             let s = rec.channels.entry(m.channel.topic.clone()).or_default();
             if s.count == 0 {
                 s.first_ns = m.log_time;
@@ -300,6 +311,8 @@ pub struct Metrics {
     pub restarts: Vec<Restart>,
     pub gaze_error_deg: Option<BTreeMap<&'static str, ErrorMetrics>>,
     pub recorder_dropped: Option<u64>,
+    /// Set when the recording was cut short (see `Recording::truncated`).
+    pub truncated: Option<String>,
     /// `gaze_sim::metrics` on the recorded truth; null without truth (a run on the robot).
     pub stabilization: Option<Value>,
     pub plots: Vec<String>,
@@ -338,6 +351,7 @@ impl Metrics {
             restarts: rec.restarts.clone(),
             gaze_error_deg: gaze_error_metrics(&rec.truth),
             recorder_dropped: rec.recorder_dropped,
+            truncated: rec.truncated.clone(),
             stabilization: stabilization(rec, spec),
             plots: Vec::new(),
         }

@@ -26,6 +26,10 @@ pub enum WriteError {
 /// MCAP profile: none of the registered ones (ros1/ros2) apply to JSON messages.
 const PROFILE: &str = "";
 
+/// Messages are written in chunks; a recorder killed with SIGKILL loses its unwritten chunk. 128 KiB is
+/// well under a second of a running set (the crate's default is 1 MiB); the report reads every complete one.
+const CHUNK_BYTES: u64 = 128 << 10;
+
 /// An open recording with every channel registered.
 pub struct McapSink<W: Write + Seek> {
     writer: mcap::Writer<W>,
@@ -45,7 +49,7 @@ impl McapSink<BufWriter<File>> {
             path: path.display().to_string(),
             source,
         })?;
-        Self::new(BufWriter::with_capacity(1 << 20, file), metadata)
+        Self::new(BufWriter::with_capacity(64 << 10, file), metadata)
     }
 }
 
@@ -55,6 +59,7 @@ impl<W: Write + Seek> McapSink<W> {
         let mut writer = mcap::WriteOptions::new()
             .profile(PROFILE)
             .library(concat!("gaze-recorder ", env!("CARGO_PKG_VERSION")))
+            .chunk_size(Some(CHUNK_BYTES))
             .create(out)?;
         let mut channel_ids = [0u16; Channel::ALL.len()];
         for c in Channel::ALL {

@@ -158,6 +158,22 @@ fn report_writes_metrics_and_plots() {
 }
 
 #[test]
+fn a_recording_cut_short_is_reported_up_to_the_cut() {
+    let dir = std::env::temp_dir().join(format!("gaze-report-cut-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mcap = dir.join("run.mcap");
+    make_recording(&mcap);
+    let bytes = std::fs::read(&mcap).unwrap();
+    std::fs::write(&mcap, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let m = gaze_recorder::report::write_report(&mcap, &dir, &Default::default()).unwrap();
+    assert!(m.truncated.is_some());
+    let truth = m.channels["/truth"].count;
+    assert!(truth > 0 && truth < 240, "{truth}");
+    assert!(dir.join("timeseries.png").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn report_on_a_file_that_is_not_mcap_fails_clearly() {
     let dir = std::env::temp_dir().join(format!("gaze-report-bad-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
