@@ -10,4 +10,5 @@ pub mod plots;
 pub mod render;
 pub mod runner;
 pub mod stubs;
+pub mod vision;
 pub mod xsens_emu;

@@ -118,12 +118,19 @@ pub struct Plant {
     driven_eyes: Option<[[f64; 3]; 2]>,
 }
 
+/// The target, `target_distance_m` ahead of the eyes' midpoint at rest (world frame).
+pub fn target_position(cfg: &PlantConfig, target_distance_m: f64) -> Vec3 {
+    let neck = Vec3::from(cfg.geometry.neck_to_imu_m);
+    let eye = |e: usize| neck + Vec3::from(cfg.geometry.imu_to_eye_m[e]);
+    (eye(0) + eye(1)) / 2.0 + Vec3::new(target_distance_m, 0.0, 0.0)
+}
+
 impl Plant {
     /// The eyes start on the target, `target_distance_m` ahead of their midpoint.
     pub fn new(cfg: PlantConfig, stimulus: Stimulus, target_distance_m: f64) -> Self {
         let neck = Vec3::from(cfg.geometry.neck_to_imu_m);
         let eye = |e: usize| neck + Vec3::from(cfg.geometry.imu_to_eye_m[e]);
-        let target = (eye(0) + eye(1)) / 2.0 + Vec3::new(target_distance_m, 0.0, 0.0);
+        let target = target_position(&cfg, target_distance_m);
         let servos = [0, 1].map(|e| {
             let q = cfg
                 .joint_order

@@ -6,17 +6,21 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use gaze_common::config::load;
 use gaze_common::msg::Truth;
+use gaze_common::topics::Instance;
 use gaze_fusion::{FusionConfig, Scheme};
+use gaze_sim::live::{self, LiveOptions};
 use gaze_sim::metrics::{self, MetricsSpec, ModeMetrics};
-use gaze_sim::plant::PlantConfig;
 use gaze_sim::plant::camera::ObservationModel;
+use gaze_sim::plant::camera::Vision;
+use gaze_sim::plant::{PlantConfig, target_position};
 use gaze_sim::plots;
 use gaze_sim::runner::{Experiment, RunOptions, run};
+use gaze_sim::vision::RenderedVision;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 #[derive(Parser, Debug)]
 #[command(about = "Run a gaze experiment offline: every scheme on the same plant and stimulus")]
@@ -29,9 +33,17 @@ struct Args {
     /// Sweep the experiment's frequencies instead of one run.
     #[arg(long)]
     sweep: bool,
-    /// Offline runner (the only one so far; the live set is another issue).
-    #[arg(long)]
+    /// The offline runner: plant and control law in one process, faster than real time (the default).
+    #[arg(long, conflicts_with = "live")]
     offline: bool,
+    /// Through the live process set instead (config/sim.toml under gaze-supervisor), once per scheme, in
+    /// real time; the same metrics.json.
+    #[arg(long)]
+    live: bool,
+    /// Offline: render the camera images and run this tracker on them (centroid or triangle) instead of the
+    /// camera's observation model.
+    #[arg(long)]
+    render: Option<gaze_tracker::Algo>,
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Output directory (default: out/NAME).
@@ -54,12 +66,18 @@ struct Args {
     modes: Vec<Scheme>,
 }
 
+/// One scheme's truth series.
+type SchemeRun = (Scheme, Vec<Truth>);
+
 struct Setup {
     plant: PlantConfig,
     fusion: FusionConfig,
     exp: Experiment,
+    exp_file: PathBuf,
+    config: PathBuf,
     name: String,
     seed: u64,
+    render: Option<gaze_tracker::Algo>,
 }
 
 impl Setup {
@@ -78,21 +96,64 @@ impl Setup {
         all.into_iter()
             .map(|scheme| {
                 // The same camera noise for every scheme: the model's stream depends only on the seed.
-                let mut vision = ObservationModel::new(
-                    self.plant.camera.clone(),
-                    ChaCha8Rng::seed_from_u64(self.seed ^ 0x5eed_ca3e),
-                );
+                let mut vision: Box<dyn Vision> = match self.render {
+                    Some(algo) => Box::new(RenderedVision::new(
+                        &self.plant,
+                        &target_position(&self.plant, self.exp.target_distance_m),
+                        algo,
+                        self.seed,
+                    )),
+                    None => Box::new(ObservationModel::new(
+                        self.plant.camera.clone(),
+                        ChaCha8Rng::seed_from_u64(self.seed ^ 0x5eed_ca3e),
+                    )),
+                };
                 let truth = run(
                     &self.plant,
                     &self.fusion,
                     &self.exp,
                     opts,
                     scheme,
-                    &mut vision,
+                    vision.as_mut(),
                 );
                 (scheme, truth)
             })
             .collect()
+    }
+
+    /// Every scheme through the live set, one supervisor run each; also the wire-to-wire latencies, µs.
+    fn run_all_live(
+        &self,
+        modes: &[Scheme],
+        freq: f64,
+        duration: f64,
+        out: &Path,
+    ) -> Result<(Vec<SchemeRun>, Vec<f64>)> {
+        let instance = Instance::from_env()?;
+        let mut all = vec![Scheme::Off];
+        all.extend(modes.iter().filter(|m| **m != Scheme::Off));
+        let mut latencies = Vec::new();
+        let mut runs = Vec::new();
+        for scheme in all {
+            println!("live: {} for {duration} s of stimulus ...", scheme.name());
+            let r = live::run(
+                &instance,
+                &LiveOptions {
+                    bin_dir: live::own_bin_dir(),
+                    set: self.config.join("sim.toml"),
+                    experiment: std::fs::canonicalize(&self.exp_file)?,
+                    freq_hz: freq,
+                    duration_s: duration,
+                    seed: self.seed,
+                    scheme: scheme.name().to_string(),
+                    log: out.join(format!("live-{}.log", scheme.name())),
+                    start_timeout: Duration::from_secs(120),
+                },
+            )?;
+            latencies.extend(r.wire_to_wire_us);
+            runs.push((scheme, r.truth));
+        }
+        Ok((runs, latencies))
     }
 
     fn metrics(
@@ -131,9 +192,15 @@ fn main() -> Result<()> {
         plant: load(&args.config.join("plant.toml"))?,
         fusion: load(&args.config.join("fusion.toml"))?,
         exp: load(&exp_file)?,
+        exp_file: exp_file.clone(),
+        config: args.config.clone(),
         name: args.name.clone(),
         seed: args.seed,
+        render: args.render,
     };
+    if args.live && args.sweep {
+        bail!("--sweep runs offline only (a live sweep would take hours of real time)");
+    }
     let out = args
         .out
         .clone()
@@ -169,7 +236,11 @@ fn single(setup: &Setup, args: &Args, out: &Path) -> Result<()> {
     let duration = args.duration.unwrap_or(setup.exp.duration_s);
     let opts = options(setup, args, freq, 1.0, duration, None);
     let started = Instant::now();
-    let runs = setup.run_all(&args.modes, &opts);
+    let (runs, latencies) = if args.live {
+        setup.run_all_live(&args.modes, freq, duration, out)?
+    } else {
+        (setup.run_all(&args.modes, &opts), Vec::new())
+    };
     let wall = started.elapsed().as_secs_f64();
     let fit = single_frequency(&setup.exp).then_some(freq);
     let m = setup.metrics(&runs, fit);
@@ -182,9 +253,9 @@ fn single(setup: &Setup, args: &Args, out: &Path) -> Result<()> {
             )
         })
         .collect();
-    let doc = json!({
+    let mut doc = json!({
         "experiment": setup.name,
-        "runner": "offline",
+        "runner": if args.live { "live" } else if args.render.is_some() { "offline-rendered" } else { "offline" },
         "freq_hz": freq,
         "seed": setup.seed,
         "duration_s": duration,
@@ -193,6 +264,9 @@ fn single(setup: &Setup, args: &Args, out: &Path) -> Result<()> {
         "wall_time_s": wall,
         "modes": modes,
     });
+    if args.live {
+        doc["wire_to_wire_us"] = percentiles(latencies);
+    }
     let file = out.join("metrics.json");
     std::fs::write(&file, serde_json::to_string_pretty(&doc)? + "\n")
         .with_context(|| format!("writing {}", file.display()))?;
@@ -226,6 +300,16 @@ fn single(setup: &Setup, args: &Args, out: &Path) -> Result<()> {
         runs.len()
     );
     Ok(())
+}
+
+/// p50, p99, max and count of latencies, µs.
+fn percentiles(mut v: Vec<f64>) -> Value {
+    v.sort_by(f64::total_cmp);
+    let at = |q: f64| {
+        v.get(((v.len() as f64 - 1.0) * q).round() as usize)
+            .copied()
+    };
+    json!({ "p50": at(0.5), "p99": at(0.99), "max": v.last(), "count": v.len() })
 }
 
 fn sweep(setup: &Setup, args: &Args, out: &Path) -> Result<()> {

@@ -18,18 +18,18 @@ use gaze_common::clock::{now_ns, sleep_until_ns};
 use gaze_common::config::load;
 use gaze_common::geometry::to_wxyz;
 use gaze_common::health::{HEARTBEAT_PERIOD_NS, Heartbeat};
-use gaze_common::msg::{EYE_JOINT_BASE, Eye, FOURCC_YUYV, FrameHeader, NeckCommand, ProcState};
+use gaze_common::msg::{EYE_JOINT_BASE, Eye, FrameHeader, NeckCommand, ProcState};
 use gaze_common::topics::{Bus, EYE_COMMAND, HEALTH, Instance, NECK_COMMAND, TRUTH};
 use gaze_motor::config::MotorConfig;
 use gaze_sim::faulhaber_emu::{EmuConfig, FaulhaberBus};
 use gaze_sim::plant::imu::ImuModel;
 use gaze_sim::plant::stimulus::Stimulus;
 use gaze_sim::plant::{Plant, PlantConfig};
-use gaze_sim::render::{RenderConfig, Renderer, Scene};
 use gaze_sim::runner::Experiment;
+use gaze_sim::vision;
 use gaze_sim::xsens_emu::{self, EmuOptions, Measurement};
 use iceoryx2::prelude::SignalHandlingMode;
-use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+use nalgebra::Isometry3;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::path::PathBuf;
@@ -154,27 +154,14 @@ fn main() -> Result<()> {
     let health = bus.publisher(&HEALTH)?;
     let commands = bus.subscriber(&EYE_COMMAND)?;
     let fps = args.fps.unwrap_or(plant_cfg.camera.fps);
-    let k = plant_cfg.camera.intrinsics();
     let target = plant.target();
-    let mut renderers = [0u64, 1].map(|e| {
-        let mut rc = RenderConfig {
-            intrinsics: k,
-            exposure_s: plant_cfg.camera.exposure_s,
-            seed: args.seed * 2 + e,
-            ..RenderConfig::default()
-        };
-        rc.screen.distance_m = target.x;
-        Renderer::new(rc)
-    });
+    let mut renderers = [0u64, 1].map(|e| vision::renderer(&plant_cfg, &target, args.seed * 2 + e));
     let frame_bytes = renderers[0].frame_bytes();
     let cameras = [
         bus.frame_publisher(Eye::Left, frame_bytes)?,
         bus.frame_publisher(Eye::Right, frame_bytes)?,
     ];
-    let scene = Scene {
-        centre_m: [target.y, target.z],
-        ..Scene::default()
-    };
+    let scene = vision::scene(&target);
     let mut heartbeat = Heartbeat::new("sim");
     tracing::info!(
         experiment = %args.experiment.display(), freq, duration,
@@ -236,22 +223,8 @@ fn main() -> Result<()> {
             let e = eye.index();
             if now >= next_exposure[e] {
                 // The exposure's middle is now: capture the pose; the frame appears after its readout.
-                let view = plant.view(eye, now, frame_seq[e]);
-                let pose = Isometry3::from_parts(
-                    Translation3::from(view.position),
-                    UnitQuaternion::from_rotation_matrix(&view.camera),
-                );
-                let header = FrameHeader {
-                    seq: frame_seq[e],
-                    t_ns: now,
-                    dropped: 0,
-                    camera: eye as u32,
-                    width: k.width,
-                    height: k.height,
-                    stride: renderers[e].stride(),
-                    fourcc: FOURCC_YUYV,
-                    bytes_used: frame_bytes as u32,
-                };
+                let pose = vision::camera_pose(&plant.view(eye, now, frame_seq[e]));
+                let header = renderers[e].frame_header(eye as u32, frame_seq[e], now);
                 pending[e] = Some((now + readout, header, pose));
                 frame_seq[e] += 1;
                 next_exposure[e] += frame_period;

@@ -1,0 +1,120 @@
+//! The cameras through pixels: each view is rendered and the real tracker finds the target in it. The live
+//! simulator publishes these frames to a gaze-tracker process; the offline runner (`gaze-experiment
+//! --render`) calls the same renderer and tracker in process instead of the observation model.
+
+use crate::plant::PlantConfig;
+use crate::plant::camera::{View, Vision};
+use crate::render::{RenderConfig, Renderer, Scene};
+use gaze_common::geometry::Vec3;
+use gaze_common::msg::TargetObs;
+use gaze_tracker::{Algo, Tracker};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+
+/// The renderer of one camera of the plant, seeing the screen the target is on.
+pub fn renderer(plant: &PlantConfig, target: &Vec3, seed: u64) -> Renderer {
+    let mut rc = RenderConfig {
+        intrinsics: plant.camera.intrinsics(),
+        exposure_s: plant.camera.exposure_s,
+        seed,
+        ..RenderConfig::default()
+    };
+    rc.screen.distance_m = target.x;
+    Renderer::new(rc)
+}
+
+/// The paper's target (a triangle with a red dot at its centroid) at the plant's target position.
+pub fn scene(target: &Vec3) -> Scene {
+    Scene {
+        centre_m: [target.y, target.z],
+        ..Scene::default()
+    }
+}
+
+/// A camera pose as the renderer takes it.
+pub fn camera_pose(view: &View) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::from(view.position),
+        UnitQuaternion::from_rotation_matrix(&view.camera),
+    )
+}
+
+/// Renderer + tracker as a `Vision` for the offline runner.
+pub struct RenderedVision {
+    renderers: [Renderer; 2],
+    tracker: Tracker,
+    scene: Scene,
+    frame: Vec<u8>,
+    seq: u64,
+}
+
+impl RenderedVision {
+    pub fn new(plant: &PlantConfig, target: &Vec3, algo: Algo, seed: u64) -> Self {
+        let renderers = [0, 1].map(|e| renderer(plant, target, seed * 2 + e));
+        let frame = vec![0; renderers[0].frame_bytes()];
+        Self {
+            tracker: Tracker::new(algo, plant.camera.intrinsics(), algo.default_id()),
+            renderers,
+            scene: scene(target),
+            frame,
+            seq: 0,
+        }
+    }
+}
+
+impl Vision for RenderedVision {
+    fn observe(&mut self, view: &View) -> Option<TargetObs> {
+        let r = &mut self.renderers[view.eye.index()];
+        r.render_yuyv(&camera_pose(view), &self.scene, &mut self.frame)
+            .ok()?;
+        let header = r.frame_header(view.eye as u32, view.frame_seq, view.t_ns);
+        let mut obs = self.tracker.process(&header, &self.frame).ok()?;
+        self.seq += 1;
+        obs.seq = self.seq;
+        Some(obs)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::plant::{Plant, stimulus::Stimulus};
+    use gaze_common::msg::Eye;
+
+    fn plant() -> Plant {
+        let cfg: PlantConfig = gaze_common::config::load(std::path::Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../config/plant.toml"
+        )))
+        .unwrap();
+        Plant::new(cfg, Stimulus::new(&[], 0.5, 1.0, 0.0, 0.0, 10.0), 1.0)
+    }
+
+    #[test]
+    fn an_eye_on_target_sees_it_centred_and_upright() {
+        let p = plant();
+        let mut v = RenderedVision::new(p.config(), &p.target(), Algo::Triangle, 1);
+        for eye in Eye::BOTH {
+            let obs = v.observe(&p.view(eye, 5, 0)).expect("an observation");
+            assert!(obs.found && obs.has_roll, "{obs:?}");
+            for a in obs.direction {
+                assert!(a.abs() < 0.2f64.to_radians(), "{obs:?}");
+            }
+            assert_eq!((obs.t_ns, obs.camera), (5, eye as u32));
+        }
+    }
+
+    #[test]
+    fn a_turned_eye_sees_the_target_off_centre_the_right_way() {
+        let mut p = plant();
+        let mut q = [p.eye_in_head(0), p.eye_in_head(1)];
+        q[0][0] += 3f64.to_radians(); // left eye turns left: the target appears to its right (negative yaw)
+        p.drive_eyes(q);
+        let mut v = RenderedVision::new(p.config(), &p.target(), Algo::Centroid, 1);
+        let obs = v.observe(&p.view(Eye::Left, 0, 0)).unwrap();
+        assert!(obs.found);
+        assert!(
+            (obs.direction[0] + 3f64.to_radians()).abs() < 0.1f64.to_radians(),
+            "{obs:?}"
+        );
+    }
+}
