@@ -481,3 +481,59 @@ fn neck_commands_alone_get_their_own_cycles_and_stale_ones_are_held() {
         );
     }
 }
+
+#[test]
+fn losing_the_serial_line_stops_the_service_with_a_clear_error() {
+    let inst = instance();
+    let cfg_path = config_file("lost", EYES, 115200);
+    let cfg = gaze_common::config::load(&cfg_path).unwrap();
+    let emu = FaulhaberBus::start(EmuConfig::from_motor_config(&cfg), None).unwrap();
+    let bus = Bus::open(&inst, "test").unwrap();
+    let eye = bus.publisher(&EYE_COMMAND).unwrap();
+    let state = bus.subscriber(&MOTOR_STATE).unwrap();
+    let mut motor = ChildGuard(
+        Command::new(env!("CARGO_BIN_EXE_gaze-motor"))
+            .arg("--config")
+            .arg(&cfg_path)
+            .arg("--port")
+            .arg(emu.path())
+            .env(Instance::ENV, inst.name())
+            .stdin(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let end = Instant::now() + WAIT;
+    let mut seq = 0;
+    let send = |seq: &mut u64| {
+        *seq += 1;
+        let mut c = eyes([0.01; 3], [0.01; 3]);
+        c.seq = *seq;
+        c.t_ns = now_ns();
+        eye.send(c).unwrap();
+    };
+    while state
+        .receive_timeout(Duration::from_millis(20))
+        .unwrap()
+        .is_none()
+    {
+        assert!(Instant::now() < end, "gaze-motor never ran a cycle");
+        send(&mut seq);
+    }
+    drop(emu);
+    let status = loop {
+        if let Some(s) = motor.0.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            Instant::now() < end,
+            "gaze-motor kept running on a dead line"
+        );
+        send(&mut seq);
+        std::thread::sleep(Duration::from_millis(16));
+    };
+    assert!(!status.success());
+    let mut err = String::new();
+    std::io::Read::read_to_string(motor.0.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert!(err.contains("serial"), "{err}");
+}

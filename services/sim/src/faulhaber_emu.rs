@@ -14,6 +14,7 @@ use gaze_motor::codec::{Cmd, Command, CommandSplitter, DriveError, Reply};
 use gaze_motor::config::MotorConfig;
 use serialport::{SerialPort, TTYPort};
 use std::io::{ErrorKind, Read, Write};
+use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -519,6 +520,12 @@ impl FaulhaberBus {
     /// Starts the bus; `link` (e.g. `RUN_DIR/motors.tty`) is made a symlink to the pty, replacing any old one.
     pub fn start(cfg: EmuConfig, link: Option<&Path>) -> Result<Self, EmuError> {
         let (master, slave) = TTYPort::pair()?;
+        // serialport opens the pair without close-on-exec: a child process (gaze-motor itself, in tests)
+        // would inherit the master, and the line would never hang up when this bus goes away.
+        for fd in [master.as_raw_fd(), slave.as_raw_fd()] {
+            // SAFETY: F_SETFD on a descriptor this function owns.
+            unsafe { libc::fcntl(fd, libc::F_SETFD, libc::FD_CLOEXEC) };
+        }
         let path = PathBuf::from(slave.name().ok_or(EmuError::NoName)?);
         if let Some(l) = link {
             let _ = std::fs::remove_file(l);
