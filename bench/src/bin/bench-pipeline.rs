@@ -13,9 +13,11 @@
 //!
 //! Each floor is measured with all processes on one CPU, split across CPUs (every hop crosses), and unpinned;
 //! the headline `p50`/`p99` is the best placement's (lowest p50), which is the one the pipeline should use.
-//! The live-set figures (`wire_to_wire_us`, `cpu_percent`, `rss_kib`, `motor_bus`, `deadline_misses`,
-//! `placement`) are `null` until the live set exists: they will come from a measurement of a running
-//! instance, beside `measure_floors`.
+//! With `--live EXPERIMENT` the simulated set (config/sim.toml under gaze-supervisor, through
+//! `gaze_sim::live`) runs the experiment meanwhile, and `wire_to_wire_us` is every executed command's
+//! latency in that run: the floors are then measured in the same run, under the pipeline's load. Without it
+//! `wire_to_wire_us` is `null`. `cpu_percent`, `rss_kib`, `motor_bus`, `deadline_misses` and `placement`
+//! are `null` still (to be taken from the same running instance).
 
 use anyhow::{Context, bail, ensure};
 use clap::{Parser, Subcommand, ValueEnum};
@@ -57,6 +59,12 @@ struct Cli {
     /// Output directory for bench.json.
     #[arg(long, default_value = "runs/bench")]
     out: PathBuf,
+    /// Run this experiment (config/experiments/NAME.toml) through the live set while measuring.
+    #[arg(long)]
+    live: Option<String>,
+    /// Fusion scheme of the live run.
+    #[arg(long, default_value = "best")]
+    scheme: String,
 }
 
 #[derive(Subcommand)]
@@ -294,14 +302,32 @@ fn main() -> anyhow::Result<()> {
     let allowed = allowed_cpus().context("reading the CPU affinity mask")?;
     let count = (cli.seconds * cli.rate).ceil() as u64;
 
-    let (ipc, uds) = measure_floors(&allowed, cli.rate, count)?;
-    let frame_transport = measure_frames(cli.frames, cli.frame_rate)?;
+    let measure = || -> anyhow::Result<_> {
+        let floors = measure_floors(&allowed, cli.rate, count)?;
+        Ok((floors, measure_frames(cli.frames, cli.frame_rate)?))
+    };
+    let (((ipc, uds), frame_transport), wire_to_wire_us) = match &cli.live {
+        None => (measure()?, None),
+        Some(name) => {
+            // The stimulus must outlast the measurements: each floor run plus start-up, each frame case.
+            let floors_s = 6.0 * ((count + WARMUP) as f64 / cli.rate + 2.0);
+            let frames_s = 8.0 * ((cli.frames + WARMUP) as f64 / cli.frame_rate + 1.0);
+            let (figures, w2w) = during_live_run(
+                name,
+                &cli.scheme,
+                floors_s + frames_s + 10.0,
+                &cli.out,
+                measure,
+            )?;
+            (figures, Some(w2w))
+        }
+    };
 
     let json = BenchJson {
         ipc_floor_us: ipc,
         uds_floor_us: uds,
         frame_transport,
-        wire_to_wire_us: None,
+        wire_to_wire_us,
         cpu_percent: None,
         rss_kib: None,
         motor_bus: None,
@@ -353,6 +379,74 @@ fn print_summary(j: &BenchJson) {
             c.uds_over_iceoryx2_p50
         );
     }
+}
+
+/// Starts the live set on `experiment` for `duration_s` of stimulus, runs `measure` once the set streams,
+/// and returns its result with the wire-to-wire latency of every executed command of the run.
+fn during_live_run<T: Send>(
+    experiment: &str,
+    scheme: &str,
+    duration_s: f64,
+    out: &Path,
+    measure: impl FnOnce() -> anyhow::Result<T>,
+) -> anyhow::Result<(T, Percentiles)> {
+    use gaze_sim::live::{LiveOptions, own_bin_dir, run_with};
+    let exp = std::fs::canonicalize(format!("config/experiments/{experiment}.toml"))
+        .with_context(|| format!("experiment {experiment:?} (run from the repository root)"))?;
+    let set = std::fs::canonicalize("config/sim.toml").context("config/sim.toml")?;
+    let freq_hz = gaze_common::config::load::<gaze_sim::runner::Experiment>(&exp)?.freq_hz;
+    std::fs::create_dir_all(out)?;
+    let opts = LiveOptions {
+        bin_dir: own_bin_dir(),
+        set,
+        experiment: exp,
+        freq_hz,
+        duration_s,
+        seed: 1,
+        scheme: scheme.to_string(),
+        log: out.join("live.log"),
+        start_timeout: Duration::from_secs(120),
+    };
+    let instance = fresh_instance()?;
+    let (started_tx, started_rx) = std::sync::mpsc::channel();
+    std::thread::scope(|scope| {
+        let live = scope.spawn(move || {
+            // Ports of the ipc service stay on this thread; the first progress report means truth flows.
+            let mut started = Some(started_tx);
+            run_with(&instance, &opts, |_, _| {
+                if let Some(tx) = started.take() {
+                    let _ = tx.send(());
+                }
+            })
+        });
+        println!(
+            "live: starting the simulated set ({experiment}, {scheme}, {duration_s:.0} s of stimulus)"
+        );
+        if started_rx.recv().is_err() {
+            let err = live
+                .join()
+                .map_err(|_| anyhow::anyhow!("live run panicked"))?;
+            return Err(match err {
+                Err(e) => anyhow::Error::new(e).context("the live set did not start"),
+                Ok(_) => anyhow::anyhow!("the live set ended before it streamed"),
+            });
+        }
+        println!("live: streaming; measuring the floors under it");
+        let figures = measure()?;
+        let run = live
+            .join()
+            .map_err(|_| anyhow::anyhow!("live run panicked"))?
+            .context("live run")?;
+        let mut lat = Latencies::new();
+        for us in run.wire_to_wire_us {
+            lat.record(0, (us * 1e3) as u64);
+        }
+        Ok((
+            figures,
+            lat.percentiles()
+                .context("no executed commands in the live run")?,
+        ))
+    })
 }
 
 /// A unique iceoryx2 instance per measurement, so no state carries over between cases.
