@@ -97,6 +97,15 @@ const STALL: Duration = Duration::from_secs(10);
 
 /// Runs the set on `instance` once and collects what it did.
 pub fn run(instance: &Instance, opts: &LiveOptions) -> Result<LiveRun, LiveError> {
+    run_with(instance, opts, |_, _| {})
+}
+
+/// As `run`, calling `progress(stimulus time, what was collected so far)` about every 50 ms.
+pub fn run_with(
+    instance: &Instance,
+    opts: &LiveOptions,
+    mut progress: impl FnMut(f64, &LiveRun),
+) -> Result<LiveRun, LiveError> {
     let log_file = std::fs::File::create(&opts.log).map_err(|source| LiveError::Log {
         path: opts.log.clone(),
         source,
@@ -181,6 +190,9 @@ pub fn run(instance: &Instance, opts: &LiveOptions) -> Result<LiveRun, LiveError
                 secs: STALL.as_secs(),
                 log: opts.log.clone(),
             });
+        }
+        if let Some(t) = run.truth.last() {
+            progress(t.sim_time_s, &run);
         }
         truth_sub.wait(Duration::from_millis(50));
     }
