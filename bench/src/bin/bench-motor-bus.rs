@@ -136,6 +136,8 @@ fn run(cfg_path: &Path, motor_bin: &Path, seconds: f64) -> anyhow::Result<Measur
                 latest_motor_health(&health, Duration::from_secs(2))?,
                 emu.stats(),
             ));
+            // Back on the 60 Hz grid from now: no burst to catch up the pause.
+            next = now_ns();
         }
         // A 0.5 Hz sine on every joint, each with its own phase: every target changes every cycle.
         let t = k as f64 * period_ns as f64 / 1e9;
