@@ -158,7 +158,11 @@ impl Driver {
     fn init_node(&mut self, i: usize) -> Result<(), DriverError> {
         let j = self.plan.joints()[i].clone();
         let node = |cmd| Command::to(j.address, cmd);
-        self.expect_ok(i, node(Cmd::Answ(2)))?;
+        // Whether a drive confirms the command that turns confirmations on is not documented: accept either;
+        // the `OK`s below prove the drive is there.
+        self.flush_input()?;
+        self.write(&node(Cmd::Answ(2)).to_bytes())?;
+        self.await_reply(now_ns() + self.reply_timeout_ns.max(INIT_REPLY_TIMEOUT_NS / 10))?;
         let (speed, accel) = self.profiles[i];
         let mut setup = vec![Cmd::Sp(speed), Cmd::Ac(accel), Cmd::Dec(accel)];
         // `LL` takes the sign to choose the limit, so only a positive upper and a negative lower can be set.

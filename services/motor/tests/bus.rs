@@ -537,3 +537,29 @@ fn losing_the_serial_line_stops_the_service_with_a_clear_error() {
     std::io::Read::read_to_string(motor.0.stderr.as_mut().unwrap(), &mut err).unwrap();
     assert!(err.contains("serial"), "{err}");
 }
+
+#[test]
+fn a_drive_missing_at_start_is_named() {
+    let cfg_path = config_file("missing", 3..5, 115200);
+    let cfg = gaze_common::config::load(&cfg_path).unwrap();
+    let mut emu_cfg = EmuConfig::from_motor_config(&cfg);
+    emu_cfg.nodes.truncate(1);
+    let emu = FaulhaberBus::start(emu_cfg, None).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_gaze-motor"))
+        .arg("--config")
+        .arg(&cfg_path)
+        .arg("--port")
+        .arg(emu.path())
+        .env(Instance::ENV, instance().name())
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("node 2 (joint 4) does not answer"), "{err}");
+    assert_eq!(
+        emu.drive(1).map(|d| d.enabled),
+        Some(true),
+        "the drive that is there was set up"
+    );
+}
