@@ -24,7 +24,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 use gaze_common::clock::{now_ns, sleep_until_ns};
 use gaze_common::msg::{Eye, FOURCC_YUYV, FrameHeader, Probe};
 use gaze_common::rt::{allowed_cpus, pin_to_cpus};
-use gaze_common::topics::{Bus, Instance, Ipc, PROBE};
+use gaze_common::topics::{Bus, Instance, Ipc, PROBE, remove_domain_segment};
 use hdrhistogram::Histogram;
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
@@ -449,12 +449,36 @@ fn during_live_run<T: Send>(
     })
 }
 
-/// A unique iceoryx2 instance per measurement, so no state carries over between cases.
-fn fresh_instance() -> anyhow::Result<Instance> {
+/// A unique iceoryx2 instance per measurement, so no state carries over between cases. Declare it before
+/// the measurement's ports and processes: it is dropped after them, and then removes the instance's last
+/// file (iceoryx2 keeps a domain segment on purpose), so a bench run leaves nothing in /dev/shm.
+struct FreshInstance(Instance);
+
+impl std::ops::Deref for FreshInstance {
+    type Target = Instance;
+    fn deref(&self) -> &Instance {
+        &self.0
+    }
+}
+
+impl Drop for FreshInstance {
+    fn drop(&mut self) {
+        // SAFETY: every port and child process of the instance was dropped (and reaped) before this.
+        if let Err(e) = unsafe { remove_domain_segment(&self.0) } {
+            eprintln!("bench-pipeline: instance {}: {e}", self.0.name());
+        }
+    }
+}
+
+fn fresh_instance() -> anyhow::Result<FreshInstance> {
     use std::sync::atomic::{AtomicU32, Ordering};
     static N: AtomicU32 = AtomicU32::new(0);
     let n = N.fetch_add(1, Ordering::Relaxed);
-    Ok(Instance::new(&format!("bp{}x{}", std::process::id(), n))?)
+    Ok(FreshInstance(Instance::new(&format!(
+        "bp{}x{}",
+        std::process::id(),
+        n
+    ))?))
 }
 
 fn fresh_dir() -> anyhow::Result<PathBuf> {

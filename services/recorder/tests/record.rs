@@ -234,5 +234,7 @@ fn records_what_is_published_and_finishes_on_sigterm() {
     drop((imu, cmd, motor, truth, cam, health, bus));
     let left = leftover_resources(&instance);
     assert!(left.is_empty(), "iceoryx2 resources left behind: {left:?}");
+    // SAFETY: the recorder has exited and this test's ports are dropped: nothing uses the instance.
+    unsafe { remove_domain_segment(&instance) }.unwrap();
     let _ = std::fs::remove_dir_all(&dir);
 }
