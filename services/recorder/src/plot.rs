@@ -107,6 +107,9 @@ fn time_panel(
         .label_style((FAMILY, 13))
         .draw()
         .map_err(|e| e.to_string())?;
+    // A mode that flaps would stack its labels into a blot: label a change only if it is 4 % of the axis
+    // after the last labelled one (every change still gets its line).
+    let mut labelled_at = f64::NEG_INFINITY;
     for c in &rec.mode_changes {
         let color = mode_color(&c.to);
         chart
@@ -115,6 +118,10 @@ fn time_panel(
                 color.stroke_width(1),
             ))
             .map_err(|e| e.to_string())?;
+        if c.t_s - labelled_at < 0.04 * t_end {
+            continue;
+        }
+        labelled_at = c.t_s;
         chart
             .draw_series([Text::new(
                 c.to.clone(),
