@@ -14,7 +14,6 @@ use gaze_motor::codec::{Cmd, Command, CommandSplitter, DriveError, Reply};
 use gaze_motor::config::MotorConfig;
 use serialport::{SerialPort, TTYPort};
 use std::io::{ErrorKind, Read, Write};
-use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -501,16 +500,11 @@ pub struct FaulhaberBus {
 
 #[derive(Debug, thiserror::Error)]
 pub enum EmuError {
-    #[error("pseudo-terminal: {0}")]
-    Pty(#[from] serialport::Error),
-    #[error("symlink {link} -> {target}: {source}")]
+    #[error("pseudo-terminal (link {link}): {source}")]
     Link {
         link: PathBuf,
-        target: PathBuf,
         source: std::io::Error,
     },
-    #[error("the pseudo-terminal has no name")]
-    NoName,
 }
 
 /// How often the shafts are stepped when the line is quiet.
@@ -519,22 +513,14 @@ const TICK: Duration = Duration::from_millis(1);
 impl FaulhaberBus {
     /// Starts the bus; `link` (e.g. `RUN_DIR/motors.tty`) is made a symlink to the pty, replacing any old one.
     pub fn start(cfg: EmuConfig, link: Option<&Path>) -> Result<Self, EmuError> {
-        let (master, slave) = TTYPort::pair()?;
-        // serialport opens the pair without close-on-exec: a child process (gaze-motor itself, in tests)
-        // would inherit the master, and the line would never hang up when this bus goes away.
-        for fd in [master.as_raw_fd(), slave.as_raw_fd()] {
-            // SAFETY: F_SETFD on a descriptor this function owns.
-            unsafe { libc::fcntl(fd, libc::F_SETFD, libc::FD_CLOEXEC) };
-        }
-        let path = PathBuf::from(slave.name().ok_or(EmuError::NoName)?);
-        if let Some(l) = link {
-            let _ = std::fs::remove_file(l);
-            std::os::unix::fs::symlink(&path, l).map_err(|source| EmuError::Link {
-                link: l.to_path_buf(),
-                target: path.clone(),
-                source,
-            })?;
-        }
+        let crate::pty::Pty {
+            master,
+            slave,
+            path,
+        } = crate::pty::open(link).map_err(|source| EmuError::Link {
+            link: link.map(Path::to_path_buf).unwrap_or_default(),
+            source,
+        })?;
         let shared = Arc::new(Shared {
             bus: Mutex::new(DriveBus::new(&cfg)),
             garbage: Mutex::new(Vec::new()),

@@ -7,6 +7,7 @@ pub mod live;
 pub mod metrics;
 pub mod plant;
 pub mod plots;
+pub mod pty;
 pub mod render;
 pub mod runner;
 pub mod stubs;

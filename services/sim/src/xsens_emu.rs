@@ -434,27 +434,18 @@ impl Drop for EmuHandle {
     }
 }
 
-/// The pty pair; the emulator keeps the slave open too, so the line never hangs up while the host is
-/// away (a host that reopens finds the same device).
+/// The pty pair; the emulator keeps the slave open too (see `crate::pty`).
 struct Line {
     master: TTYPort,
     _slave: TTYPort,
 }
 
 fn open_line(link: &Path) -> std::io::Result<Line> {
-    let (master, slave) = TTYPort::pair().map_err(std::io::Error::other)?;
-    let name = slave
-        .name()
-        .ok_or_else(|| std::io::Error::other("pty slave has no name"))?;
-    // Replace the link atomically: a host never sees it missing.
-    let tmp = link.with_extension("tmp-link");
-    let _ = std::fs::remove_file(&tmp);
-    std::os::unix::fs::symlink(&name, &tmp)?;
-    std::fs::rename(&tmp, link)?;
-    tracing::info!(link = %link.display(), slave = %name, "xsens emulator line open");
+    let pty = crate::pty::open(Some(link))?;
+    tracing::info!(link = %link.display(), slave = %pty.path.display(), "xsens emulator line open");
     Ok(Line {
-        master,
-        _slave: slave,
+        master: pty.master,
+        _slave: pty.slave,
     })
 }
 
