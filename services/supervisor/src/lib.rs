@@ -34,6 +34,7 @@ pub mod control;
 pub mod cpu;
 pub mod engine;
 pub mod policy;
+pub mod soak;
 pub mod spawn;
 
 /// The supervisor's own heartbeat name.

@@ -1,0 +1,263 @@
+//! The soak run's pure parts (`gaze-soak`): the fault schedule, the checks on what the bus carried, and the
+//! statistics written to `soak.json`. No IO, no clock: times are passed in.
+
+use gaze_common::msg::{EyeCommand, MotorState, motor_outcome};
+use serde::Serialize;
+use std::collections::BTreeMap;
+
+/// One fault the soak injects.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Fault {
+    /// `kill -9` of a process (by its name in the set, or `bus` for the emulated Faulhaber bus).
+    Kill(String),
+    /// Garbage bytes on the serial line.
+    Garbage,
+    /// A drive stops answering (node number) for a while, then answers again.
+    Silence(u8),
+    /// A subscriber restarted under running publishers (`ctl restart NAME`).
+    RestartSubscriber(String),
+}
+
+/// Subscribers restarted while the stubs keep publishing.
+pub const SUBSCRIBERS: [&str; 2] = ["fusion", "tracker"];
+
+/// The `k`-th fault: every other step kills the next process in turn; in between, serial faults and
+/// subscriber restarts alternate.
+pub fn fault(k: usize, victims: &[String], nodes: &[u8]) -> Fault {
+    let half = k / 2;
+    if k % 2 == 0 && !victims.is_empty() {
+        return Fault::Kill(victims[half % victims.len()].clone());
+    }
+    match half % 3 {
+        0 => Fault::Garbage,
+        1 if !nodes.is_empty() => Fault::Silence(nodes[(half / 3) % nodes.len()]),
+        _ => Fault::RestartSubscriber(SUBSCRIBERS[(half / 3) % SUBSCRIBERS.len()].to_string()),
+    }
+}
+
+/// A command with a NaN or infinite angle or rate: must never be published.
+pub fn is_non_finite(c: &EyeCommand) -> bool {
+    c.eyes
+        .iter()
+        .any(|e| e.angles.iter().chain(e.rates.iter()).any(|v| !v.is_finite()))
+}
+
+/// An eye command the motor executed although its IMU time was older than the deadline when it was written.
+pub fn is_stale_executed(s: &MotorState, deadline_ns: u64) -> bool {
+    s.outcome == motor_outcome::EXECUTED
+        && s.t_ns != 0
+        && s.written_ns.saturating_sub(s.t_ns) > deadline_ns
+}
+
+/// {p50, p99, max} of a set of values (nearest rank); zeros when empty.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Default)]
+pub struct Spread {
+    pub p50: f64,
+    pub p99: f64,
+    pub max: f64,
+    pub count: usize,
+}
+
+pub fn spread(values: &[f64]) -> Spread {
+    if values.is_empty() {
+        return Spread::default();
+    }
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    let rank = |q: f64| v[((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1];
+    Spread {
+        p50: rank(0.50),
+        p99: rank(0.99),
+        max: v[v.len() - 1],
+        count: v.len(),
+    }
+}
+
+/// A counter reported per process lifetime (it starts over at each restart), summed over lifetimes.
+#[derive(Debug, Clone, Default)]
+pub struct LifetimeCounter {
+    by_pid: BTreeMap<u32, u64>,
+}
+
+impl LifetimeCounter {
+    /// Records the counter's latest value in process `pid`; returns how much it grew since the last one.
+    pub fn update(&mut self, pid: u32, value: u64) -> u64 {
+        let last = self.by_pid.entry(pid).or_insert(0);
+        let grew = value.saturating_sub(*last);
+        *last = (*last).max(value);
+        grew
+    }
+
+    pub fn total(&self) -> u64 {
+        self.by_pid.values().sum()
+    }
+}
+
+/// Sum of `events` (time, count) that fall outside every window [start, end).
+pub fn outside_windows(events: &[(u64, u64)], windows: &[(u64, u64)]) -> u64 {
+    events
+        .iter()
+        .filter(|(t, _)| !windows.iter().any(|(a, b)| (*a..*b).contains(t)))
+        .map(|(_, n)| n)
+        .sum()
+}
+
+/// RSS of one process (by name) over the run; it restarts, so growth is measured within the last pid's
+/// life, from its first sample taken after `settle_ns`.
+#[derive(Debug, Clone, Default)]
+pub struct RssTrack {
+    pid: u32,
+    started_ns: u64,
+    first_kib: Option<u64>,
+    last_kib: u64,
+    max_kib: u64,
+    life_ns: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RssGrowth {
+    pub first_kib: u64,
+    pub last_kib: u64,
+    pub max_kib: u64,
+    pub growth_kib: i64,
+    /// How long the measured pid lived over the samples, s.
+    pub over_s: f64,
+}
+
+impl RssTrack {
+    pub fn sample(&mut self, pid: u32, kib: u64, now_ns: u64, settle_ns: u64) {
+        if pid != self.pid {
+            *self = RssTrack {
+                pid,
+                started_ns: now_ns,
+                ..RssTrack::default()
+            };
+        }
+        self.max_kib = self.max_kib.max(kib);
+        if now_ns.saturating_sub(self.started_ns) < settle_ns {
+            return;
+        }
+        self.first_kib.get_or_insert(kib);
+        self.last_kib = kib;
+        self.life_ns = now_ns - self.started_ns;
+    }
+
+    pub fn growth(&self) -> Option<RssGrowth> {
+        let first = self.first_kib?;
+        Some(RssGrowth {
+            first_kib: first,
+            last_kib: self.last_kib,
+            max_kib: self.max_kib,
+            growth_kib: self.last_kib as i64 - first as i64,
+            over_s: self.life_ns as f64 / 1e9,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn names(v: &[&str]) -> Vec<String> {
+        v.iter().map(|s| s.to_string()).collect()
+    }
+
+    #[test]
+    fn schedule_kills_each_process_in_turn_with_other_faults_between() {
+        let victims = names(&["imu", "motor", "bus"]);
+        let faults: Vec<Fault> = (0..12).map(|k| fault(k, &victims, &[4, 7])).collect();
+        let kills: Vec<&Fault> = faults.iter().step_by(2).collect();
+        assert_eq!(
+            kills,
+            [
+                &Fault::Kill("imu".into()),
+                &Fault::Kill("motor".into()),
+                &Fault::Kill("bus".into()),
+                &Fault::Kill("imu".into()),
+                &Fault::Kill("motor".into()),
+                &Fault::Kill("bus".into()),
+            ]
+        );
+        let between: Vec<Fault> = faults.into_iter().skip(1).step_by(2).collect();
+        assert_eq!(
+            between,
+            [
+                Fault::Garbage,
+                Fault::Silence(4),
+                Fault::RestartSubscriber("fusion".into()),
+                Fault::Garbage,
+                Fault::Silence(7),
+                Fault::RestartSubscriber("tracker".into()),
+            ]
+        );
+    }
+
+    #[test]
+    fn non_finite_commands_are_found_anywhere() {
+        let mut c = EyeCommand::default();
+        assert!(!is_non_finite(&c));
+        c.eyes[1].rates[2] = f64::INFINITY;
+        assert!(is_non_finite(&c));
+        c.eyes[1].rates[2] = 0.0;
+        c.eyes[0].angles[0] = f64::NAN;
+        assert!(is_non_finite(&c));
+    }
+
+    #[test]
+    fn stale_executed_needs_both_age_and_execution() {
+        let ms = 1_000_000;
+        let s = |age_ms: u64, outcome| MotorState {
+            t_ns: 1000 * ms,
+            written_ns: (1000 + age_ms) * ms,
+            outcome,
+            ..MotorState::default()
+        };
+        assert!(is_stale_executed(&s(51, motor_outcome::EXECUTED), 50 * ms));
+        assert!(!is_stale_executed(&s(49, motor_outcome::EXECUTED), 50 * ms));
+        assert!(!is_stale_executed(&s(80, motor_outcome::STALE_HELD), 50 * ms));
+        assert!(!is_stale_executed(&s(80, motor_outcome::NECK), 50 * ms));
+    }
+
+    #[test]
+    fn spread_is_nearest_rank() {
+        let v: Vec<f64> = (1..=100).map(f64::from).collect();
+        let s = spread(&v);
+        assert_eq!((s.p50, s.p99, s.max, s.count), (50.0, 99.0, 100.0, 100));
+        assert_eq!(spread(&[]), Spread::default());
+        assert_eq!(spread(&[3.0]).p99, 3.0);
+    }
+
+    #[test]
+    fn lifetime_counter_sums_over_restarts() {
+        let mut c = LifetimeCounter::default();
+        assert_eq!(c.update(10, 2), 2);
+        assert_eq!(c.update(10, 5), 3);
+        assert_eq!(c.update(11, 1), 1);
+        assert_eq!(c.update(10, 5), 0);
+        assert_eq!(c.total(), 6);
+    }
+
+    #[test]
+    fn events_in_windows_are_excluded() {
+        let events = [(5, 1), (15, 2), (25, 4)];
+        assert_eq!(outside_windows(&events, &[(10, 20)]), 5);
+        assert_eq!(outside_windows(&events, &[]), 7);
+        assert_eq!(outside_windows(&events, &[(0, 30)]), 0);
+    }
+
+    #[test]
+    fn rss_growth_is_within_the_last_life_after_settling() {
+        let s = 1_000_000_000;
+        let mut r = RssTrack::default();
+        r.sample(1, 100, 0, 2 * s);
+        assert!(r.growth().is_none());
+        r.sample(1, 500, 3 * s, 2 * s);
+        r.sample(2, 900, 4 * s, 2 * s);
+        r.sample(2, 1000, 7 * s, 2 * s);
+        r.sample(2, 1100, 9 * s, 2 * s);
+        let g = r.growth().unwrap();
+        assert_eq!((g.first_kib, g.last_kib, g.growth_kib), (1000, 1100, 100));
+        assert_eq!(g.max_kib, 1100);
+        assert!((g.over_s - 5.0).abs() < 1e-9);
+    }
+}
