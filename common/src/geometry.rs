@@ -206,6 +206,18 @@ pub struct Intrinsics {
     pub cy: f64,
 }
 
+impl crate::config::Validate for Intrinsics {
+    fn validate(&self) -> Result<(), crate::config::Invalid> {
+        use crate::config::in_range;
+        in_range("width", self.width as f64, 2.0, 4096.0)?;
+        in_range("height", self.height as f64, 1.0, 4096.0)?;
+        in_range("fx", self.fx, 1.0, 1e5)?;
+        in_range("fy", self.fy, 1.0, 1e5)?;
+        in_range("cx", self.cx, -0.5, self.width as f64)?;
+        in_range("cy", self.cy, -0.5, self.height as f64)
+    }
+}
+
 impl Intrinsics {
     /// A centred camera with the given horizontal field of view.
     pub fn from_hfov(width: u32, height: u32, hfov_rad: f64) -> Self {

@@ -718,6 +718,32 @@ impl FrameSub {
     }
 }
 
+/// Runs a service's WaitSet loop: `on_event` handles each wake-up; the first error it returns stops the loop
+/// and is returned. Returns normally on a termination request (SIGTERM, SIGINT).
+pub fn run_waitset<E: From<BusError>>(
+    ws: &WaitSet<Ipc>,
+    mut on_event: impl FnMut(WaitSetAttachmentId<Ipc>) -> Result<(), E>,
+) -> Result<iceoryx2::waitset::WaitSetRunResult, E> {
+    let mut failure = None;
+    let result = ws.wait_and_process(|id| match on_event(id) {
+        Ok(()) => CallbackProgression::Continue,
+        Err(e) => {
+            failure = Some(e);
+            CallbackProgression::Stop
+        }
+    });
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    result.map_err(|e| {
+        E::from(BusError::Iceoryx {
+            what: "wait",
+            service: "waitset".into(),
+            detail: format!("{e:?}"),
+        })
+    })
+}
+
 /// Names of iceoryx2 files of an instance that still exist (shared memory and the iceoryx2 root).
 /// Empty after a clean shutdown. The domain's global management segment (one node counter, kept by
 /// iceoryx2 on purpose across node lifetimes) is not a per-process resource and is not listed; see

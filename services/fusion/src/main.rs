@@ -14,7 +14,9 @@ use clap::Parser;
 use gaze_common::clock::now_ns;
 use gaze_common::health::{HEARTBEAT_PERIOD_NS, Heartbeat};
 use gaze_common::msg::ProcState;
-use gaze_common::topics::{Bus, EYE_COMMAND, HEALTH, IMU, Instance, Ipc, MOTOR_STATE, TARGET};
+use gaze_common::topics::{
+    Bus, EYE_COMMAND, HEALTH, IMU, Instance, Ipc, MOTOR_STATE, TARGET, run_waitset,
+};
 use gaze_fusion::{Fusion, FusionConfig, Scheme};
 use iceoryx2::prelude::*;
 use std::path::PathBuf;
@@ -124,111 +126,98 @@ fn main() -> Result<()> {
     let mut last_beat = 0u64;
     tracing::info!(scheme = ?args.scheme, instance = instance.name(), "fusion running");
 
-    let mut failure: Option<anyhow::Error> = None;
-    let result = ws.wait_and_process(|id| {
-        let mut step = || -> Result<()> {
-            if id.has_event_from(&imu_guard) {
-                imu.drain(|s| {
-                    if let Some(prev) = svc.last_imu_seq
-                        && s.seq != prev + 1
-                    {
-                        svc.counters.imu_gaps += 1;
-                    }
-                    svc.last_imu_seq = Some(s.seq);
-                    svc.counters.imu_samples += 1;
-                    if !svc.imu_ok {
-                        svc.set_inputs(true, svc.vision_ok);
-                    }
-                    let mut cmd = svc.fusion.step_imu(&s);
-                    cmd.published_ns = now_ns();
-                    if commands.send(cmd).is_ok() {
-                        svc.counters.commands += 1;
-                    }
-                })?;
-            } else if id.has_missed_deadline(&imu_guard) {
-                svc.set_inputs(false, svc.vision_ok);
-            }
-            if id.has_event_from(&target_guard) {
-                target.drain(|obs| {
-                    if svc.active_tracker.is_some_and(|a| a != obs.tracker_id) {
-                        svc.counters.foreign_observations += 1;
-                        return;
-                    }
-                    svc.counters.observations += 1;
-                    if obs.found && !svc.vision_ok {
-                        svc.set_inputs(svc.imu_ok, true);
-                    }
-                    svc.fusion.observe(&obs);
-                })?;
-            } else if id.has_missed_deadline(&target_guard) {
-                svc.set_inputs(svc.imu_ok, false);
-            }
-            if id.has_event_from(&motor_guard) {
-                motor.drain(|st| svc.fusion.motor_state(&st))?;
-            }
-            if id.has_event_from(&health_guard) {
-                health_in.drain(|h| {
-                    if h.name.as_str() == "supervisor"
-                        && let Some(a) = h.counter("active_tracker")
-                    {
-                        svc.active_tracker = Some(a as u32);
-                    }
-                })?;
-            }
-            if id.has_event_from(&tick_guard) {
-                let now = now_ns();
+    let result = run_waitset(&ws, |id| -> anyhow::Result<()> {
+        if id.has_event_from(&imu_guard) {
+            imu.drain(|s| {
+                if let Some(prev) = svc.last_imu_seq
+                    && s.seq != prev + 1
+                {
+                    svc.counters.imu_gaps += 1;
+                }
+                svc.last_imu_seq = Some(s.seq);
+                svc.counters.imu_samples += 1;
                 if !svc.imu_ok {
-                    let mut cmd = svc.fusion.step_without_imu(now);
-                    cmd.published_ns = now;
-                    if commands.send(cmd).is_ok() {
-                        svc.counters.commands += 1;
-                    }
+                    svc.set_inputs(true, svc.vision_ok);
                 }
-                if now.saturating_sub(last_beat) >= HEARTBEAT_PERIOD_NS {
-                    last_beat = now;
-                    let mode = svc.fusion.mode();
-                    let state = if svc.imu_ok && svc.vision_ok {
-                        ProcState::Running
-                    } else {
-                        ProcState::Degraded
-                    };
-                    let c = &svc.counters;
-                    let beat = heartbeat.beat(
-                        state,
-                        mode as u32,
-                        &[
-                            ("imu_samples", c.imu_samples),
-                            ("imu_gaps", c.imu_gaps),
-                            ("observations", c.observations),
-                            ("foreign_obs", c.foreign_observations),
-                            ("commands", c.commands),
-                            ("imu_losses", c.imu_losses),
-                            ("vision_losses", c.vision_losses),
-                            (
-                                "active_tracker",
-                                svc.active_tracker.map_or(u64::MAX, u64::from),
-                            ),
-                        ],
-                    );
-                    health_out.send(beat)?;
-                    // Late subscribers (a restarted recorder) are connected at the heartbeat rate.
-                    commands.update_connections()?;
+                let mut cmd = svc.fusion.step_imu(&s);
+                cmd.published_ns = now_ns();
+                if commands.send(cmd).is_ok() {
+                    svc.counters.commands += 1;
+                }
+            })?;
+        } else if id.has_missed_deadline(&imu_guard) {
+            svc.set_inputs(false, svc.vision_ok);
+        }
+        if id.has_event_from(&target_guard) {
+            target.drain(|obs| {
+                if svc.active_tracker.is_some_and(|a| a != obs.tracker_id) {
+                    svc.counters.foreign_observations += 1;
+                    return;
+                }
+                svc.counters.observations += 1;
+                if obs.found && !svc.vision_ok {
+                    svc.set_inputs(svc.imu_ok, true);
+                }
+                svc.fusion.observe(&obs);
+            })?;
+        } else if id.has_missed_deadline(&target_guard) {
+            svc.set_inputs(svc.imu_ok, false);
+        }
+        if id.has_event_from(&motor_guard) {
+            motor.drain(|st| svc.fusion.motor_state(&st))?;
+        }
+        if id.has_event_from(&health_guard) {
+            health_in.drain(|h| {
+                if h.name.as_str() == "supervisor"
+                    && let Some(a) = h.counter("active_tracker")
+                {
+                    svc.active_tracker = Some(a as u32);
+                }
+            })?;
+        }
+        if id.has_event_from(&tick_guard) {
+            let now = now_ns();
+            if !svc.imu_ok {
+                let mut cmd = svc.fusion.step_without_imu(now);
+                cmd.published_ns = now;
+                if commands.send(cmd).is_ok() {
+                    svc.counters.commands += 1;
                 }
             }
-            Ok(())
-        };
-        match step() {
-            Ok(()) => CallbackProgression::Continue,
-            Err(e) => {
-                failure = Some(e);
-                CallbackProgression::Stop
+            if now.saturating_sub(last_beat) >= HEARTBEAT_PERIOD_NS {
+                last_beat = now;
+                let mode = svc.fusion.mode();
+                let state = if svc.imu_ok && svc.vision_ok {
+                    ProcState::Running
+                } else {
+                    ProcState::Degraded
+                };
+                let c = &svc.counters;
+                let beat = heartbeat.beat(
+                    state,
+                    mode as u32,
+                    &[
+                        ("imu_samples", c.imu_samples),
+                        ("imu_gaps", c.imu_gaps),
+                        ("observations", c.observations),
+                        ("foreign_obs", c.foreign_observations),
+                        ("commands", c.commands),
+                        ("imu_losses", c.imu_losses),
+                        ("vision_losses", c.vision_losses),
+                        (
+                            "active_tracker",
+                            svc.active_tracker.map_or(u64::MAX, u64::from),
+                        ),
+                    ],
+                );
+                health_out.send(beat)?;
+                // Late subscribers (a restarted recorder) are connected at the heartbeat rate.
+                commands.update_connections()?;
             }
         }
+        Ok(())
     });
-    if let Some(e) = failure {
-        return Err(e).context("fusion loop");
-    }
-    result.context("waitset")?;
+    result.context("fusion loop")?;
     tracing::info!("fusion stopped");
     Ok(())
 }

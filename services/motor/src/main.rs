@@ -13,7 +13,7 @@ use gaze_common::msg::{
     EyeCommand, Health, JOINTS, MotorState, NeckCommand, ProcState, joint_status, motor_outcome,
 };
 use gaze_common::topics::{
-    Bus, EYE_COMMAND, HEALTH, Instance, Ipc, MOTOR_STATE, NECK_COMMAND, Pub, Sub,
+    Bus, EYE_COMMAND, HEALTH, Instance, Ipc, MOTOR_STATE, NECK_COMMAND, Pub, Sub, run_waitset,
 };
 use gaze_motor::command::{Verdict, eye_targets, eye_verdict, neck_targets, neck_verdict};
 use gaze_motor::config::MotorConfig;
@@ -321,43 +321,30 @@ fn main() -> anyhow::Result<()> {
         .attach_interval(Duration::from_nanos(HEARTBEAT_PERIOD_NS))
         .map_err(|e| anyhow::anyhow!("attach heartbeat: {e:?}"))?;
 
-    let mut failure: Option<anyhow::Error> = None;
-    let run = ws.wait_and_process(|id| {
-        let mut step = || -> anyhow::Result<()> {
-            if id.has_event_from(&g_eye) {
-                let mut latest = None;
-                eye.drain(|c| latest = Some(c))?;
-                if let Some(c) = latest {
-                    svc.eye_commands(c, &eye)?;
-                }
-            } else if id.has_missed_deadline(&g_eye) {
-                svc.missed_deadline()?;
+    let run = run_waitset(&ws, |id| -> anyhow::Result<()> {
+        if id.has_event_from(&g_eye) {
+            let mut latest = None;
+            eye.drain(|c| latest = Some(c))?;
+            if let Some(c) = latest {
+                svc.eye_commands(c, &eye)?;
             }
-            if id.has_event_from(&g_neck) {
-                let mut latest = None;
-                neck.drain(|c| latest = Some(c))?;
-                if let Some(c) = latest {
-                    svc.neck_command(c)?;
-                }
-            }
-            if id.has_event_from(&g_tick) {
-                svc.beat();
-                svc.state_pub.update_connections()?;
-            }
-            Ok(())
-        };
-        match step() {
-            Ok(()) => CallbackProgression::Continue,
-            Err(e) => {
-                failure = Some(e);
-                CallbackProgression::Stop
+        } else if id.has_missed_deadline(&g_eye) {
+            svc.missed_deadline()?;
+        }
+        if id.has_event_from(&g_neck) {
+            let mut latest = None;
+            neck.drain(|c| latest = Some(c))?;
+            if let Some(c) = latest {
+                svc.neck_command(c)?;
             }
         }
+        if id.has_event_from(&g_tick) {
+            svc.beat();
+            svc.state_pub.update_connections()?;
+        }
+        Ok(())
     });
-    if let Some(e) = failure {
-        return Err(e.context("motor bus"));
-    }
-    let run = run.map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
+    let run = run.context("motor bus")?;
     tracing::info!(
         ?run,
         "stopping: the drives stay enabled, holding their last target"

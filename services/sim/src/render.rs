@@ -102,15 +102,10 @@ impl Default for RenderConfig {
 impl Validate for RenderConfig {
     fn validate(&self) -> Result<(), Invalid> {
         let k = &self.intrinsics;
-        in_range("intrinsics.width", k.width as f64, 2.0, 4096.0)?;
-        in_range("intrinsics.height", k.height as f64, 1.0, 4096.0)?;
+        k.validate().map_err(|e| e.within("intrinsics"))?;
         if !k.width.is_multiple_of(2) {
             return Err(Invalid::new("intrinsics.width", "YUYV needs an even width"));
         }
-        in_range("intrinsics.fx", k.fx, 1.0, 1e5)?;
-        in_range("intrinsics.fy", k.fy, 1.0, 1e5)?;
-        in_range("intrinsics.cx", k.cx, -0.5, k.width as f64)?;
-        in_range("intrinsics.cy", k.cy, -0.5, k.height as f64)?;
         in_range("screen.distance_m", self.screen.distance_m, 0.05, 100.0)?;
         in_range("screen.width_m", self.screen.width_m, 0.01, 100.0)?;
         in_range("screen.height_m", self.screen.height_m, 0.01, 100.0)?;

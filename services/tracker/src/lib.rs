@@ -137,15 +137,10 @@ pub struct StereoConfig {
 impl Validate for TrackerConfig {
     fn validate(&self) -> Result<(), Invalid> {
         let k = &self.intrinsics;
-        in_range("intrinsics.width", k.width as f64, 2.0, 4096.0)?;
-        in_range("intrinsics.height", k.height as f64, 1.0, 4096.0)?;
+        k.validate().map_err(|e| e.within("intrinsics"))?;
         if !k.width.is_multiple_of(2) {
             return Err(Invalid::new("intrinsics.width", "YUYV needs an even width"));
         }
-        in_range("intrinsics.fx", k.fx, 1.0, 1e5)?;
-        in_range("intrinsics.fy", k.fy, 1.0, 1e5)?;
-        in_range("intrinsics.cx", k.cx, -0.5, k.width as f64)?;
-        in_range("intrinsics.cy", k.cy, -0.5, k.height as f64)?;
         in_range("stereo.baseline_m", self.stereo.baseline_m, 0.001, 2.0)?;
         in_range("stereo.max_skew_s", self.stereo.max_skew_s, 0.0, 1.0)
     }

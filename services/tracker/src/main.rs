@@ -8,7 +8,7 @@ use clap::Parser;
 use gaze_common::clock::now_ns;
 use gaze_common::health::{HEARTBEAT_PERIOD_NS, Heartbeat};
 use gaze_common::msg::{EYE_JOINT_BASE, Eye, ProcState};
-use gaze_common::topics::{Bus, HEALTH, Instance, Ipc, MOTOR_STATE, TARGET};
+use gaze_common::topics::{Bus, HEALTH, Instance, Ipc, MOTOR_STATE, TARGET, run_waitset};
 use gaze_tracker::stereo::{DepthEstimator, StereoRig};
 use gaze_tracker::{Algo, FrameError, Tracker, TrackerConfig};
 use iceoryx2::prelude::*;
@@ -127,103 +127,90 @@ fn main() -> Result<()> {
         "tracker running"
     );
 
-    let mut failure: Option<anyhow::Error> = None;
-    let result = ws.wait_and_process(|att| {
-        let mut step = || -> Result<()> {
-            if att.has_event_from(&motor_guard) {
-                motor.drain(|m| {
-                    depth.set_eye_angles(EYE_JOINT_BASE.map(|b| {
-                        [
-                            m.joints[b].angle,
-                            m.joints[b + 1].angle,
-                            m.joints[b + 2].angle,
-                        ]
-                    }))
-                })?;
+    let result = run_waitset(&ws, |att| -> anyhow::Result<()> {
+        if att.has_event_from(&motor_guard) {
+            motor.drain(|m| {
+                depth.set_eye_angles(EYE_JOINT_BASE.map(|b| {
+                    [
+                        m.joints[b].angle,
+                        m.joints[b + 1].angle,
+                        m.joints[b + 2].angle,
+                    ]
+                }))
+            })?;
+        }
+        for ((eye, sub), guard) in frames.iter().zip(&frame_guards) {
+            if !att.has_event_from(guard) {
+                continue;
             }
-            for ((eye, sub), guard) in frames.iter().zip(&frame_guards) {
-                if !att.has_event_from(guard) {
-                    continue;
-                }
-                let mut send_err = None;
-                sub.drain(|hdr, pixels| {
-                    let start = now_ns();
-                    counters.frames += 1;
-                    let mut obs = match tracker.process(hdr, pixels) {
-                        Ok(obs) => obs,
-                        Err(e) => {
-                            counters.reject(&e);
-                            if counters.rejected().is_power_of_two() {
-                                tracing::warn!(
-                                    camera = eye.name(),
-                                    rejected = counters.rejected(),
-                                    "frame rejected: {e}"
-                                );
-                            }
-                            return;
+            let mut send_err = None;
+            sub.drain(|hdr, pixels| {
+                let start = now_ns();
+                counters.frames += 1;
+                let mut obs = match tracker.process(hdr, pixels) {
+                    Ok(obs) => obs,
+                    Err(e) => {
+                        counters.reject(&e);
+                        if counters.rejected().is_power_of_two() {
+                            tracing::warn!(
+                                camera = eye.name(),
+                                rejected = counters.rejected(),
+                                "frame rejected: {e}"
+                            );
                         }
-                    };
-                    obs.camera = eye.index() as u32;
-                    let dir = obs.found.then(|| intrinsics.pixel_to_direction(obs.pixel));
-                    if let Some(d) = depth.observe(eye.index(), obs.t_ns, dir) {
-                        obs.depth_m = d;
-                        counters.with_depth += 1;
+                        return;
                     }
-                    if obs.found {
-                        counters.found += 1;
-                    } else {
-                        counters.lost += 1;
-                    }
-                    seq += 1;
-                    obs.seq = seq;
-                    obs.processing_ns = now_ns().saturating_sub(start);
-                    if let Err(e) = target.send(obs) {
-                        send_err = Some(e);
-                    }
-                })?;
-                if let Some(e) = send_err {
-                    return Err(e.into());
-                }
-            }
-            if att.has_event_from(&beat_guard) {
-                let c = &counters;
-                let state = if c.frames > 0 {
-                    ProcState::Running
-                } else {
-                    ProcState::Starting
                 };
-                health.send(heartbeat.beat(
-                    state,
-                    0,
-                    &[
-                        ("tracker_id", id as u64),
-                        ("frames", c.frames),
-                        ("found", c.found),
-                        ("lost", c.lost),
-                        ("rejected", c.rejected()),
-                        ("bad_format", c.bad_format),
-                        ("bad_size", c.bad_size),
-                        ("bad_layout", c.bad_layout),
-                        ("with_depth", c.with_depth),
-                    ],
-                ))?;
-                // Late subscribers (a restarted fusion or recorder) are connected at the heartbeat rate.
-                target.update_connections()?;
-            }
-            Ok(())
-        };
-        match step() {
-            Ok(()) => CallbackProgression::Continue,
-            Err(e) => {
-                failure = Some(e);
-                CallbackProgression::Stop
+                obs.camera = eye.index() as u32;
+                let dir = obs.found.then(|| intrinsics.pixel_to_direction(obs.pixel));
+                if let Some(d) = depth.observe(eye.index(), obs.t_ns, dir) {
+                    obs.depth_m = d;
+                    counters.with_depth += 1;
+                }
+                if obs.found {
+                    counters.found += 1;
+                } else {
+                    counters.lost += 1;
+                }
+                seq += 1;
+                obs.seq = seq;
+                obs.processing_ns = now_ns().saturating_sub(start);
+                if let Err(e) = target.send(obs) {
+                    send_err = Some(e);
+                }
+            })?;
+            if let Some(e) = send_err {
+                return Err(e.into());
             }
         }
+        if att.has_event_from(&beat_guard) {
+            let c = &counters;
+            let state = if c.frames > 0 {
+                ProcState::Running
+            } else {
+                ProcState::Starting
+            };
+            health.send(heartbeat.beat(
+                state,
+                0,
+                &[
+                    ("tracker_id", id as u64),
+                    ("frames", c.frames),
+                    ("found", c.found),
+                    ("lost", c.lost),
+                    ("rejected", c.rejected()),
+                    ("bad_format", c.bad_format),
+                    ("bad_size", c.bad_size),
+                    ("bad_layout", c.bad_layout),
+                    ("with_depth", c.with_depth),
+                ],
+            ))?;
+            // Late subscribers (a restarted fusion or recorder) are connected at the heartbeat rate.
+            target.update_connections()?;
+        }
+        Ok(())
     });
-    if let Some(e) = failure {
-        return Err(e).context("tracker loop");
-    }
-    result.context("waitset")?;
+    result.context("tracker loop")?;
     tracing::info!(
         frames = counters.frames,
         rejected = counters.rejected(),
