@@ -25,7 +25,7 @@ pub const SUBSCRIBERS: [&str; 2] = ["fusion", "tracker"];
 /// subscriber restarts alternate.
 pub fn fault(k: usize, victims: &[String], nodes: &[u8]) -> Fault {
     let half = k / 2;
-    if k % 2 == 0 && !victims.is_empty() {
+    if k.is_multiple_of(2) && !victims.is_empty() {
         return Fault::Kill(victims[half % victims.len()].clone());
     }
     match half % 3 {
@@ -37,9 +37,12 @@ pub fn fault(k: usize, victims: &[String], nodes: &[u8]) -> Fault {
 
 /// A command with a NaN or infinite angle or rate: must never be published.
 pub fn is_non_finite(c: &EyeCommand) -> bool {
-    c.eyes
-        .iter()
-        .any(|e| e.angles.iter().chain(e.rates.iter()).any(|v| !v.is_finite()))
+    c.eyes.iter().any(|e| {
+        e.angles
+            .iter()
+            .chain(e.rates.iter())
+            .any(|v| !v.is_finite())
+    })
 }
 
 /// An eye command the motor executed although its IMU time was older than the deadline when it was written.
@@ -214,7 +217,10 @@ mod tests {
         };
         assert!(is_stale_executed(&s(51, motor_outcome::EXECUTED), 50 * ms));
         assert!(!is_stale_executed(&s(49, motor_outcome::EXECUTED), 50 * ms));
-        assert!(!is_stale_executed(&s(80, motor_outcome::STALE_HELD), 50 * ms));
+        assert!(!is_stale_executed(
+            &s(80, motor_outcome::STALE_HELD),
+            50 * ms
+        ));
         assert!(!is_stale_executed(&s(80, motor_outcome::NECK), 50 * ms));
     }
 

@@ -14,6 +14,7 @@ use gaze_supervisor::soak::{self, Fault, LifetimeCounter, RssTrack};
 use serde_json::json;
 use std::collections::{BTreeMap, HashMap};
 use std::io::Write as _;
+use std::os::unix::process::CommandExt as _;
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdin, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -85,6 +86,17 @@ impl Drop for Guard {
     }
 }
 
+/// A child that gets SIGTERM if gaze-soak dies, so a killed soak leaves nothing running.
+fn dies_with_us(cmd: &mut Command) -> &mut Command {
+    // SAFETY: prctl is async-signal-safe; nothing else runs between fork and exec.
+    unsafe {
+        cmd.pre_exec(|| {
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+            Ok(())
+        })
+    }
+}
+
 /// The emulated Faulhaber bus, with its stdin for faults.
 struct Emulator {
     guard: Guard,
@@ -93,8 +105,11 @@ struct Emulator {
 
 fn start_emulator(bin: &Path, motors: &Path, link: &Path, log: &Path) -> anyhow::Result<Emulator> {
     let _ = std::fs::remove_file(link);
-    let logf = std::fs::OpenOptions::new().create(true).append(true).open(log)?;
-    let mut child = Command::new(bin)
+    let logf = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(log)?;
+    let mut child = dies_with_us(&mut Command::new(bin))
         .arg("--config")
         .arg(motors)
         .arg("--link")
@@ -296,7 +311,7 @@ fn main() -> anyhow::Result<()> {
 
     let sup_log = std::fs::File::create(args.out.join("supervisor.log"))?;
     let mut supervisor = Guard {
-        child: Command::new(bin_dir.join("gaze-supervisor"))
+        child: dies_with_us(&mut Command::new(bin_dir.join("gaze-supervisor")))
             .arg("run")
             .arg("--config")
             .arg(&args.set)
@@ -314,10 +329,15 @@ fn main() -> anyhow::Result<()> {
     let up_by = Instant::now() + Duration::from_secs(90);
     let names: Vec<String> = loop {
         if Instant::now() > up_by {
-            bail!("the soak set did not come up in 90 s (see {})", args.out.display());
+            bail!(
+                "the soak set did not come up in 90 s (see {})",
+                args.out.display()
+            );
         }
         std::thread::sleep(Duration::from_millis(500));
-        let Ok(rows) = status(&instance) else { continue };
+        let Ok(rows) = status(&instance) else {
+            continue;
+        };
         if !rows.is_empty() && rows.iter().all(|r| r.state == "running") {
             break rows.into_iter().map(|r| r.name).collect();
         }
@@ -499,7 +519,10 @@ fn main() -> anyhow::Result<()> {
     let restarts: BTreeMap<String, u32> = final_rows
         .iter()
         .map(|r| (r.name.clone(), r.restarts))
-        .chain(std::iter::once((BUS.to_string(), emu_pids.len() as u32 - 1)))
+        .chain(std::iter::once((
+            BUS.to_string(),
+            emu_pids.len() as u32 - 1,
+        )))
         .collect();
     let gaps_outside = soak::outside_windows(&w.gap_events, &gap_windows);
     let rss_growth: BTreeMap<&String, _> = rss
@@ -509,6 +532,7 @@ fn main() -> anyhow::Result<()> {
     let restart = soak::spread(&restart_ms);
     let report = json!({
         "instance": instance.name(),
+        "run_dir": run_dir,
         "duration_s": duration_s,
         "minutes": args.minutes,
         "kill_every_s": args.kill_every,
