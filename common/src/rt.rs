@@ -60,6 +60,26 @@ pub fn current_cpu() -> Option<usize> {
     (c >= 0).then_some(c as usize)
 }
 
+/// The requested CPUs this machine lets the process use, warning about the others (a set written for a
+/// bigger robot still starts here); if none is usable, every allowed CPU (i.e. unpinned).
+pub fn usable_cpus(process: &str, want: &[usize]) -> Vec<usize> {
+    let allowed = allowed_cpus().unwrap_or_default();
+    let usable: Vec<usize> = want
+        .iter()
+        .copied()
+        .filter(|c| allowed.contains(c))
+        .collect();
+    if usable.len() < want.len() {
+        tracing::warn!(
+            process,
+            ?want,
+            ?allowed,
+            "some requested CPUs are not available; using the rest"
+        );
+    }
+    if usable.is_empty() { allowed } else { usable }
+}
+
 /// What a process asked for and what it got, for logs and benchmarks.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct Placement {
@@ -78,20 +98,7 @@ pub fn apply_best_effort(process: &str, cpus: Option<&[usize]>, fifo: Option<i32
         ..Placement::default()
     };
     if let Some(want) = cpus {
-        let allowed = allowed_cpus().unwrap_or_default();
-        let usable: Vec<usize> = want
-            .iter()
-            .copied()
-            .filter(|c| allowed.contains(c))
-            .collect();
-        if usable.len() < want.len() {
-            tracing::warn!(
-                process,
-                ?want,
-                ?allowed,
-                "some requested CPUs are not available; using the rest"
-            );
-        }
+        let usable = usable_cpus(process, want);
         match pin_to_cpus(&usable) {
             Ok(()) => placement.pinned = true,
             Err(e) => tracing::warn!(

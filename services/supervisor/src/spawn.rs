@@ -37,7 +37,7 @@ pub fn spawn(l: &Launch) -> std::io::Result<Child> {
             .open(path)?;
         cmd.stdout(f.try_clone()?).stderr(f);
     }
-    let cpus: Option<Vec<usize>> = l.cpus.map(|want| usable_cpus(l.name, want));
+    let cpus: Option<Vec<usize>> = l.cpus.map(|want| rt::usable_cpus(l.name, want));
     let fifo = l.fifo_priority;
     let (mut reader, writer) = std::io::pipe()?;
     let wfd = writer.as_raw_fd();
@@ -79,25 +79,6 @@ pub fn spawn(l: &Launch) -> std::io::Result<Child> {
         }
     }
     Ok(child)
-}
-
-/// The requested CPUs that this machine lets us use (a set written for a bigger robot still starts here).
-fn usable_cpus(name: &str, want: &[usize]) -> Vec<usize> {
-    let allowed = rt::allowed_cpus().unwrap_or_default();
-    let usable: Vec<usize> = want
-        .iter()
-        .copied()
-        .filter(|c| allowed.contains(c))
-        .collect();
-    if usable.len() < want.len() {
-        tracing::warn!(
-            process = name,
-            ?want,
-            ?allowed,
-            "some requested CPUs are not available; using the rest"
-        );
-    }
-    if usable.is_empty() { allowed } else { usable }
 }
 
 /// Sends `sig` to the child's whole process group (a wrapper script's children go too).
@@ -156,8 +137,8 @@ mod tests {
     #[test]
     fn cpus_this_machine_lacks_are_skipped_and_none_left_means_unpinned() {
         let allowed = rt::allowed_cpus().unwrap();
-        assert_eq!(usable_cpus("t", &[allowed[0], 4000]), vec![allowed[0]]);
-        assert_eq!(usable_cpus("t", &[4000]), allowed);
+        assert_eq!(rt::usable_cpus("t", &[allowed[0], 4000]), vec![allowed[0]]);
+        assert_eq!(rt::usable_cpus("t", &[4000]), allowed);
     }
 
     #[test]
