@@ -2,6 +2,11 @@
 //! injects faults on a schedule (`kill -9` of each process in turn, garbage and silence on the serial line,
 //! subscriber restarts under running publishers; the stubs add NaN, infinite and wrong-size samples all the
 //! time), watches the bus, and writes `DIR/soak.json`. Exits non-zero when an invariant is broken.
+//!
+//! `restart_ms` is, per fault, kill (or restart request) → the first heartbeat of the new pid; for the bus,
+//! kill → the motor executing commands again (gaze-motor may lose its line and be restarted on the way).
+//! IMU gaps at fusion are the `imu_gaps` counters of every fusion lifetime; those from the kill of the IMU
+//! stub or of fusion until 2 s after it is back are the injected ones.
 
 use anyhow::{Context as _, bail};
 use clap::Parser;
@@ -47,6 +52,8 @@ const SILENCE: Duration = Duration::from_secs(2);
 const GAP_GRACE_NS: u64 = 2 * S;
 /// RSS growth is measured from this long after a process starts (allocation at start-up is not growth).
 const RSS_SETTLE_NS: u64 = 5 * S;
+/// Executed commands this far apart mean execution paused (60 Hz: 17 ms apart).
+const RESUMED_AFTER_NS: u64 = 100 * MS;
 /// The emulated bus's name in kills and RSS.
 const BUS: &str = "bus";
 
@@ -144,6 +151,9 @@ struct Watch {
     eye_commands: u64,
     nan_commands: u64,
     eye_states: u64,
+    last_executed_ns: u64,
+    /// When execution resumed after a pause (a bus or motor fault).
+    resumed_ns: Vec<u64>,
     stale_executed: u64,
     imu_gaps: LifetimeCounter,
     gap_events: Vec<(u64, u64)>,
@@ -179,6 +189,12 @@ impl Watch {
     fn on_state(&mut self, s: &MotorState, deadline_ns: u64) {
         if s.outcome != motor_outcome::NECK {
             self.eye_states += 1;
+        }
+        if s.outcome == motor_outcome::EXECUTED {
+            if s.written_ns.saturating_sub(self.last_executed_ns) > RESUMED_AFTER_NS {
+                self.resumed_ns.push(s.written_ns);
+            }
+            self.last_executed_ns = self.last_executed_ns.max(s.written_ns);
         }
         self.stale_executed += u64::from(soak::is_stale_executed(s, deadline_ns));
     }
@@ -223,13 +239,21 @@ fn alive(pid: u32) -> bool {
     pid != 0 && unsafe { libc::kill(pid as i32, 0) } == 0
 }
 
-/// A killed or restarted process waiting for its new pid's first heartbeat.
+/// A killed or restarted process waiting to be back.
 struct Pending {
     name: String,
-    old_pid: u32,
+    back: Back,
     since_ns: u64,
     /// An IMU-side fault: gaps at fusion until it is back are injected ones.
     imu_side: bool,
+}
+
+/// When a faulted process counts as back.
+enum Back {
+    /// A new pid (not this one) sent its first heartbeat.
+    NewPid(u32),
+    /// The motor executes commands again (the bus: gaze-motor may have lost its line and restarted too).
+    Executing,
 }
 
 /// The motor configuration's deadline and drive addresses.
@@ -398,13 +422,14 @@ fn main() -> anyhow::Result<()> {
         {
             let w = state.lock().expect("watch lock");
             pending.retain(|p| {
-                let Some(row) = rows.iter().find(|r| r.name == p.name) else {
-                    return true;
+                let back = match p.back {
+                    Back::NewPid(old) => rows
+                        .iter()
+                        .find(|r| r.name == p.name && r.pid != 0 && r.pid != old)
+                        .and_then(|r| w.first_beat_ns.get(&r.pid).copied()),
+                    Back::Executing => w.resumed_ns.iter().copied().find(|&t| t > p.since_ns),
                 };
-                let beat = (row.pid != 0 && row.pid != p.old_pid)
-                    .then(|| w.first_beat_ns.get(&row.pid).copied())
-                    .flatten();
-                match beat {
+                match back {
                     Some(t) => {
                         restart_ms.push(t.saturating_sub(p.since_ns) as f64 / MS as f64);
                         if p.imu_side {
@@ -437,15 +462,20 @@ fn main() -> anyhow::Result<()> {
         match f {
             Fault::Kill(name) if name == BUS => {
                 *faults.entry("kill").or_default() += 1;
-                *kills.entry(name).or_default() += 1;
+                *kills.entry(name.clone()).or_default() += 1;
                 let since = now_ns();
                 // SAFETY: our own child.
                 unsafe { libc::kill(emu.guard.pid() as i32, libc::SIGKILL) };
                 emu.guard.stop(Duration::from_secs(1));
                 emu = start_emulator(&emu_bin, &motors, &link, &emu_log)?;
                 emu_pids.push(emu.guard.pid());
-                restart_ms.push(now_ns().saturating_sub(since) as f64 / MS as f64);
                 silenced = None;
+                pending.push(Pending {
+                    name,
+                    back: Back::Executing,
+                    since_ns: since,
+                    imu_side: false,
+                });
             }
             Fault::Kill(name) => {
                 let Some(row) = rows.iter().find(|r| r.name == name && r.pid != 0) else {
@@ -460,7 +490,7 @@ fn main() -> anyhow::Result<()> {
                 pending.push(Pending {
                     imu_side: name == "imu" || name == "fusion",
                     name,
-                    old_pid: row.pid,
+                    back: Back::NewPid(row.pid),
                     since_ns: since,
                 });
             }
@@ -486,7 +516,7 @@ fn main() -> anyhow::Result<()> {
                 pending.push(Pending {
                     imu_side: name == "fusion",
                     name,
-                    old_pid: row.pid,
+                    back: Back::NewPid(row.pid),
                     since_ns: since,
                 });
             }
