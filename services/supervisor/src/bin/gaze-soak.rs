@@ -455,8 +455,18 @@ fn main() -> anyhow::Result<()> {
         if !injecting || Instant::now() < next_fault {
             continue;
         }
-        next_fault += every;
+        // A process that is not running (still restarting) is faulted as soon as it is back.
         let f = soak::fault(k, &victims, &nodes);
+        let target_down = match &f {
+            Fault::Kill(name) | Fault::RestartSubscriber(name) if name != BUS => {
+                !rows.iter().any(|r| &r.name == name && r.pid != 0)
+            }
+            _ => false,
+        };
+        if target_down {
+            continue;
+        }
+        next_fault = Instant::now() + every;
         k += 1;
         tracing::info!(?f, "fault");
         match f {
@@ -479,7 +489,6 @@ fn main() -> anyhow::Result<()> {
             }
             Fault::Kill(name) => {
                 let Some(row) = rows.iter().find(|r| r.name == name && r.pid != 0) else {
-                    tracing::warn!(process = %name, "no pid to kill (restarting?); skipped");
                     continue;
                 };
                 *faults.entry("kill").or_default() += 1;
