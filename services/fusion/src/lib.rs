@@ -78,6 +78,10 @@ pub struct FusionCounters {
     pub commands_held_invalid: u64,
 }
 
+/// IMU frames lost on the line that are bridged at the current rate (0.25 s at 60 Hz); a longer outage is
+/// not integrated.
+const MAX_BRIDGE_PERIODS: u32 = 15;
+
 pub struct Fusion {
     scheme: Scheme,
     order: JointOrder,
@@ -93,7 +97,8 @@ pub struct Fusion {
     /// The eyes' pose at start (looking at the target), where `off` keeps them.
     home: [[f64; 3]; 2],
     last: [[f64; 3]; 2],
-    last_imu_t_ns: Option<u64>,
+    /// Arrival time and sensor counter of the last IMU sample.
+    last_imu: Option<(u64, u32)>,
     seq: u64,
     counters: FusionCounters,
 }
@@ -118,7 +123,7 @@ impl Fusion {
             encoders: EncoderHistory::default(),
             home,
             last: home,
-            last_imu_t_ns: None,
+            last_imu: None,
             seq: 0,
             counters: FusionCounters::default(),
         }
@@ -169,14 +174,22 @@ impl Fusion {
             self.counters.imu_rejected += 1;
             return self.hold_or_okr(imu.t_ns, imu.seq);
         }
-        let dt = match self.last_imu_t_ns {
-            Some(t0) if imu.t_ns > t0 => {
-                let dt = (imu.t_ns - t0) as f64 * 1e-9;
-                // After an outage the motion in between is unknown: integrate one nominal period only.
-                if dt > 4.0 * self.nominal_dt {
-                    self.nominal_dt
+        let dt = match self.last_imu {
+            Some((t0, c0)) if imu.t_ns > t0 => {
+                // The sensor's own clock first: counter periods are immune to transport jitter, and a frame lost
+                // on the line (counter jump) is bridged at the current rate. A stream without a counter, or a
+                // restart, falls back to arrival times.
+                let periods = imu.sensor_counter.wrapping_sub(c0) & 0xffff;
+                if (1..=MAX_BRIDGE_PERIODS).contains(&periods) {
+                    f64::from(periods) * self.nominal_dt
                 } else {
-                    dt
+                    let dt = (imu.t_ns - t0) as f64 * 1e-9;
+                    // After an outage the motion in between is unknown: integrate one nominal period only.
+                    if dt > 4.0 * self.nominal_dt {
+                        self.nominal_dt
+                    } else {
+                        dt
+                    }
                 }
             }
             Some(_) => {
@@ -185,7 +198,7 @@ impl Fusion {
             }
             None => self.nominal_dt,
         };
-        self.last_imu_t_ns = Some(imu.t_ns);
+        self.last_imu = Some((imu.t_ns, imu.sensor_counter));
         let step = ImuStep {
             t: imu.t_ns as f64 * 1e-9 - self.latency_s,
             dt,
@@ -406,6 +419,40 @@ mod tests {
             assert!(f.counters().imu_rejected >= 14, "{scheme}");
             assert_eq!(f.counters().observations_rejected, 99, "{scheme}");
         }
+    }
+
+    /// The sensor's clock, not arrival times: with frames arriving late by up to 6 ms and a burst of 7 lost on
+    /// the line, the paper's aVOR still integrates exactly the rotation that happened (constant rate).
+    #[test]
+    fn integration_follows_the_sensor_counter() {
+        let mut cfg = config();
+        cfg.imu_latency_s = 0.0;
+        cfg.limit_deg = [80.0; 3];
+        let dt = cfg.imu_period_s;
+        let w = Vec3::new(0.0, 0.0, 0.5);
+        let mut f = Fusion::new(&cfg, Scheme::Paper);
+        let g = Vec3::new(0.0, 0.0, best::G);
+        let mut first = sample(1, dt, w, g);
+        first.sensor_counter = 1;
+        let mut last = f.step_imu(&first);
+        let gaze0 = cfg.joint_order.compose(last.eyes[0].angles);
+        let mut head = Rot::identity();
+        for k in 2..90u64 {
+            head *= rodrigues(&w, dt);
+            if (40..47).contains(&k) {
+                continue; // lost on the line
+            }
+            let mut s = sample(k, dt, w, g);
+            s.sensor_counter = k as u32;
+            s.t_ns += (k * 7919 % 6) * 1_000_000; // delivery jitter, 0..5 ms
+            last = f.step_imu(&s);
+        }
+        let gaze = head * cfg.joint_order.compose(last.eyes[0].angles);
+        assert!(
+            geodesic(&gaze, &gaze0) < 1e-9,
+            "{}",
+            geodesic(&gaze, &gaze0)
+        );
     }
 
     /// aVOR with a perfect gyro, rotating about the IMU: the paper's eyes (which it treats as sitting on the IMU)

@@ -381,7 +381,7 @@ pub struct EmuStats {
     pub errors_sent: u64,
     /// Writes that timed out (nobody reading the slave); the bytes are dropped as on a real line.
     pub write_timeouts: u64,
-    /// Deadlines missed by more than a period (the machine was busy); the stream skips ahead.
+    /// Stalls longer than `MAX_BACKLOG_NS` (the machine was busy); the stream skipped ahead.
     pub overruns: u64,
     pub reopens: u64,
 }
@@ -464,6 +464,9 @@ pub fn spawn(opts: EmuOptions, source: Box<dyn ImuSource>) -> std::io::Result<Em
         thread: Some(thread),
     })
 }
+
+/// The backlog a stalled emulator still sends (late, in a burst); beyond it, it skips ahead.
+const MAX_BACKLOG_NS: u64 = 500_000_000;
 
 /// Writes shorter than this are not worth a poll: sleep to the deadline instead.
 const MIN_READ_WAIT_NS: u64 = 1_000_000;
@@ -612,8 +615,10 @@ impl Emulator {
             }
             let (t0, sent) = *self.stream.get_or_insert((now, 0));
             let mut due = t0 + self.device.periods_ns(sent + 1);
-            if now > due + self.device.periods_ns(1) {
-                // Far behind (the machine stalled us): skip ahead rather than burst.
+            if now > due + MAX_BACKLOG_NS {
+                // A real MTx never stalls: when the machine stalls the emulator its frames are sent late, in
+                // a burst, as a host that was slow to read would find them queued in its UART buffer. Only a
+                // stall longer than such a buffer holds is skipped (and counted).
                 self.local.overruns += 1;
                 let behind = (now - t0) / self.device.periods_ns(1).max(1);
                 self.stream = Some((t0, behind));
