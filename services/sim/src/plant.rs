@@ -302,7 +302,7 @@ impl Plant {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use stimulus::{Channel, Component, Kind};
+    use stimulus::{Channel, Component};
 
     fn config() -> PlantConfig {
         let text = std::fs::read_to_string(concat!(
@@ -313,26 +313,20 @@ mod tests {
         gaze_common::config::parse(&text, std::path::Path::new("config/plant.toml")).unwrap()
     }
 
-    fn sine(channel: Channel, amplitude: f64) -> Component {
-        Component {
-            channel,
-            kind: Kind::Sine,
-            amplitude,
-            freq_hz: None,
-            phase_deg: 0.0,
-            end_freq_hz: None,
-            at_s: 0.0,
-            rise_s: 0.2,
-        }
-    }
-
     #[test]
     fn imu_sees_the_rate_gravity_and_the_acceleration_of_its_own_point() {
         let f = 0.5;
         let w = std::f64::consts::TAU * f;
         let lateral = Plant::new(
             config(),
-            Stimulus::new(&[sine(Channel::Lateral, 0.1)], f, 1.0, 0.0, 0.0, 100.0),
+            Stimulus::new(
+                &[Component::sine(Channel::Lateral, 0.1)],
+                f,
+                1.0,
+                0.0,
+                0.0,
+                100.0,
+            ),
             1.0,
         );
         // y = 0.1 sin ωt: the mean acceleration over a short period is −0.1 ω² sin ωt.
@@ -347,7 +341,14 @@ mod tests {
 
         let roll = Plant::new(
             config(),
-            Stimulus::new(&[sine(Channel::Roll, 10.0)], f, 1.0, 0.0, 0.0, 100.0),
+            Stimulus::new(
+                &[Component::sine(Channel::Roll, 10.0)],
+                f,
+                1.0,
+                0.0,
+                0.0,
+                100.0,
+            ),
             1.0,
         );
         let tr = roll.imu_truth(t, 1e-3);

@@ -60,6 +60,22 @@ fn default_rise() -> f64 {
     0.2
 }
 
+impl Component {
+    /// A sine at the experiment's frequency, as a config file's `kind = "sine"` with only its amplitude.
+    pub fn sine(channel: Channel, amplitude: f64) -> Self {
+        Self {
+            channel,
+            kind: Kind::Sine,
+            amplitude,
+            freq_hz: None,
+            phase_deg: 0.0,
+            end_freq_hz: None,
+            at_s: 0.0,
+            rise_s: default_rise(),
+        }
+    }
+}
+
 impl Validate for Component {
     fn validate(&self) -> Result<(), Invalid> {
         let lim = if self.channel.is_angle() { 60.0 } else { 1.0 };
@@ -197,23 +213,13 @@ impl Stimulus {
 mod tests {
     use super::*;
 
-    fn sine(channel: Channel, amplitude: f64) -> Component {
-        Component {
-            channel,
-            kind: Kind::Sine,
-            amplitude,
-            freq_hz: None,
-            phase_deg: 0.0,
-            end_freq_hz: None,
-            at_s: 0.0,
-            rise_s: 0.2,
-        }
-    }
-
     #[test]
     fn sine_has_its_amplitude_after_the_ramp_and_nothing_before() {
         let s = Stimulus::new(
-            &[sine(Channel::Roll, 10.0), sine(Channel::Lateral, 0.1)],
+            &[
+                Component::sine(Channel::Roll, 10.0),
+                Component::sine(Channel::Lateral, 0.1),
+            ],
             0.5,
             1.0,
             2.0,
@@ -231,7 +237,7 @@ mod tests {
 
     #[test]
     fn step_rises_smoothly_to_its_amplitude() {
-        let mut c = sine(Channel::Yaw, 5.0);
+        let mut c = Component::sine(Channel::Yaw, 5.0);
         c.kind = Kind::Step;
         c.at_s = 1.0;
         c.rise_s = 0.5;
