@@ -66,6 +66,7 @@ struct Service {
     pending_neck: Option<[Option<f64>; JOINTS]>,
     last_eye_ns: Option<u64>,
     hold: Option<Hold>,
+    last_beat_ns: u64,
 }
 
 /// What a cycle is published as.
@@ -82,6 +83,10 @@ impl Service {
         let mut next = Some(c);
         while let Some(c) = next.take() {
             next = self.eye_command(c, eye)?;
+            // Commands faster than a bus cycle keep this loop busy: the heartbeat must not wait for it.
+            if now_ns().saturating_sub(self.last_beat_ns) >= HEARTBEAT_PERIOD_NS {
+                self.beat();
+            }
             if next.is_some() {
                 eye.drain(|newer| next = Some(newer))?;
             }
@@ -244,6 +249,7 @@ impl Service {
     }
 
     fn beat(&mut self) {
+        self.last_beat_ns = now_ns();
         let faulty = self
             .driver
             .joint_states()
@@ -304,6 +310,7 @@ fn main() -> anyhow::Result<()> {
         seq: 0,
         pending_neck: None,
         last_eye_ns: None,
+        last_beat_ns: 0,
         hold: None,
         cfg,
     };
