@@ -16,24 +16,18 @@ fn supervisor_bin() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_gaze-supervisor"))
 }
 
-/// gaze-stub is a gaze-sim binary: build it into the same target directory once per test run.
+/// gaze-stub is a gaze-sim binary, in the same target directory (`scripts/test` builds every binary of the
+/// workspace before the tests; a nested cargo build here would rebuild with other features and take minutes).
 fn stub_bin() -> &'static Path {
     static STUB: OnceLock<PathBuf> = OnceLock::new();
     STUB.get_or_init(|| {
-        let bin_dir = supervisor_bin().parent().unwrap().to_path_buf();
-        let target_dir = bin_dir.parent().unwrap();
-        let out = Command::new(env!("CARGO"))
-            .args(["build", "-q", "-p", "gaze-sim", "--bin", "gaze-stub"])
-            .env("CARGO_TARGET_DIR", target_dir)
-            .current_dir(env!("CARGO_MANIFEST_DIR"))
-            .output()
-            .expect("run cargo");
+        let stub = supervisor_bin().parent().unwrap().join("gaze-stub");
         assert!(
-            out.status.success(),
-            "building gaze-stub failed:\n{}",
-            String::from_utf8_lossy(&out.stderr)
+            stub.exists(),
+            "{} missing: run `cargo build --workspace --bins` first (scripts/test does)",
+            stub.display()
         );
-        bin_dir.join("gaze-stub")
+        stub
     })
 }
 
