@@ -490,47 +490,32 @@ impl Engine {
                 self.shutting_down = true;
                 self.shutdown_requests.push(req);
             }
-            Some(ControlKind::Start) => match lookup(self) {
-                Ok(i) => {
-                    let p = &mut self.procs[i];
-                    if matches!(p.state, State::Stopped | State::Failed) {
-                        p.budget.reset();
-                        p.state = State::Waiting;
-                        p.restart_at_ns = now;
+            Some(k @ (ControlKind::Start | ControlKind::Stop | ControlKind::Restart)) => {
+                match lookup(self) {
+                    Ok(i) => {
+                        match k {
+                            ControlKind::Start => {
+                                let p = &mut self.procs[i];
+                                if matches!(p.state, State::Stopped | State::Failed) {
+                                    p.budget.reset();
+                                    p.state = State::Waiting;
+                                    p.restart_at_ns = now;
+                                }
+                            }
+                            ControlKind::Stop => self.begin_stop(i, StopReason::ByHand, now),
+                            _ => self.begin_stop(i, StopReason::Restart, now),
+                        }
+                        // The answer waits until the process is where the request wants it.
+                        self.pending.push(Pending {
+                            request: req,
+                            proc: i,
+                            want_running: k != ControlKind::Stop,
+                            deadline_ns: now + wait_ns,
+                        });
                     }
-                    self.pending.push(Pending {
-                        request: req,
-                        proc: i,
-                        want_running: true,
-                        deadline_ns: now + wait_ns,
-                    });
+                    Err(m) => respond(&req, false, &m, &status),
                 }
-                Err(m) => respond(&req, false, &m, &status),
-            },
-            Some(ControlKind::Stop) => match lookup(self) {
-                Ok(i) => {
-                    self.begin_stop(i, StopReason::ByHand, now);
-                    self.pending.push(Pending {
-                        request: req,
-                        proc: i,
-                        want_running: false,
-                        deadline_ns: now + wait_ns,
-                    });
-                }
-                Err(m) => respond(&req, false, &m, &status),
-            },
-            Some(ControlKind::Restart) => match lookup(self) {
-                Ok(i) => {
-                    self.begin_stop(i, StopReason::Restart, now);
-                    self.pending.push(Pending {
-                        request: req,
-                        proc: i,
-                        want_running: true,
-                        deadline_ns: now + wait_ns,
-                    });
-                }
-                Err(m) => respond(&req, false, &m, &status),
-            },
+            }
             Some(ControlKind::SwapTracker) => match self.begin_swap(&r, &req, now) {
                 Err(m) => respond(&req, false, &m, &status),
                 Ok(true) => {
