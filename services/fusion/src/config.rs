@@ -129,3 +129,79 @@ impl FusionConfig {
         self.limit_deg.map(f64::to_radians)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use gaze_common::config::{ConfigError, parse};
+    use std::path::Path;
+
+    const FILE: &str = "config/fusion.toml";
+
+    /// The shipped file with `from` replaced by `to` (which must be there), parsed.
+    fn edited(from: &str, to: &str) -> Result<FusionConfig, ConfigError> {
+        let text = std::fs::read_to_string(
+            Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../..")
+                .join(FILE),
+        )
+        .unwrap();
+        assert!(text.contains(from), "{from:?} is not in {FILE}");
+        parse(&text.replacen(from, to, 1), Path::new(FILE))
+    }
+
+    #[test]
+    fn bad_values_name_the_file_the_key_and_what_is_allowed() {
+        edited("", "").expect("the shipped file loads");
+        let cases = [
+            // Unknown key (a typo in a section): named, with the keys that are allowed.
+            (
+                "position_gain =",
+                "position_gian =",
+                "best.position_gian",
+                "position_gain",
+            ),
+            // Wrong type.
+            (
+                "target_depth_m = 1.0",
+                "target_depth_m = \"far\"",
+                "target_depth_m",
+                "expected f64",
+            ),
+            // Out of range, and NaN.
+            (
+                "position_gain = 0.2",
+                "position_gain = 1.5",
+                "best.position_gain",
+                "allowed 0 to 1",
+            ),
+            (
+                "imu_period_s = 0.016666667",
+                "imu_period_s = nan",
+                "imu_period_s",
+                "allowed 0.001 to 0.1",
+            ),
+            // An array of the wrong length.
+            (
+                "limit_deg = [35.0, 30.0, 25.0]",
+                "limit_deg = [35.0, 30.0]",
+                "limit_deg",
+                "expected an array of length 3",
+            ),
+            // A missing key.
+            (
+                "target_depth_m = 1.0",
+                "",
+                "(top level)",
+                "missing field `target_depth_m`",
+            ),
+        ];
+        for (from, to, key, allowed) in cases {
+            let e = edited(from, to).unwrap_err();
+            let s = e.to_string();
+            assert!(s.starts_with(FILE), "{to:?}: {s}");
+            assert_eq!(e.key(), Some(key), "{to:?}: {s}");
+            assert!(s.contains(allowed), "{to:?} says {allowed}: {s}");
+        }
+    }
+}

@@ -145,3 +145,69 @@ impl Validate for TrackerConfig {
         in_range("stereo.max_skew_s", self.stereo.max_skew_s, 0.0, 1.0)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use gaze_common::config::parse;
+    use std::path::Path;
+
+    #[test]
+    fn bad_config_values_name_the_file_and_the_key() {
+        let file = Path::new("config/tracker.toml");
+        let text = std::fs::read_to_string(
+            Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../..")
+                .join(file),
+        )
+        .unwrap();
+        parse::<TrackerConfig>(&text, file).expect("the shipped file loads");
+        let cases = [
+            // Inconsistent with the frames: YUYV pairs pixels.
+            (
+                "width = 320",
+                "width = 321",
+                "intrinsics.width",
+                "even width",
+            ),
+            (
+                "baseline_m = 0.07",
+                "baseline_m = -0.07",
+                "stereo.baseline_m",
+                "allowed 0.001 to 2",
+            ),
+            (
+                "cx = 159.5",
+                "cx = inf",
+                "intrinsics.cx",
+                "allowed -0.5 to 320",
+            ),
+            (
+                "max_skew_s = 0.016",
+                "max_skew = 0.016",
+                "stereo.max_skew",
+                "max_skew_s",
+            ),
+            (
+                "joint_order = \"zyx\"",
+                "joint_order = \"abc\"",
+                "stereo.joint_order",
+                "zyx",
+            ),
+            (
+                "fx = 386.2741699796952",
+                "fx = [386]",
+                "intrinsics.fx",
+                "expected f64",
+            ),
+        ];
+        for (from, to, key, allowed) in cases {
+            assert!(text.contains(from), "{from:?}");
+            let e = parse::<TrackerConfig>(&text.replacen(from, to, 1), file).unwrap_err();
+            let s = e.to_string();
+            assert!(s.starts_with("config/tracker.toml"), "{to:?}: {s}");
+            assert_eq!(e.key(), Some(key), "{to:?}: {s}");
+            assert!(s.contains(allowed), "{to:?} says {allowed}: {s}");
+        }
+    }
+}

@@ -1,0 +1,46 @@
+//! Any text through `gaze_common::config::parse` as every config type of the project (the whole
+//! files and the sections that have a `Validate` of their own): errors are fine, a panic is a finding.
+//! An error must name the file it was given.
+#![no_main]
+
+use gaze_common::config::{ConfigError, Validate, parse};
+use libfuzzer_sys::fuzz_target;
+use serde::de::DeserializeOwned;
+use std::path::Path;
+
+const FILE: &str = "fuzz/config.toml";
+
+fn check<T: DeserializeOwned + Validate>(text: &str) {
+    if let Err(e) = parse::<T>(text, Path::new(FILE)) {
+        let message = e.to_string();
+        assert!(message.starts_with(FILE), "error without the file: {message}");
+        if let ConfigError::Invalid { key, .. } = &e {
+            assert!(!key.is_empty(), "error without a key: {message}");
+        }
+    }
+}
+
+fuzz_target!(|data: &[u8]| {
+    // Config files are text: take the valid UTF-8 prefix.
+    let text = match std::str::from_utf8(data) {
+        Ok(t) => t,
+        Err(e) => std::str::from_utf8(&data[..e.valid_up_to()]).expect("valid up to here"),
+    };
+    // Whole files: config/*.toml, config/devices/*.toml, config/experiments/*.toml.
+    check::<gaze_supervisor::config::ProcessSet>(text);
+    check::<gaze_fusion::FusionConfig>(text);
+    check::<gaze_tracker::TrackerConfig>(text);
+    check::<gaze_camera::config::CamerasConfig>(text);
+    check::<gaze_sim::plant::PlantConfig>(text);
+    check::<gaze_sim::runner::Experiment>(text);
+    check::<gaze_imu::config::XsensConfig>(text);
+    check::<gaze_motor::config::MotorConfig>(text);
+    // Sections with their own checks, on their own.
+    check::<gaze_supervisor::config::SupervisorConfig>(text);
+    check::<gaze_motor::config::NodeConfig>(text);
+    check::<gaze_sim::render::RenderConfig>(text);
+    check::<gaze_sim::plant::stimulus::Component>(text);
+    check::<gaze_sim::plant::imu::ImuParams>(text);
+    check::<gaze_sim::plant::camera::CameraParams>(text);
+    check::<gaze_sim::plant::servo::ServoParams>(text);
+});
