@@ -7,6 +7,7 @@
 
 use anyhow::{Context, bail};
 use clap::Parser;
+use gaze_bench::{MotorBus, next_health, round};
 use gaze_common::clock::{now_ns, sleep_until_ns};
 use gaze_common::msg::{
     EyeAngles, EyeCommand, Health, MotorState, NeckCommand, joint_status, motor_outcome,
@@ -16,7 +17,7 @@ use gaze_motor::config::MotorConfig;
 use gaze_sim::faulhaber_emu::{EmuConfig, FaulhaberBus};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 #[derive(Parser)]
 #[command(
@@ -53,9 +54,7 @@ struct Measured {
     motors: usize,
     baud: u32,
     period_ms: f64,
-    bytes_per_cycle: f64,
-    wire_ms_per_cycle: f64,
-    cycles: u64,
+    bus: MotorBus,
     tx_per_cycle: f64,
     emu_bytes_per_cycle: f64,
     reads_per_cycle: f64,
@@ -65,24 +64,7 @@ struct Measured {
 }
 
 fn latest_motor_health(sub: &Sub<Health>, wait: Duration) -> anyhow::Result<Health> {
-    let end = Instant::now() + wait;
-    let mut last = None;
-    while Instant::now() < end {
-        sub.drain(|h| {
-            if h.name.as_str() == "motor" {
-                last = Some(h);
-            }
-        })?;
-        if last.is_some() {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    last.context("no heartbeat from gaze-motor")
-}
-
-fn counter(h: &Health, name: &str) -> u64 {
-    h.counter(name).unwrap_or(0)
+    next_health(sub, "motor", wait)
 }
 
 fn run(cfg_path: &Path, motor_bin: &Path, seconds: f64) -> anyhow::Result<Measured> {
@@ -179,18 +161,14 @@ fn run(cfg_path: &Path, motor_bin: &Path, seconds: f64) -> anyhow::Result<Measur
     let _ = Command::new("kill").args(["-TERM", &pid]).status();
     let _ = motor.0.wait();
 
-    let cycles = counter(&h1, "cycles") - counter(&h0, "cycles");
-    if cycles == 0 {
-        bail!("gaze-motor ran no cycles");
-    }
-    let per = |v: u64| v as f64 / cycles as f64;
+    let period_ms = period_ns as f64 / 1e6;
+    let bus = MotorBus::between(&h0, &h1, period_ms)?;
+    let per = |v: u64| v as f64 / bus.cycles as f64;
     Ok(Measured {
         motors,
         baud: cfg.baud,
-        period_ms: period_ns as f64 / 1e6,
-        bytes_per_cycle: per(counter(&h1, "bus_bytes") - counter(&h0, "bus_bytes")),
-        wire_ms_per_cycle: per(counter(&h1, "bus_us") - counter(&h0, "bus_us")) / 1e3,
-        cycles,
+        period_ms,
+        bus,
         tx_per_cycle: tx as f64 / executed.max(1) as f64,
         emu_bytes_per_cycle: per((e1.rx_bytes + e1.tx_bytes) - (e0.rx_bytes + e0.tx_bytes)),
         reads_per_cycle: reads as f64 / executed.max(1) as f64,
@@ -206,11 +184,6 @@ fn percentile(v: &mut [f64], p: f64) -> f64 {
     }
     v.sort_by(f64::total_cmp);
     v[((v.len() - 1) as f64 * p).round() as usize]
-}
-
-fn round(v: f64, digits: i32) -> f64 {
-    let m = 10f64.powi(digits);
-    (v * m).round() / m
 }
 
 fn main() -> anyhow::Result<()> {
@@ -243,13 +216,13 @@ fn main() -> anyhow::Result<()> {
             m.motors,
             m.baud,
             m.period_ms,
-            m.bytes_per_cycle,
+            m.bus.bytes_per_cycle,
             m.tx_per_cycle,
             m.emu_bytes_per_cycle,
-            m.wire_ms_per_cycle,
-            100.0 * m.wire_ms_per_cycle / m.period_ms,
+            m.bus.wire_ms_per_cycle,
+            100.0 * m.bus.utilization,
             m.reads_per_cycle,
-            m.cycles,
+            m.bus.cycles,
             m.executed,
             m.sent,
             p50,
@@ -262,9 +235,9 @@ fn main() -> anyhow::Result<()> {
         .map(|m| {
             serde_json::json!({
                 "motors": m.motors,
-                "bytes_per_cycle": round(m.bytes_per_cycle, 1),
-                "wire_ms_per_cycle": round(m.wire_ms_per_cycle, 3),
-                "utilization": round(m.wire_ms_per_cycle / m.period_ms, 3),
+                "bytes_per_cycle": m.bus.bytes_per_cycle,
+                "wire_ms_per_cycle": m.bus.wire_ms_per_cycle,
+                "utilization": m.bus.utilization,
             })
         })
         .collect();

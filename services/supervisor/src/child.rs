@@ -1,6 +1,6 @@
 //! A running child: its pid, readiness, heartbeats, CPU meter and the SIGTERM → SIGKILL escalation.
 
-use crate::cpu::CpuMeter;
+use crate::proc_stats::CpuMeter;
 use crate::spawn;
 use std::process::{Child, ExitStatus};
 

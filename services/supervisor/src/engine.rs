@@ -6,8 +6,8 @@
 
 use crate::child::{Retiring, Running};
 use crate::config::{self, Output, ProcessConfig, ProcessSet};
-use crate::cpu;
 use crate::policy::{Decision, ExitKind, RestartBudget};
+use crate::proc_stats;
 use crate::spawn::{self, Launch};
 use crate::{ACTIVE_TRACKER_COUNTER, SUPERVISOR_NAME, TRACKER_ID_ENV};
 use gaze_common::clock::now_ns;
@@ -704,7 +704,7 @@ impl Engine {
             .filter_map(|p| p.run.as_mut())
             .chain(self.candidate.as_mut().map(|c| &mut c.run));
         for r in runs {
-            if let Some(t) = cpu::read_ticks(r.pid) {
+            if let Some(t) = proc_stats::read_ticks(r.pid) {
                 r.cpu.update(t, now, tps);
             }
         }
@@ -871,7 +871,7 @@ pub fn run(set: ProcessSet, ctx: Context) -> Result<(), EngineError> {
         shutdown_requests: Vec::new(),
         shutting_down: false,
         last_target_ns: None,
-        ticks_per_s: cpu::ticks_per_second(),
+        ticks_per_s: proc_stats::ticks_per_second(),
     };
     tracing::info!(instance = e.ctx.instance.name(), run_dir = %e.run_dir.display(), processes = e.procs.len(), "supervisor up");
     let mut hb = Heartbeat::new(SUPERVISOR_NAME);

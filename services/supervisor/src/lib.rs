@@ -31,9 +31,9 @@
 mod child;
 pub mod config;
 pub mod control;
-pub mod cpu;
 pub mod engine;
 pub mod policy;
+pub mod proc_stats;
 pub mod soak;
 pub mod spawn;
 

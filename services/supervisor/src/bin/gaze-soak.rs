@@ -15,6 +15,7 @@ use gaze_common::msg::{ControlKind, EyeCommand, Health, MotorState, motor_outcom
 use gaze_common::topics::{self, Bus, EYE_COMMAND, HEALTH, Instance, MOTOR_STATE};
 use gaze_supervisor::config::{self, substitute};
 use gaze_supervisor::control::{self, StatusRow};
+use gaze_supervisor::proc_stats::rss_kib;
 use gaze_supervisor::soak::{self, Fault, LifetimeCounter, RssTrack};
 use serde_json::json;
 use std::collections::{BTreeMap, HashMap};
@@ -226,12 +227,6 @@ fn status(instance: &Instance) -> anyhow::Result<Vec<StatusRow>> {
     let req = control::request(ControlKind::Status, "", "");
     let resp = control::call(instance, req, Duration::from_secs(10))?;
     Ok(control::rows(&resp))
-}
-
-fn rss_kib(pid: u32) -> Option<u64> {
-    let text = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let line = text.lines().find(|l| l.starts_with("VmRSS:"))?;
-    line.split_whitespace().nth(1)?.parse().ok()
 }
 
 fn alive(pid: u32) -> bool {
