@@ -428,3 +428,102 @@ fn euler_and_matrix_outputs_give_the_same_orientation() {
         assert!(tilt < 9.81 * 0.995, "{form}: the sensor never tilted");
     }
 }
+
+/// A device this test plays on a real pty: the emulator's protocol state machine (`Device`) answers the
+/// driver, except that the first SetPeriod is refused with an Error message; once measuring, `samples`
+/// MTData frames go out with a frame of an unknown message id and an Error message after every third.
+struct ScriptedDevice {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<u64>>,
+}
+
+impl ScriptedDevice {
+    fn start(link: &Path, samples: u64) -> Self {
+        use gaze_imu::message::{Command as XCommand, ErrorCode, mid};
+        use gaze_sim::xsens_emu::{Device, State};
+        use serialport::SerialPort;
+        use std::io::{Read, Write};
+        let mut pty = gaze_sim::pty::open(Some(link)).unwrap();
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let flag = stop.clone();
+        let thread = std::thread::spawn(move || {
+            let mut device = Device::default();
+            let mut decoder = gaze_imu::Decoder::default();
+            let mut motion = SineMotion::default();
+            let (mut refused, mut sent, mut injected) = (false, 0u64, 0u64);
+            let mut buf = [0u8; 512];
+            pty.master.set_timeout(Duration::from_millis(10)).unwrap();
+            while !flag.load(Ordering::Relaxed) {
+                match pty.master.read(&mut buf) {
+                    Ok(n) => decoder.push(&buf[..n]),
+                    Err(_) => decoder.idle(),
+                }
+                let mut out = Vec::new();
+                while let Some(f) = decoder.next_frame() {
+                    if !refused
+                        && XCommand::from_frame(&f).is_ok_and(|c| c.mid() == mid::SET_PERIOD)
+                    {
+                        refused = true;
+                        out.extend(ErrorCode::INVALID_PERIOD.to_bytes());
+                    } else {
+                        device.handle(&f, gaze_common::clock::now_ns(), &mut out);
+                    }
+                }
+                if device.state == State::Measurement && sent < samples {
+                    out.extend(device.mtdata(&motion.measure(sent as f64 / 60.0)));
+                    sent += 1;
+                    if sent.is_multiple_of(3) {
+                        out.extend(gaze_imu::encode(0x7A, &[1, 2, 3]).unwrap());
+                        out.extend(ErrorCode::INVALID_MESSAGE.to_bytes());
+                        injected += 2;
+                    }
+                }
+                pty.master.write_all(&out).unwrap();
+            }
+            injected
+        });
+        Self {
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    /// Stops the device; the number of unknown and Error messages it sent while measuring.
+    fn stop(mut self) -> u64 {
+        self.stop.store(true, Ordering::Relaxed);
+        self.thread.take().unwrap().join().unwrap()
+    }
+}
+
+#[test]
+fn a_refused_configuration_is_retried_and_stray_messages_while_measuring_are_skipped() {
+    let name = unique();
+    let instance = Instance::new(&name).unwrap();
+    let dir = RunDir::new(&name);
+    let mut obs = Observer::new(&instance);
+    let device = ScriptedDevice::start(&dir.link(), 90);
+    let _driver = Driver::start(&instance, &dir.link());
+    obs.settle(90, Duration::from_secs(30));
+    let injected = device.stop();
+    assert_eq!(injected, 60);
+    // The Error to SetPeriod ended the first session; the port was opened again and configured.
+    assert_eq!(obs.counter("opens"), 2);
+    assert_eq!(obs.counter("setups"), 1);
+    // Unknown and Error messages while measuring are counted and skipped: the stream goes on.
+    assert!(
+        obs.counter("ignored") >= injected,
+        "{}",
+        obs.counter("ignored")
+    );
+    assert_eq!(counters(&obs.samples), (0..90).collect::<Vec<u32>>());
+    assert_eq!(obs.counter("published"), 90);
+    for c in [
+        "bad_checksum",
+        "truncated",
+        "bad_length",
+        "bad_mtdata",
+        "counter_gaps",
+    ] {
+        assert_eq!(obs.counter(c), 0, "{c}");
+    }
+}
