@@ -563,3 +563,94 @@ fn a_drive_missing_at_start_is_named() {
         "the drive that is there was set up"
     );
 }
+
+/// Replies carry no node number. On a scripted line (the emulated drives answer, except that position
+/// queries get: node 1 `OK`, node 2 an error, node 3 its position followed by a stray value line nobody
+/// asked for, as a late reply meant for another node would come) no wrong line ever passes for a position.
+#[test]
+fn wrong_kind_error_and_stray_replies_never_pass_for_a_position() {
+    use gaze_motor::codec::{Cmd, CommandSplitter, DriveError, Reply};
+    use serialport::SerialPort;
+    use std::io::{Read, Write};
+    use std::sync::Arc;
+    use std::sync::atomic::AtomicBool;
+    const STRAY: &[u8] = b"999999\r\n";
+    let cfg_path = config_file("replies", 3..6, 115200);
+    let cfg = gaze_common::config::load(&cfg_path).unwrap();
+    let mut pty = gaze_sim::pty::open(None).unwrap();
+    let (faulty, stop) = (
+        Arc::new(AtomicBool::new(false)),
+        Arc::new(AtomicBool::new(false)),
+    );
+    let line = {
+        let (faulty, stop) = (faulty.clone(), stop.clone());
+        let mut drives =
+            gaze_sim::faulhaber_emu::DriveBus::new(&EmuConfig::from_motor_config(&cfg));
+        std::thread::spawn(move || {
+            let mut splitter = CommandSplitter::new();
+            let mut queries = [0u64; 4];
+            let mut buf = [0u8; 256];
+            pty.master.set_timeout(Duration::from_millis(10)).unwrap();
+            while !stop.load(Ordering::Relaxed) {
+                let n = pty.master.read(&mut buf).unwrap_or(0);
+                let mut out = Vec::new();
+                for &b in &buf[..n] {
+                    let mut reply = Vec::new();
+                    drives.push(b, &mut reply);
+                    let query = splitter
+                        .push(b)
+                        .and_then(|l| gaze_motor::codec::Command::parse(&l).ok())
+                        .filter(|c| c.cmd == Cmd::Pos && faulty.load(Ordering::Relaxed));
+                    match query.and_then(|c| c.node) {
+                        Some(1) => reply = Reply::Ok.to_bytes(),
+                        Some(2) => reply = Reply::Error(DriveError::UnknownCommand).to_bytes(),
+                        Some(3) => reply.extend_from_slice(STRAY),
+                        _ => {}
+                    }
+                    if let Some(node) = query.and_then(|c| c.node) {
+                        queries[node as usize] += 1;
+                    }
+                    out.extend(reply);
+                }
+                pty.master.write_all(&out).unwrap();
+            }
+            queries
+        })
+    };
+    let mut driver = gaze_motor::driver::Driver::new(Box::new(pty.slave), &cfg);
+    driver.init().unwrap();
+    faulty.store(true, Ordering::Relaxed);
+    for _ in 0..30 {
+        driver
+            .cycle(&[None; gaze_common::msg::JOINTS], || false)
+            .unwrap()
+            .unwrap();
+    }
+    stop.store(true, Ordering::Relaxed);
+    let queries = line.join().unwrap();
+    assert!(
+        queries[1..].iter().all(|q| *q > 0),
+        "every drive was read: {queries:?}"
+    );
+    let states = driver.joint_states();
+    for j in 3..6 {
+        assert!(
+            states[j].angle.abs() < 1e-3,
+            "joint {j} took a wrong line for its position: {:?}",
+            states[j]
+        );
+    }
+    for j in [3, 4] {
+        assert_ne!(states[j].status & joint_status::NO_REPLY, 0, "joint {j}");
+        assert_eq!(states[j].status & joint_status::FRESH, 0, "joint {j}");
+    }
+    assert_eq!(states[5].status & joint_status::NO_REPLY, 0);
+    let s = driver.stats();
+    // `OK` and the error are replies of the wrong kind; a stray line is an extra reply or flushed input.
+    assert!(s.unexpected >= queries[1] + queries[2], "{s:?} {queries:?}");
+    assert!(
+        s.unexpected + s.late_bytes > queries[1] + queries[2],
+        "{s:?}"
+    );
+    assert_eq!(s.faults, 0);
+}
