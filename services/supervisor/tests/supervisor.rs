@@ -64,7 +64,11 @@ struct Sup {
 
 impl Sup {
     fn start(set: &str) -> Sup {
-        let instance = unique_instance();
+        Self::start_on(unique_instance(), set)
+    }
+
+    /// On a given instance (its directory is derived from the name: the same for the same instance).
+    fn start_on(instance: Instance, set: &str) -> Sup {
         let dir = std::env::temp_dir().join(format!("gaze-sup-{}", instance.name()));
         std::fs::create_dir_all(&dir).unwrap();
         let text = SUPERVISOR.replace("${RUN}", &dir.join("run").display().to_string())
@@ -635,4 +639,42 @@ fn a_second_supervisor_on_the_same_instance_is_refused_and_harms_nothing() {
         after.iter().map(|r| r.pid).collect::<Vec<_>>(),
         "the running set is untouched"
     );
+}
+
+/// Running and not a zombie: once the supervisor is gone its children are reparented, and whoever
+/// inherits them may be slow to reap.
+fn running(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| {
+        s.rsplit(')')
+            .next()
+            .is_some_and(|r| !r.trim_start().starts_with('Z'))
+    })
+}
+
+#[test]
+fn a_killed_supervisor_takes_its_children_down_and_the_next_one_starts_clean() {
+    let mut sup = Sup::start(THREE);
+    let rows = sup.wait_for(20, "all running", all_running);
+    // SAFETY: kill -9 of our own child, the supervisor.
+    unsafe { libc::kill(sup.child.id() as i32, libc::SIGKILL) };
+    sup.wait_exit(20);
+    // Their parent-death signal (SIGTERM) stops every child.
+    let end = Instant::now() + Duration::from_secs(20);
+    while rows.iter().any(|r| running(r.pid)) {
+        assert!(
+            Instant::now() < end,
+            "children outlived the supervisor: {rows:#?}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    // The dead supervisor's iceoryx2 node is still there; a new supervisor on the instance is not refused
+    // because of it, brings the set up, and leaves nothing behind when it stops.
+    let mut next = Sup::start_on(sup.instance.clone(), THREE);
+    let again = next.wait_for(20, "all running again", all_running);
+    assert!(again.iter().all(|r| rows.iter().all(|o| o.pid != r.pid)));
+    let resp = next.call(ControlKind::Shutdown, "", "");
+    assert!(resp.ok, "{}", control::message(&resp));
+    assert!(next.wait_exit(20).success(), "{}", next.log());
+    let left = topics::leftover_resources(&next.instance);
+    assert!(left.is_empty(), "{left:?}\n{}", next.log());
 }
