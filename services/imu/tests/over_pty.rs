@@ -386,6 +386,29 @@ fn the_stream_resumes_after_the_pty_closes_and_reopens() {
     assert!(obs.samples.windows(2).all(|w| w[1].seq == w[0].seq + 1));
 }
 
+#[test]
+fn a_device_that_falls_silent_is_reopened_and_configured_again() {
+    let name = unique();
+    let instance = Instance::new(&name).unwrap();
+    let dir = RunDir::new(&name);
+    let mut obs = Observer::new(&instance);
+    // 60 samples, then the emulator stays on the line but sends nothing (and answers configuration).
+    let emu = emulator(dir.link(), FaultPlan::default(), 60, None);
+    let _driver = Driver::start(&instance, &dir.link());
+    obs.settle(60, Duration::from_secs(30));
+    // No MTData for `silence_timeout_ms` (1 s): the port is closed, opened again and the device configured
+    // again (wide margin: the machine may be loaded).
+    let again = obs.until(Duration::from_secs(20), |o| {
+        o.last_health.as_ref().is_some_and(|h| {
+            h.counter("opens").unwrap_or(0) >= 2 && h.counter("setups").unwrap_or(0) >= 2
+        })
+    });
+    assert!(again, "never reconfigured: {:?}", obs.last_health);
+    emu.stop().unwrap();
+    assert_eq!(obs.samples.len(), 60, "nothing published from silence");
+    assert_eq!(obs.counter("counter_gaps"), 0);
+}
+
 /// With Euler angles or a matrix on the wire, the published quaternion still carries the measured gravity
 /// back up: R · acc = (0, 0, g) for the emulator's sensor at rest in position.
 #[test]
