@@ -390,20 +390,40 @@ impl Bus {
         topic: &Topic<T>,
     ) -> Result<Sub<T>, BusError> {
         let (full, name, svc) = self.pubsub_service(topic)?;
-        let subscriber = svc
-            .subscriber_builder()
-            .buffer_size(topic.qos.subscriber_buffer)
-            .create()
-            .map_err(iox("create subscriber", &full))?;
         let listener = self
             .event_service(&full, &name)?
             .listener_builder()
             .create()
             .map_err(iox("create listener", &full))?;
         Ok(Sub {
-            subscriber,
+            polled: Self::polled(topic, full, svc)?,
             listener,
-            service: full,
+        })
+    }
+
+    /// A subscriber that no publisher notifies: drain it on your own schedule, at least once per
+    /// `subscriber_buffer` samples of the topic, or the oldest are overwritten.
+    pub fn polled_subscriber<T: Debug + ZeroCopySend + Copy + 'static>(
+        &self,
+        topic: &Topic<T>,
+    ) -> Result<PolledSub<T>, BusError> {
+        let (full, _, svc) = self.pubsub_service(topic)?;
+        Self::polled(topic, full, svc)
+    }
+
+    fn polled<T: Debug + ZeroCopySend + Copy + 'static>(
+        topic: &Topic<T>,
+        service: String,
+        svc: PubSubFactory<T, ()>,
+    ) -> Result<PolledSub<T>, BusError> {
+        let subscriber = svc
+            .subscriber_builder()
+            .buffer_size(topic.qos.subscriber_buffer)
+            .create()
+            .map_err(iox("create subscriber", &service))?;
+        Ok(PolledSub {
+            subscriber,
+            service,
         })
     }
 
@@ -457,20 +477,36 @@ impl Bus {
 
     pub fn frame_subscriber(&self, eye: Eye) -> Result<FrameSub, BusError> {
         let (full, name, svc) = self.frame_service(eye)?;
-        let subscriber = svc
-            .subscriber_builder()
-            .buffer_size(CAMERA[eye.index()].qos.subscriber_buffer)
-            .create()
-            .map_err(iox("create frame subscriber", &full))?;
         let listener = self
             .event_service(&full, &name)?
             .listener_builder()
             .create()
             .map_err(iox("create listener", &full))?;
         Ok(FrameSub {
-            subscriber,
+            polled: Self::polled_frames(eye, full, svc)?,
             listener,
-            service: full,
+        })
+    }
+
+    /// A frame subscriber that no publisher notifies: see `polled_subscriber`.
+    pub fn polled_frame_subscriber(&self, eye: Eye) -> Result<PolledFrameSub, BusError> {
+        let (full, _, svc) = self.frame_service(eye)?;
+        Self::polled_frames(eye, full, svc)
+    }
+
+    fn polled_frames(
+        eye: Eye,
+        service: String,
+        svc: PubSubFactory<[u8], FrameHeader>,
+    ) -> Result<PolledFrameSub, BusError> {
+        let subscriber = svc
+            .subscriber_builder()
+            .buffer_size(CAMERA[eye.index()].qos.subscriber_buffer)
+            .create()
+            .map_err(iox("create frame subscriber", &service))?;
+        Ok(PolledFrameSub {
+            subscriber,
+            service,
         })
     }
 
@@ -560,11 +596,43 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Pub<T> {
     }
 }
 
+/// A typed subscriber without a listener, for observers that poll on their own schedule (the recorder,
+/// tools): a publisher notifies each listener with a syscall on its own hot path, so observers must not
+/// add listeners to the control path's topics.
+pub struct PolledSub<T: Debug + ZeroCopySend + 'static> {
+    subscriber: Subscriber<Ipc, T, ()>,
+    service: String,
+}
+
+impl<T: Debug + ZeroCopySend + Copy + 'static> PolledSub<T> {
+    /// The next sample, copied out.
+    pub fn receive(&self) -> Result<Option<T>, BusError> {
+        Ok(self
+            .subscriber
+            .receive()
+            .map_err(iox("receive", &self.service))?
+            .map(|s| *s.payload()))
+    }
+
+    /// Hands every queued sample to `f`, oldest first. Returns how many.
+    pub fn drain(&self, mut f: impl FnMut(T)) -> Result<usize, BusError> {
+        let mut n = 0;
+        while let Some(s) = self.receive()? {
+            f(s);
+            n += 1;
+        }
+        Ok(n)
+    }
+
+    pub fn service(&self) -> &str {
+        &self.service
+    }
+}
+
 /// A typed subscriber with the listener to attach to a WaitSet.
 pub struct Sub<T: Debug + ZeroCopySend + 'static> {
-    subscriber: Subscriber<Ipc, T, ()>,
+    polled: PolledSub<T>,
     listener: Listener<Ipc>,
-    service: String,
 }
 
 impl<T: Debug + ZeroCopySend + Copy + 'static> Sub<T> {
@@ -581,22 +649,13 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Sub<T> {
 
     /// The next sample, copied out.
     pub fn receive(&self) -> Result<Option<T>, BusError> {
-        Ok(self
-            .subscriber
-            .receive()
-            .map_err(iox("receive", &self.service))?
-            .map(|s| *s.payload()))
+        self.polled.receive()
     }
 
     /// Clears wake-ups and hands every queued sample to `f`, oldest first. Returns how many.
-    pub fn drain(&self, mut f: impl FnMut(T)) -> Result<usize, BusError> {
+    pub fn drain(&self, f: impl FnMut(T)) -> Result<usize, BusError> {
         self.clear_events();
-        let mut n = 0;
-        while let Some(s) = self.receive()? {
-            f(s);
-            n += 1;
-        }
-        Ok(n)
+        self.polled.drain(f)
     }
 
     /// Sleeps until a publisher notifies or `timeout` passes, consuming no sample (for tools; services use a
@@ -621,7 +680,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Sub<T> {
     }
 
     pub fn service(&self) -> &str {
-        &self.service
+        self.polled.service()
     }
 }
 
@@ -682,25 +741,15 @@ impl FramePub {
     }
 }
 
-/// Camera frame subscriber: frames are read in place from shared memory.
-pub struct FrameSub {
+/// Camera frame subscriber without a listener (the recorder): see `PolledSub`.
+pub struct PolledFrameSub {
     subscriber: Subscriber<Ipc, [u8], FrameHeader>,
-    listener: Listener<Ipc>,
     service: String,
 }
 
-impl FrameSub {
-    pub fn listener(&self) -> &Listener<Ipc> {
-        &self.listener
-    }
-
-    pub fn clear_events(&self) {
-        let _ = self.listener.try_wait(|_| {});
-    }
-
+impl PolledFrameSub {
     /// Hands every queued frame to `f` in place (header, pixels), oldest first.
     pub fn drain(&self, mut f: impl FnMut(&FrameHeader, &[u8])) -> Result<usize, BusError> {
-        self.clear_events();
         let mut n = 0;
         while let Some(s) = self
             .subscriber
@@ -718,6 +767,32 @@ impl FrameSub {
     }
 }
 
+/// Camera frame subscriber: frames are read in place from shared memory.
+pub struct FrameSub {
+    polled: PolledFrameSub,
+    listener: Listener<Ipc>,
+}
+
+impl FrameSub {
+    pub fn listener(&self) -> &Listener<Ipc> {
+        &self.listener
+    }
+
+    pub fn clear_events(&self) {
+        let _ = self.listener.try_wait(|_| {});
+    }
+
+    /// Clears wake-ups and hands every queued frame to `f` in place (header, pixels), oldest first.
+    pub fn drain(&self, f: impl FnMut(&FrameHeader, &[u8])) -> Result<usize, BusError> {
+        self.clear_events();
+        self.polled.drain(f)
+    }
+
+    pub fn service(&self) -> &str {
+        self.polled.service()
+    }
+}
+
 /// Runs a service's WaitSet loop: `on_event` handles each wake-up; the first error it returns stops the loop
 /// and is returned. Returns normally on a termination request (SIGTERM, SIGINT).
 pub fn run_waitset<E: From<BusError>>(
@@ -725,13 +800,21 @@ pub fn run_waitset<E: From<BusError>>(
     mut on_event: impl FnMut(WaitSetAttachmentId<Ipc>) -> Result<(), E>,
 ) -> Result<iceoryx2::waitset::WaitSetRunResult, E> {
     let mut failure = None;
-    let result = ws.wait_and_process(|id| match on_event(id) {
-        Ok(()) => CallbackProgression::Continue,
-        Err(e) => {
-            failure = Some(e);
-            CallbackProgression::Stop
+    let result = loop {
+        let result = ws.wait_and_process(|id| match on_event(id) {
+            Ok(()) => CallbackProgression::Continue,
+            Err(e) => {
+                failure = Some(e);
+                CallbackProgression::Stop
+            }
+        });
+        // iceoryx2 reports every EINTR of its wait as `Interrupt`, also one without a signal: a stop and
+        // continue (SIGSTOP/SIGCONT, a debugger attaching). Waiting again returns `TerminationRequest` at
+        // once if SIGINT or SIGTERM was what interrupted it.
+        if !matches!(result, Ok(iceoryx2::waitset::WaitSetRunResult::Interrupt)) {
+            break result;
         }
-    });
+    };
     if let Some(e) = failure {
         return Err(e);
     }

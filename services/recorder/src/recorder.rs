@@ -1,4 +1,8 @@
-//! The live recorder: one more subscriber of every service, asleep in a WaitSet until data arrives.
+//! The live recorder: one more subscriber of every service, draining them all every `POLL_PERIOD`.
+//!
+//! Its subscribers have no listeners: a publisher pays a syscall per listener it notifies, and the recorder
+//! must cost the control path nothing. `POLL_PERIOD` is well inside the shortest span the subscriber
+//! buffers hold (2 frames at 30 fps, 8 commands at 120 Hz: 66 ms).
 //!
 //! The receiving thread copies each sample out of shared memory, counts it, and hands it to the writer
 //! thread through a `DropQueue`. Camera frames are recorded at a reduced rate (they are 150 kB–1.8 MB each);
@@ -14,7 +18,7 @@ use gaze_common::health::{HEARTBEAT_PERIOD_NS, Heartbeat};
 use gaze_common::msg::{Eye, Health, ProcState};
 use gaze_common::topics::{
     Bus, BusError, EYE_COMMAND, HEALTH, IMU, Instance, Ipc, MOTOR_STATE, NECK_COMMAND, Pub, TARGET,
-    TRUTH,
+    TRUTH, run_waitset,
 };
 use iceoryx2::prelude::*;
 use std::collections::BTreeMap;
@@ -23,6 +27,9 @@ use std::time::Duration;
 
 /// The process name on the bus and in heartbeats.
 pub const PROCESS: &str = "recorder";
+
+/// How often every subscriber is drained.
+const POLL_PERIOD: Duration = Duration::from_millis(10);
 
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
@@ -152,16 +159,16 @@ pub fn record(instance: &Instance, opts: &RecordOptions) -> Result<RecordSummary
         .spawn(move || writer::run(sink, rx))
         .map_err(|e| RecordError::WaitSet(format!("spawn writer: {e}")))?;
 
-    let imu = bus.subscriber(&IMU)?;
-    let target = bus.subscriber(&TARGET)?;
-    let eye_command = bus.subscriber(&EYE_COMMAND)?;
-    let neck_command = bus.subscriber(&NECK_COMMAND)?;
-    let motor_state = bus.subscriber(&MOTOR_STATE)?;
-    let health = bus.subscriber(&HEALTH)?;
-    let truth = bus.subscriber(&TRUTH)?;
+    let imu = bus.polled_subscriber(&IMU)?;
+    let target = bus.polled_subscriber(&TARGET)?;
+    let eye_command = bus.polled_subscriber(&EYE_COMMAND)?;
+    let neck_command = bus.polled_subscriber(&NECK_COMMAND)?;
+    let motor_state = bus.polled_subscriber(&MOTOR_STATE)?;
+    let health = bus.polled_subscriber(&HEALTH)?;
+    let truth = bus.polled_subscriber(&TRUTH)?;
     let cameras = [
-        bus.frame_subscriber(Eye::Left)?,
-        bus.frame_subscriber(Eye::Right)?,
+        bus.polled_frame_subscriber(Eye::Left)?,
+        bus.polled_frame_subscriber(Eye::Right)?,
     ];
     let mut rx_state = Receiver {
         queue,
@@ -175,65 +182,37 @@ pub fn record(instance: &Instance, opts: &RecordOptions) -> Result<RecordSummary
     let ws = WaitSetBuilder::new()
         .create::<Ipc>()
         .map_err(|e| ws_err(&e))?;
-    let listeners = [
-        imu.listener(),
-        target.listener(),
-        eye_command.listener(),
-        neck_command.listener(),
-        motor_state.listener(),
-        health.listener(),
-        truth.listener(),
-        cameras[0].listener(),
-        cameras[1].listener(),
-    ];
-    let _guards = listeners
-        .iter()
-        .map(|l| ws.attach_notification(*l))
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| ws_err(&e))?;
-    let tick = ws
-        .attach_interval(Duration::from_nanos(HEARTBEAT_PERIOD_NS))
-        .map_err(|e| ws_err(&e))?;
+    let _tick = ws.attach_interval(POLL_PERIOD).map_err(|e| ws_err(&e))?;
     rx_state.beat();
     tracing::info!(out = %out.display(), instance = instance.name(), "recording");
 
-    let mut failure = None;
-    let result = ws.wait_and_process(|id| {
-        if id.has_event_from(&tick) {
+    let mut last_beat = now_ns();
+    let result = run_waitset(&ws, |_| -> Result<(), BusError> {
+        if now_ns().saturating_sub(last_beat) >= HEARTBEAT_PERIOD_NS {
+            last_beat = now_ns();
             rx_state.beat();
-            return CallbackProgression::Continue;
         }
-        // Whichever listener woke us, drain everything: cheap, and no wake-up is left pending.
-        let drained = (|| -> Result<(), BusError> {
-            let r = &mut rx_state;
-            imu.drain(|m| r.take(Record::Imu(m)))?;
-            target.drain(|m| r.take(Record::Target(m)))?;
-            eye_command.drain(|m| r.take(Record::EyeCommand(m)))?;
-            neck_command.drain(|m| r.take(Record::NeckCommand(m)))?;
-            motor_state.drain(|m| r.take(Record::MotorState(m)))?;
-            health.drain(|m| r.take(Record::Health(m)))?;
-            truth.drain(|m| r.take(Record::Truth(m)))?;
-            for (eye, cam) in Eye::BOTH.into_iter().zip(&cameras) {
-                cam.drain(|header, pixels| {
-                    r.stats.count(Channel::camera(eye));
-                    if r.throttles[eye.index()].take(header.t_ns) {
-                        r.queue.push(Record::Frame {
-                            eye,
-                            header: *header,
-                            pixels: pixels.to_vec(),
-                        });
-                    }
-                })?;
-            }
-            Ok(())
-        })();
-        match drained {
-            Ok(()) => CallbackProgression::Continue,
-            Err(e) => {
-                failure = Some(e);
-                CallbackProgression::Stop
-            }
+        let r = &mut rx_state;
+        imu.drain(|m| r.take(Record::Imu(m)))?;
+        target.drain(|m| r.take(Record::Target(m)))?;
+        eye_command.drain(|m| r.take(Record::EyeCommand(m)))?;
+        neck_command.drain(|m| r.take(Record::NeckCommand(m)))?;
+        motor_state.drain(|m| r.take(Record::MotorState(m)))?;
+        health.drain(|m| r.take(Record::Health(m)))?;
+        truth.drain(|m| r.take(Record::Truth(m)))?;
+        for (eye, cam) in Eye::BOTH.into_iter().zip(&cameras) {
+            cam.drain(|header, pixels| {
+                r.stats.count(Channel::camera(eye));
+                if r.throttles[eye.index()].take(header.t_ns) {
+                    r.queue.push(Record::Frame {
+                        eye,
+                        header: *header,
+                        pixels: pixels.to_vec(),
+                    });
+                }
+            })?;
         }
+        Ok(())
     });
     let summary_received: u64 = Channel::ALL
         .iter()
@@ -249,10 +228,7 @@ pub fn record(instance: &Instance, opts: &RecordOptions) -> Result<RecordSummary
     // Closing the queue ends the writer's loop; it then writes the summary.
     drop(rx_state);
     let written = writer.join().map_err(|_| RecordError::WriterPanicked)??;
-    if let Some(e) = failure {
-        return Err(e.into());
-    }
-    result.map_err(|e| ws_err(&e))?;
+    result?;
     Ok(RecordSummary {
         path: out,
         received: summary_received,

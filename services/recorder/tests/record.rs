@@ -88,6 +88,12 @@ fn records_what_is_published_and_finishes_on_sigterm() {
     let mut recorder = start_recorder(&instance, &out, "1000");
     // Its first heartbeat comes after every subscriber exists.
     recorder_beat(&health, Duration::from_secs(20), |_| true);
+    // A stop and continue (SIGSTOP/SIGCONT, a debugger attaching) must not end it: it records on below.
+    for sig in [libc::SIGSTOP, libc::SIGCONT] {
+        // SAFETY: kill(2) on our own child's pid.
+        unsafe { libc::kill(recorder.0.id() as i32, sig) };
+        std::thread::sleep(Duration::from_millis(200));
+    }
 
     let base = 5_000_000_000u64;
     for seq in 1..=20u64 {

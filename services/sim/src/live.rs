@@ -118,8 +118,9 @@ pub fn run_with(
     // Subscribe before the set starts so no truth is missed.
     let bus = Bus::open(instance, "live-experiment")?;
     let truth_sub = bus.subscriber(&TRUTH)?;
-    let motor_sub = bus.subscriber(&MOTOR_STATE)?;
-    let command_sub = bus.subscriber(&EYE_COMMAND)?;
+    // Polled (drained at every truth sample): an observer must not add listeners to the control path.
+    let motor_sub = bus.polled_subscriber(&MOTOR_STATE)?;
+    let command_sub = bus.polled_subscriber(&EYE_COMMAND)?;
     let mut sup = Supervisor(
         Command::new(&supervisor_bin)
             .args(["run", "--config"])

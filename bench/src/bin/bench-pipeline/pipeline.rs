@@ -280,8 +280,9 @@ pub fn measure_window(
     motor_period_ms: f64,
 ) -> anyhow::Result<Window> {
     let bus = Bus::open(instance, "bench-window")?;
-    let states = bus.subscriber(&MOTOR_STATE)?;
-    let commands = bus.subscriber(&EYE_COMMAND)?;
+    // Polled: a listener would add a notification to each hop it measures.
+    let states = bus.polled_subscriber(&MOTOR_STATE)?;
+    let commands = bus.polled_subscriber(&EYE_COMMAND)?;
     let health = bus.subscriber(&HEALTH)?;
     let rows = status(instance)?;
     let procs: Vec<(String, u32)> = rows
@@ -301,7 +302,7 @@ pub fn measure_window(
     let mut pending: Vec<MotorState> = Vec::new();
     let mut next_sample = t0;
     while now_ns() < end {
-        states.wait(Duration::from_millis(20));
+        std::thread::sleep(Duration::from_millis(10));
         // States first, then commands: a state's command was published before it, so it is in the map.
         states.drain(|s| pending.push(s))?;
         commands.drain(|c| {

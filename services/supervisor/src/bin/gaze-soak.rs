@@ -210,8 +210,9 @@ fn watch(
 ) -> anyhow::Result<()> {
     let bus = Bus::open(&instance, &format!("soak{}", std::process::id()))?;
     let health = bus.subscriber(&HEALTH)?;
-    let commands = bus.subscriber(&EYE_COMMAND)?;
-    let states = bus.subscriber(&MOTOR_STATE)?;
+    // Polled: the watcher must not add a listener to the control path's topics.
+    let commands = bus.polled_subscriber(&EYE_COMMAND)?;
+    let states = bus.polled_subscriber(&MOTOR_STATE)?;
     while !stop.load(Ordering::Relaxed) {
         health.wait(Duration::from_millis(10));
         let now = now_ns();
