@@ -13,7 +13,10 @@ const FILE: &str = "fuzz/config.toml";
 fn check<T: DeserializeOwned + Validate>(text: &str) {
     if let Err(e) = parse::<T>(text, Path::new(FILE)) {
         let message = e.to_string();
-        assert!(message.starts_with(FILE), "error without the file: {message}");
+        assert!(
+            message.starts_with(FILE),
+            "error without the file: {message}"
+        );
         if let ConfigError::Invalid { key, .. } = &e {
             assert!(!key.is_empty(), "error without a key: {message}");
         }

@@ -633,11 +633,10 @@ fn wrong_kind_error_and_stray_replies_never_pass_for_a_position() {
         "every drive was read: {queries:?}"
     );
     let states = driver.joint_states();
-    for j in 3..6 {
+    for (j, s) in states.iter().enumerate().take(6).skip(3) {
         assert!(
-            states[j].angle.abs() < 1e-3,
-            "joint {j} took a wrong line for its position: {:?}",
-            states[j]
+            s.angle.abs() < 1e-3,
+            "joint {j} took a wrong line for its position: {s:?}"
         );
     }
     for j in [3, 4] {
