@@ -693,6 +693,8 @@ pub struct FramePub {
 
 impl FramePub {
     /// Loans `header.bytes_used` bytes, lets `fill` write them in place (the one copy), sends, notifies.
+    /// `fill` must write every byte: the slot is not cleared first (that would be a second pass over the
+    /// frame), so a byte it skips still holds an older frame's.
     pub fn send_with(
         &self,
         header: FrameHeader,
@@ -701,10 +703,15 @@ impl FramePub {
         let len = header.bytes_used as usize;
         let mut sample = self
             .publisher
-            .loan_slice(len)
+            .loan_slice_uninit(len)
             .map_err(iox("loan frame", &self.service))?;
         *sample.user_header_mut() = header;
-        fill(sample.payload_mut());
+        let slot = sample.payload_mut();
+        // SAFETY: the slot is mapped shared memory: its bytes hold an earlier frame or the zeros the OS
+        // mapped, never undefined values, so viewing them as `u8` is sound; after `fill` they are the frame.
+        fill(unsafe { &mut *(slot as *mut [std::mem::MaybeUninit<u8>] as *mut [u8]) });
+        // SAFETY: as above, every byte is initialised.
+        let sample = unsafe { sample.assume_init() };
         let n = sample.send().map_err(iox("send frame", &self.service))?;
         self.notifier
             .notify()
@@ -712,15 +719,8 @@ impl FramePub {
         Ok(n)
     }
 
-    pub fn service(&self) -> &str {
-        &self.service
-    }
-}
-
-impl FramePub {
-    /// Loans `pixels.len()` bytes without initialising them, copies `pixels` in (the one copy), sends,
-    /// notifies. For a frame already in the producer's memory (a V4L2 buffer); `send_with` zero-fills its
-    /// loan before `fill` runs, a second pass over the frame.
+    /// Loans `pixels.len()` bytes, copies `pixels` in (the one copy), sends, notifies. For a frame already
+    /// in the producer's memory (a V4L2 buffer).
     pub fn send_slice(&self, header: FrameHeader, pixels: &[u8]) -> Result<usize, BusError> {
         let mut sample = self
             .publisher
@@ -738,6 +738,10 @@ impl FramePub {
             .notify()
             .map_err(iox("notify", &self.service))?;
         Ok(n)
+    }
+
+    pub fn service(&self) -> &str {
+        &self.service
     }
 }
 

@@ -364,24 +364,34 @@ fn targets(w: &Window, ipc: &FloorResult, frames: &[FrameCase]) -> BTreeMap<&'st
             .iter()
             .find(|c| c.placement == "pipeline" && c.width == width && c.consumers == consumers)
     };
-    for (width, ratio_key, flat_key) in [
+    for (width, ratio_key, publish_key, delivery_key) in [
         (
             320,
             "frames_320x240_3_consumers_uds_over_iceoryx2",
-            "frames_320x240_iceoryx2_3_over_1_consumer",
+            "frames_320x240_iceoryx2_publish_3_over_1_consumer",
+            "frames_320x240_iceoryx2_delivery_3_over_1_consumer",
         ),
         (
             1280,
             "frames_1280x720_3_consumers_uds_over_iceoryx2",
-            "frames_1280x720_iceoryx2_3_over_1_consumer",
+            "frames_1280x720_iceoryx2_publish_3_over_1_consumer",
+            "frames_1280x720_iceoryx2_delivery_3_over_1_consumer",
         ),
     ] {
         if let (Some(one), Some(three)) = (case(width, 1), case(width, 3)) {
             t.insert(ratio_key, Target::ge(three.uds_over_iceoryx2_p50, 3.0));
-            // "Flat in the number of consumers": three cost at most a quarter more than one (UDS, a
-            // write and a read per consumer, grows about threefold).
+            // "Flat in the number of consumers": three cost at most a quarter more than one (UDS, a write
+            // and a read per consumer, grows about threefold). Judged on what the producer pays per frame,
+            // and, stricter, on delivery to the last consumer (each consumer is still a wake-up).
             t.insert(
-                flat_key,
+                publish_key,
+                Target::le(
+                    three.publish_us.iceoryx2.p50 / one.publish_us.iceoryx2.p50,
+                    1.25,
+                ),
+            );
+            t.insert(
+                delivery_key,
                 Target::le(three.iceoryx2_us.p50 / one.iceoryx2_us.p50, 1.25),
             );
         }
