@@ -95,7 +95,9 @@ fn main() -> Result<()> {
     let bus = Bus::open(&instance, "fusion")?;
     let imu = bus.subscriber(&IMU)?;
     let target = bus.subscriber(&TARGET)?;
-    let motor = bus.subscriber(&MOTOR_STATE)?;
+    // Polled before every step (no listener): a listener would cost gaze-motor a notification per bus cycle
+    // and wake fusion after each one for nothing.
+    let motor = bus.polled_subscriber(&MOTOR_STATE)?;
     let health_in = bus.subscriber(&HEALTH)?;
     let commands = bus.publisher(&EYE_COMMAND)?;
     let health_out = bus.publisher(&HEALTH)?;
@@ -119,7 +121,6 @@ fn main() -> Result<()> {
         target.listener(),
         Duration::from_millis(args.vision_deadline_ms),
     )?;
-    let motor_guard = ws.attach_notification(motor.listener())?;
     let health_guard = ws.attach_notification(health_in.listener())?;
     let idle_period = Duration::from_secs_f64(1.0 / args.idle_rate_hz.clamp(1.0, 1000.0));
     let tick_guard = ws.attach_interval(idle_period)?;
@@ -127,6 +128,7 @@ fn main() -> Result<()> {
     tracing::info!(scheme = ?args.scheme, instance = instance.name(), "fusion running");
 
     let result = run_waitset(&ws, |id| -> anyhow::Result<()> {
+        motor.drain(|st| svc.fusion.motor_state(&st))?;
         if id.has_event_from(&imu_guard) {
             imu.drain(|s| {
                 if let Some(prev) = svc.last_imu_seq
@@ -162,9 +164,6 @@ fn main() -> Result<()> {
             })?;
         } else if id.has_missed_deadline(&target_guard) {
             svc.set_inputs(svc.imu_ok, false);
-        }
-        if id.has_event_from(&motor_guard) {
-            motor.drain(|st| svc.fusion.motor_state(&st))?;
         }
         if id.has_event_from(&health_guard) {
             health_in.drain(|h| {

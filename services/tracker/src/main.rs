@@ -98,7 +98,9 @@ fn main() -> Result<()> {
         .iter()
         .map(|&e| bus.frame_subscriber(e).map(|s| (e, s)))
         .collect::<Result<_, _>>()?;
-    let motor = bus.subscriber(&MOTOR_STATE)?;
+    // Polled at every wake-up (the latest encoder angles are all it needs): a listener would cost gaze-motor
+    // a notification per cycle and wake this process at 60 Hz for nothing.
+    let motor = bus.polled_subscriber(&MOTOR_STATE)?;
     let target = bus.publisher(&TARGET)?;
     let health = bus.publisher(&HEALTH)?;
     let mut heartbeat = Heartbeat::new(&process);
@@ -115,7 +117,6 @@ fn main() -> Result<()> {
         .iter()
         .map(|(_, s)| ws.attach_notification(s.listener()))
         .collect::<Result<Vec<_>, _>>()?;
-    let motor_guard = ws.attach_notification(motor.listener())?;
     let beat_guard = ws.attach_interval(Duration::from_nanos(HEARTBEAT_PERIOD_NS))?;
     let mut counters = Counters::default();
     let mut seq = 0u64;
@@ -128,17 +129,15 @@ fn main() -> Result<()> {
     );
 
     let result = run_waitset(&ws, |att| -> anyhow::Result<()> {
-        if att.has_event_from(&motor_guard) {
-            motor.drain(|m| {
-                depth.set_eye_angles(EYE_JOINT_BASE.map(|b| {
-                    [
-                        m.joints[b].angle,
-                        m.joints[b + 1].angle,
-                        m.joints[b + 2].angle,
-                    ]
-                }))
-            })?;
-        }
+        motor.drain(|m| {
+            depth.set_eye_angles(EYE_JOINT_BASE.map(|b| {
+                [
+                    m.joints[b].angle,
+                    m.joints[b + 1].angle,
+                    m.joints[b + 2].angle,
+                ]
+            }))
+        })?;
         for ((eye, sub), guard) in frames.iter().zip(&frame_guards) {
             if !att.has_event_from(guard) {
                 continue;

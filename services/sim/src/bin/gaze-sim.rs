@@ -152,7 +152,8 @@ fn main() -> Result<()> {
     let truth_pub = bus.publisher(&TRUTH)?;
     let neck_pub = bus.publisher(&NECK_COMMAND)?;
     let health = bus.publisher(&HEALTH)?;
-    let commands = bus.subscriber(&EYE_COMMAND)?;
+    // Polled: it only waits for the first command, and a listener would cost fusion a notification per cycle.
+    let commands = bus.polled_subscriber(&EYE_COMMAND)?;
     let fps = args.fps.unwrap_or(plant_cfg.camera.fps);
     let target = plant.target();
     let mut renderers = [0u64, 1].map(|e| vision::renderer(&plant_cfg, &target, args.seed * 2 + e));
