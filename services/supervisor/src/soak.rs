@@ -16,22 +16,34 @@ pub enum Fault {
     Silence(u8),
     /// A subscriber restarted under running publishers (`ctl restart NAME`).
     RestartSubscriber(String),
+    /// A process stopped (SIGSTOP) for `FREEZE`, then continued: it must go on with the same pid, and what
+    /// it held back meanwhile is stale (the motor must not execute it).
+    Freeze(String),
 }
 
 /// Subscribers restarted while the stubs keep publishing.
 pub const SUBSCRIBERS: [&str; 2] = ["fusion", "tracker"];
 
-/// The `k`-th fault: every other step kills the next process in turn; in between, serial faults and
-/// subscriber restarts alternate.
+/// Processes frozen in turn.
+pub const FROZEN: [&str; 3] = ["fusion", "tracker", "motor"];
+
+/// How long a freeze lasts: well past every command deadline, well under the soak set's heartbeat timeout
+/// (1 s), so the supervisor must not call it hung.
+pub const FREEZE: std::time::Duration = std::time::Duration::from_millis(400);
+
+/// The `k`-th fault: every other step kills the next process in turn; in between, serial faults,
+/// subscriber restarts and freezes take turns.
 pub fn fault(k: usize, victims: &[String], nodes: &[u8]) -> Fault {
     let half = k / 2;
     if k.is_multiple_of(2) && !victims.is_empty() {
         return Fault::Kill(victims[half % victims.len()].clone());
     }
-    match half % 3 {
+    let round = half / 4;
+    match half % 4 {
         0 => Fault::Garbage,
-        1 if !nodes.is_empty() => Fault::Silence(nodes[(half / 3) % nodes.len()]),
-        _ => Fault::RestartSubscriber(SUBSCRIBERS[(half / 3) % SUBSCRIBERS.len()].to_string()),
+        1 if !nodes.is_empty() => Fault::Silence(nodes[round % nodes.len()]),
+        3 => Fault::Freeze(FROZEN[round % FROZEN.len()].to_string()),
+        _ => Fault::RestartSubscriber(SUBSCRIBERS[round % SUBSCRIBERS.len()].to_string()),
     }
 }
 
@@ -188,9 +200,9 @@ mod tests {
                 Fault::Garbage,
                 Fault::Silence(4),
                 Fault::RestartSubscriber("fusion".into()),
+                Fault::Freeze("fusion".into()),
                 Fault::Garbage,
                 Fault::Silence(7),
-                Fault::RestartSubscriber("tracker".into()),
             ]
         );
     }

@@ -90,8 +90,8 @@ fn short_soak_keeps_every_invariant() {
     };
     assert_eq!(n("stale_commands_executed"), 0, "{text}");
     assert_eq!(n("nan_commands"), 0, "{text}");
-    // 11 faults in 90 s: kill -9 of imu, cameras, motor, tracker, fusion and the bus, and the serial and
-    // subscriber faults between; every kill was followed by a restart (a new pid's first heartbeat).
+    // 11 faults in 90 s: kill -9 of imu, cameras, motor, tracker, fusion and the bus, and the serial,
+    // subscriber and freeze faults between; every kill was followed by a restart (a new pid's first heartbeat).
     assert!(n("kills") >= 5, "{text}");
     assert!(r["not_restarted"].as_array().unwrap().is_empty(), "{text}");
     let restarts = &r["restarts_by_process"];
@@ -107,6 +107,11 @@ fn short_soak_keeps_every_invariant() {
     );
     // The pipeline kept running between the faults: well over half of 60 Hz × 90 s commands.
     assert!(n("cycles") > 2000, "{text}");
+    // The freeze (SIGSTOP for 0.4 s, then SIGCONT) of fusion: the same process went on.
+    let freezes = &r["freezes"];
+    assert!(freezes["injected"].as_u64().unwrap() >= 1, "{text}");
+    assert_eq!(freezes["survived"], freezes["injected"], "{text}");
+    assert!(freezes["ended"].as_array().unwrap().is_empty(), "{text}");
     assert_eq!(r["iceoryx2_resources"]["after"], 0, "{text}");
     assert!(r["processes_left"].as_array().unwrap().is_empty(), "{text}");
     assert!(status.success(), "gaze-soak exited {status}: {text}");

@@ -49,6 +49,8 @@ const MS: u64 = 1_000_000;
 const RESTART_TIMEOUT: Duration = Duration::from_secs(30);
 /// How long a silenced drive stays silent.
 const SILENCE: Duration = Duration::from_secs(2);
+/// When a frozen process is checked after it was continued.
+const FREEZE_CHECK: Duration = Duration::from_secs(2);
 /// IMU gaps at fusion this soon after an injected IMU-side fault is resolved are the injected ones.
 const GAP_GRACE_NS: u64 = 2 * S;
 /// RSS growth is measured from this long after a process starts (allocation at start-up is not growth).
@@ -382,10 +384,12 @@ fn main() -> anyhow::Result<()> {
     let mut rss: BTreeMap<String, RssTrack> = BTreeMap::new();
     let mut seen_pids: Vec<u32> = Vec::new();
     let mut rows: Vec<StatusRow> = Vec::new();
+    let mut frozen: Vec<(String, u32, Instant)> = Vec::new();
+    let (mut freezes_survived, mut freeze_failed) = (0u32, Vec::<String>::new());
 
     loop {
         let injecting = t0.elapsed() < run_for;
-        if !injecting && pending.is_empty() {
+        if !injecting && pending.is_empty() && frozen.is_empty() {
             break;
         }
         if t0.elapsed() > run_for + RESTART_TIMEOUT {
@@ -442,6 +446,19 @@ fn main() -> anyhow::Result<()> {
                 }
             });
         }
+        // Frozen processes resumed: still the same pid, running.
+        frozen.retain(|(name, pid, check_at)| {
+            if Instant::now() < *check_at {
+                return true;
+            }
+            if alive(*pid) && rows.iter().any(|r| &r.name == name && r.pid == *pid) {
+                freezes_survived += 1;
+            } else {
+                tracing::error!(process = %name, pid, "did not survive a stop and continue");
+                freeze_failed.push(name.clone());
+            }
+            false
+        });
         if let Some((node, until)) = silenced
             && Instant::now() >= until
         {
@@ -454,7 +471,9 @@ fn main() -> anyhow::Result<()> {
         // A process that is not running (still restarting) is faulted as soon as it is back.
         let f = soak::fault(k, &victims, &nodes);
         let target_down = match &f {
-            Fault::Kill(name) | Fault::RestartSubscriber(name) if name != BUS => {
+            Fault::Kill(name) | Fault::RestartSubscriber(name) | Fault::Freeze(name)
+                if name != BUS =>
+            {
                 !rows.iter().any(|r| &r.name == name && r.pid != 0)
             }
             _ => false,
@@ -507,6 +526,22 @@ fn main() -> anyhow::Result<()> {
                 *faults.entry("silence").or_default() += 1;
                 writeln!(emu.stdin, "silence {node}")?;
                 silenced = Some((node, Instant::now() + SILENCE));
+            }
+            Fault::Freeze(name) => {
+                let Some(row) = rows.iter().find(|r| r.name == name && r.pid != 0) else {
+                    continue;
+                };
+                *faults.entry("freeze").or_default() += 1;
+                let since = now_ns();
+                // SAFETY: signals to a pid the supervisor reports as its running child.
+                unsafe { libc::kill(row.pid as i32, libc::SIGSTOP) };
+                std::thread::sleep(soak::FREEZE);
+                unsafe { libc::kill(row.pid as i32, libc::SIGCONT) };
+                if name == "fusion" {
+                    // Fusion takes the IMU backlog late; at 120 Hz its buffer does not hold it all.
+                    gap_windows.push((since, now_ns() + GAP_GRACE_NS));
+                }
+                frozen.push((name, row.pid, Instant::now() + FREEZE_CHECK));
             }
             Fault::RestartSubscriber(name) => {
                 let Some(row) = rows.iter().find(|r| r.name == name && r.pid != 0) else {
@@ -580,6 +615,8 @@ fn main() -> anyhow::Result<()> {
         "restarts_by_process": restarts,
         "restart_ms": restart,
         "not_restarted": unrecovered,
+        "freezes": {"injected": faults.get("freeze").copied().unwrap_or(0),
+                    "survived": freezes_survived, "ended": freeze_failed},
         "imu_gaps_at_fusion": w.imu_gaps.total(),
         "imu_gaps_outside_injected": gaps_outside,
         "stale_commands_executed": w.stale_executed,
@@ -597,7 +634,12 @@ fn main() -> anyhow::Result<()> {
     println!("{}", serde_json::to_string_pretty(&report)?);
     println!("wrote {}", file.display());
     watched.context("watcher")?;
-    if w.stale_executed > 0 || w.nan_commands > 0 || !unrecovered.is_empty() || !left.is_empty() {
+    if w.stale_executed > 0
+        || w.nan_commands > 0
+        || !unrecovered.is_empty()
+        || !freeze_failed.is_empty()
+        || !left.is_empty()
+    {
         bail!("soak invariants broken: see {}", file.display());
     }
     Ok(())
