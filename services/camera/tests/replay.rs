@@ -140,11 +140,13 @@ fn raw_yuyv_frames_arrive_intact_in_order_with_their_headers() {
     stop(child);
 }
 
-#[test]
-fn an_mjpg_stream_is_published_as_decoded_yuyv() {
-    let name = unique();
-    let inst = Instance::new(&name).unwrap();
-    // The fixture is 32×16: a config for that size.
+const FIXTURE: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/tests/data/two-frames-32x16.mjpg"
+);
+
+/// A config for the fixture's 32×16 frames, in a fresh file.
+fn fixture_config(name: &str) -> TempFile {
     let cfg = TempFile(std::env::temp_dir().join(format!("{name}.toml")));
     std::fs::write(
         &cfg.0,
@@ -153,12 +155,25 @@ fn an_mjpg_stream_is_published_as_decoded_yuyv() {
             .replace("height = 240", "height = 16"),
     )
     .unwrap();
-    let mjpg = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/tests/data/two-frames-32x16.mjpg"
-    );
+    cfg
+}
+
+/// The fixture's red dot (Cr ≈ 208) in the top-left or the top-right quadrant of a decoded frame.
+fn red_left(px: &[u8]) -> bool {
+    px[(2 * 32 + 4) * 2 + 3] > 190 && px[(2 * 32 + 24) * 2 + 3] < 140
+}
+
+fn red_right(px: &[u8]) -> bool {
+    px[(2 * 32 + 24) * 2 + 3] > 190 && px[(2 * 32 + 4) * 2 + 3] < 140
+}
+
+#[test]
+fn an_mjpg_stream_is_published_as_decoded_yuyv() {
+    let name = unique();
+    let inst = Instance::new(&name).unwrap();
+    let cfg = fixture_config(&name);
     let bus = Bus::open(&inst, "test").unwrap();
-    let child = start_camera(&inst, &cfg.0, Path::new(mjpg), "mjpg");
+    let child = start_camera(&inst, &cfg.0, Path::new(FIXTURE), "mjpg");
 
     let got = collect(&bus, 4);
     for (h, px) in &got {
@@ -168,9 +183,7 @@ fn an_mjpg_stream_is_published_as_decoded_yuyv() {
         );
         assert_eq!(px.len(), 1024);
     }
-    // Red (Cr ≈ 208) alternates between the top-left and top-right quadrants: frame, mirrored frame, …
-    let red_left = |px: &[u8]| px[(2 * 32 + 4) * 2 + 3] > 190 && px[(2 * 32 + 24) * 2 + 3] < 140;
-    let red_right = |px: &[u8]| px[(2 * 32 + 24) * 2 + 3] > 190 && px[(2 * 32 + 4) * 2 + 3] < 140;
+    // Red alternates between the top-left and top-right quadrants: frame, mirrored frame, …
     for w in got.windows(2) {
         let ((ha, a), (hb, b)) = (&w[0], &w[1]);
         assert!(red_left(a) || red_right(a));
@@ -182,6 +195,45 @@ fn an_mjpg_stream_is_published_as_decoded_yuyv() {
             ha.seq,
             hb.seq
         );
+    }
+    stop(child);
+}
+
+#[test]
+fn a_corrupt_jpeg_in_the_stream_is_counted_and_never_published() {
+    let name = unique();
+    let inst = Instance::new(&name).unwrap();
+    let cfg = fixture_config(&name);
+    // The fixture's two frames, then a JPEG that splits cleanly (SOI, a comment, SOS, data, EOI) but has no
+    // tables and no frame header, so it cannot be decoded.
+    let mut stream = std::fs::read(FIXTURE).unwrap();
+    stream.extend_from_slice(&[
+        0xFF, 0xD8, 0xFF, 0xFE, 0x00, 0x04, 0x12, 0x34, 0xFF, 0xDA, 0x00, 0x02, 0x56, 0xFF, 0xD9,
+    ]);
+    let file = TempFile(std::env::temp_dir().join(format!("{name}.mjpg")));
+    std::fs::write(&file.0, stream).unwrap();
+    let bus = Bus::open(&inst, "test").unwrap();
+    let health = bus.subscriber(&HEALTH).unwrap();
+    let child = start_camera(&inst, &cfg.0, &file.0, "mjpg");
+
+    // Every frame published is a good one (the file repeats, so the bad one came by several times).
+    for (h, px) in collect(&bus, 6) {
+        assert_eq!((h.fourcc, h.bytes_used), (FOURCC_YUYV, 1024));
+        assert!(red_left(&px) || red_right(&px), "frame {}", h.seq);
+    }
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        assert!(
+            Instant::now() < deadline,
+            "no heartbeat counting the bad JPEG"
+        );
+        if let Some(b) = health.receive_timeout(Duration::from_millis(200)).unwrap()
+            && b.name.as_str() == "camera-left"
+            && b.counter("decode_errors").is_some_and(|n| n > 0)
+        {
+            assert!(b.counter("frames").is_some_and(|n| n >= 2), "{b:?}");
+            break;
+        }
     }
     stop(child);
 }
