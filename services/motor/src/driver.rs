@@ -8,6 +8,15 @@ use crate::budget::BusBudget;
 use crate::codec::{Cmd, Command, DriveError, Reply, ReplyParser};
 use crate::config::MotorConfig;
 use crate::plan::{BusPlan, NonFinite};
+
+/// Why a cycle wrote nothing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum Refused {
+    #[error(transparent)]
+    NonFinite(#[from] NonFinite),
+    #[error("the command went stale before its bytes could be written")]
+    Stale,
+}
 use gaze_common::clock::now_ns;
 use gaze_common::msg::{JOINTS, JointState, joint_status};
 use serialport::{ClearBuffer, SerialPort};
@@ -245,16 +254,29 @@ impl Driver {
 
     /// One control cycle: the changed targets and a broadcast start, then position reads round-robin while
     /// the cycle's time budget lasts and `newer_command()` says no new command is waiting (reads must never
-    /// delay a command). A non-finite target refuses the whole cycle before any byte is written.
+    /// delay a command). A non-finite target refuses the whole cycle before any byte is written, and so
+    /// does a clock past `fresh_until_ns` just before the write: the caller's verdict on the command's age
+    /// came earlier, and a preemption since may have made it stale.
     pub fn cycle(
         &mut self,
         targets: &[Option<f64>; JOINTS],
+        fresh_until_ns: u64,
         mut newer_command: impl FnMut() -> bool,
-    ) -> Result<Result<CycleReport, NonFinite>, DriverError> {
+    ) -> Result<Result<CycleReport, Refused>, DriverError> {
         let cycle = match self.plan.cycle(targets) {
             Ok(c) => c,
-            Err(e) => return Ok(Err(e)),
+            Err(e) => return Ok(Err(e.into())),
         };
+        if !cycle.bytes.is_empty() {
+            self.flush_input()?;
+            if now_ns() > fresh_until_ns {
+                // Nothing was written: the drives keep their old targets, and the plan must not think otherwise.
+                for &(i, _) in &cycle.sent {
+                    self.plan.resend(i);
+                }
+                return Ok(Err(Refused::Stale));
+            }
+        }
         let start_ns = now_ns();
         let mut report = CycleReport {
             start_ns,
@@ -273,7 +295,6 @@ impl Driver {
             self.state[i].target = self.plan.joints()[i].angle(counts.into());
         }
         if !cycle.bytes.is_empty() {
-            self.flush_input()?;
             self.write(&cycle.bytes)?;
             report.written_ns = now_ns();
             report.tx_bytes = cycle.bytes.len();

@@ -17,7 +17,7 @@ use gaze_common::topics::{
 };
 use gaze_motor::command::{Verdict, eye_targets, eye_verdict, neck_targets, neck_verdict};
 use gaze_motor::config::MotorConfig;
-use gaze_motor::driver::{Driver, DriverError};
+use gaze_motor::driver::{Driver, DriverError, Refused};
 use iceoryx2::prelude::*;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -218,9 +218,24 @@ impl Service {
             }
             newer.is_some()
         };
-        let report = match self.driver.cycle(targets, newer_command)? {
+        // Executed eye and neck commands must still be fresh when their bytes go out.
+        let fresh_until = match o.outcome {
+            motor_outcome::EXECUTED | motor_outcome::NECK => {
+                o.t_ns.saturating_add(self.cfg.deadline_ns())
+            }
+            _ => u64::MAX,
+        };
+        let report = match self.driver.cycle(targets, fresh_until, newer_command)? {
             Ok(r) => r,
-            Err(e) => {
+            Err(Refused::Stale) => {
+                tracing::warn!(
+                    seq = o.command_seq,
+                    "command went stale before the write: held"
+                );
+                self.counters.stale += 1;
+                return Ok(newer);
+            }
+            Err(e @ Refused::NonFinite(_)) => {
                 // The verdict checks every value first, so this is a second line of defence.
                 tracing::error!("{e}: command refused");
                 self.counters.invalid += 1;

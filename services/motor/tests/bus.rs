@@ -622,7 +622,7 @@ fn wrong_kind_error_and_stray_replies_never_pass_for_a_position() {
     faulty.store(true, Ordering::Relaxed);
     for _ in 0..30 {
         driver
-            .cycle(&[None; gaze_common::msg::JOINTS], || false)
+            .cycle(&[None; gaze_common::msg::JOINTS], u64::MAX, || false)
             .unwrap()
             .unwrap();
     }
@@ -652,4 +652,35 @@ fn wrong_kind_error_and_stray_replies_never_pass_for_a_position() {
         "{s:?}"
     );
     assert_eq!(s.faults, 0);
+}
+
+/// The verdict on a command's age comes before planning; a preemption between it and the write must not let
+/// a command that went stale reach the drives. The driver checks again just before writing: nothing is
+/// sent, and the plan still knows the drives lack that target, so the next fresh command sends it.
+#[test]
+fn a_command_that_goes_stale_before_its_write_is_not_sent() {
+    use gaze_motor::driver::{Driver, Refused};
+    let mut cfg: gaze_motor::config::MotorConfig =
+        gaze_common::config::load(&config_file("stale-write", 3..9, 115_200)).unwrap();
+    let emu = FaulhaberBus::start(EmuConfig::from_motor_config(&cfg), None).unwrap();
+    cfg.port = emu.path().to_path_buf();
+    let mut driver = Driver::open(&cfg).unwrap();
+    driver.init().unwrap();
+    let mut targets = [None; gaze_common::msg::JOINTS];
+    targets[3] = Some(0.1);
+    std::thread::sleep(Duration::from_millis(200));
+    let before = emu.stats().rx_bytes;
+    let refused = driver.cycle(&targets, now_ns() - 1, || false).unwrap();
+    assert_eq!(refused, Err(Refused::Stale));
+    std::thread::sleep(Duration::from_millis(200));
+    assert_eq!(
+        emu.stats().rx_bytes,
+        before,
+        "a stale command reached the bus"
+    );
+    let sent = driver.cycle(&targets, u64::MAX, || false).unwrap().unwrap();
+    assert_eq!(
+        sent.targets_sent, 1,
+        "the refused target is sent by the next cycle"
+    );
 }

@@ -158,6 +158,8 @@ struct Watch {
     /// When execution resumed after a pause (a bus or motor fault).
     resumed_ns: Vec<u64>,
     stale_executed: u64,
+    /// (written_ns, age at the write in ns) of the first stale commands executed, for the report.
+    stale_examples: Vec<(u64, u64)>,
     imu_gaps: LifetimeCounter,
     gap_events: Vec<(u64, u64)>,
     deadline_misses: LifetimeCounter,
@@ -199,7 +201,12 @@ impl Watch {
             }
             self.last_executed_ns = self.last_executed_ns.max(s.written_ns);
         }
-        self.stale_executed += u64::from(soak::is_stale_executed(s, deadline_ns));
+        if soak::is_stale_executed(s, deadline_ns) {
+            self.stale_executed += 1;
+            if self.stale_examples.len() < 20 {
+                self.stale_examples.push((s.written_ns, s.written_ns - s.t_ns));
+            }
+        }
     }
 }
 
@@ -385,6 +392,7 @@ fn main() -> anyhow::Result<()> {
     let mut seen_pids: Vec<u32> = Vec::new();
     let mut rows: Vec<StatusRow> = Vec::new();
     let mut frozen: Vec<(String, u32, Instant)> = Vec::new();
+    let mut fault_log: Vec<(f64, String)> = Vec::new();
     let (mut freezes_survived, mut freeze_failed) = (0u32, Vec::<String>::new());
 
     loop {
@@ -484,6 +492,7 @@ fn main() -> anyhow::Result<()> {
         next_fault = Instant::now() + every;
         k += 1;
         tracing::info!(?f, "fault");
+        fault_log.push(((now_ns() - t0_ns) as f64 / S as f64, format!("{f:?}")));
         match f {
             Fault::Kill(name) if name == BUS => {
                 *faults.entry("kill").or_default() += 1;
@@ -620,6 +629,12 @@ fn main() -> anyhow::Result<()> {
         "imu_gaps_at_fusion": w.imu_gaps.total(),
         "imu_gaps_outside_injected": gaps_outside,
         "stale_commands_executed": w.stale_executed,
+        // When each of the first ones was written (s from the start) and how old it was, with the fault
+        // schedule beside it.
+        "stale_examples": w.stale_examples.iter().map(|&(at, age)| json!({
+            "at_s": at.saturating_sub(t0_ns) as f64 / S as f64, "age_ms": age as f64 / MS as f64,
+        })).collect::<Vec<_>>(),
+        "fault_log": fault_log,
         "nan_commands": w.nan_commands,
         "deadline_ms": deadline_ns as f64 / MS as f64,
         "iceoryx2_resources": {"before": resources_before, "after": resources_after.len(),
