@@ -204,7 +204,8 @@ impl Watch {
         if soak::is_stale_executed(s, deadline_ns) {
             self.stale_executed += 1;
             if self.stale_examples.len() < 20 {
-                self.stale_examples.push((s.written_ns, s.written_ns - s.t_ns));
+                self.stale_examples
+                    .push((s.written_ns, s.written_ns - s.t_ns));
             }
         }
     }
