@@ -108,22 +108,33 @@ fn run_timeout(rate: f64, count: u64) -> Duration {
     Duration::from_secs_f64(count as f64 / rate + 10.0)
 }
 
+/// Starts a floor's source role: `count` probes (after the warm-up ones) at `rate` Hz.
+fn start_source(
+    role: &str,
+    at: &[String],
+    cpu: Option<usize>,
+    rate: f64,
+    count: u64,
+) -> anyhow::Result<RoleProcess> {
+    RoleProcess::start(
+        &[
+            &[role.to_string()],
+            at,
+            &["--rate".into(), rate.to_string()],
+            &["--count".into(), (count + WARMUP).to_string()],
+            &cpu_arg(cpu),
+        ]
+        .concat(),
+    )
+}
+
 fn ipc_floor(cpus: [Option<usize>; 3], rate: f64, count: u64) -> anyhow::Result<HopCase> {
     let instance = fresh_instance()?;
     let bus = Bus::open(&instance, "sink")?;
     let sink = bus.subscriber(&PROBE[1])?;
     let at = ["--instance".to_string(), instance.name().to_string()];
     let _relay = RoleProcess::start(&[&["ipc-relay".into()], &at[..], &cpu_arg(cpus[1])].concat())?;
-    let mut source = RoleProcess::start(
-        &[
-            &["ipc-source".into()],
-            &at[..],
-            &["--rate".into(), rate.to_string()],
-            &["--count".into(), (count + WARMUP).to_string()],
-            &cpu_arg(cpus[0]),
-        ]
-        .concat(),
-    )?;
+    let mut source = start_source("ipc-source", &at, cpus[0], rate, count)?;
     let ws = WaitSetBuilder::new()
         .create::<Ipc>()
         .map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
@@ -174,16 +185,7 @@ fn uds_floor(cpus: [Option<usize>; 3], rate: f64, count: u64) -> anyhow::Result<
     let mut relay =
         RoleProcess::start(&[&["uds-relay".into()], &at[..], &cpu_arg(cpus[1])].concat())?;
     let (mut input, _) = listener.accept()?;
-    let mut source = RoleProcess::start(
-        &[
-            &["uds-source".into()],
-            &at[..],
-            &["--rate".into(), rate.to_string()],
-            &["--count".into(), (count + WARMUP).to_string()],
-            &cpu_arg(cpus[0]),
-        ]
-        .concat(),
-    )?;
+    let mut source = start_source("uds-source", &at, cpus[0], rate, count)?;
     input.set_read_timeout(Some(run_timeout(rate, count)))?;
     let mut lat = HopLatencies::new();
     let mut buf = [0u8; PROBE_BYTES];

@@ -374,12 +374,11 @@ pub fn measure_window(
             .get(process)
             .map_or(0, |(a, b)| counter_growth(a, b, counter))
     };
-    let deadline_misses = DeadlineMisses {
-        motor: growth("motor", "deadline_miss"),
-        fusion_imu: growth("fusion", "imu_losses"),
-        fusion_vision: growth("fusion", "vision_losses"),
-        total: 0,
-    };
+    let (motor, fusion_imu, fusion_vision) = (
+        growth("motor", "deadline_miss"),
+        growth("fusion", "imu_losses"),
+        growth("fusion", "vision_losses"),
+    );
     let (motor_a, motor_b) = beats.get("motor").context("no heartbeat from motor")?;
     let control_cpu_percent = CONTROL
         .iter()
@@ -401,10 +400,10 @@ pub fn measure_window(
         rss_kib,
         motor_bus: MotorBus::between(motor_a, motor_b, motor_period_ms)?,
         deadline_misses: DeadlineMisses {
-            total: deadline_misses.motor
-                + deadline_misses.fusion_imu
-                + deadline_misses.fusion_vision,
-            ..deadline_misses
+            total: motor + fusion_imu + fusion_vision,
+            motor,
+            fusion_imu,
+            fusion_vision,
         },
         placement,
         restarts: restarts_after.saturating_sub(restarts_before),
