@@ -57,6 +57,10 @@ pub struct SupervisorConfig {
     pub restart_window_s: u64,
     #[serde(default)]
     pub output: Output,
+    /// The longest any CPU may take to wake from idle, µs, requested while the supervisor runs (see
+    /// `wake`); 0 makes idle CPUs poll. Absent: no request. Best effort: without root it is logged.
+    #[serde(default)]
+    pub cpu_wake_latency_us: Option<u32>,
 }
 
 fn default_run_dir() -> String {
@@ -96,6 +100,7 @@ impl Default for SupervisorConfig {
             restart_limit: default_restart_limit(),
             restart_window_s: default_restart_window(),
             output: Output::default(),
+            cpu_wake_latency_us: None,
         }
     }
 }
@@ -240,6 +245,10 @@ impl Validate for SupervisorConfig {
         in_range_u("restart_window_s", self.restart_window_s, 1, 86_400).map_err(w)?;
         substitute(&self.run_dir, &|v| (v == "INSTANCE").then(String::new))
             .map_err(|m| Invalid::new("supervisor.run_dir", m))?;
+        if let Some(us) = self.cpu_wake_latency_us {
+            // Beyond 2000 s the kernel ignores it (its default).
+            in_range_u("cpu_wake_latency_us", us.into(), 0, 2_000_000_000).map_err(w)?;
+        }
         Ok(())
     }
 }
@@ -454,6 +463,12 @@ mod tests {
         assert_eq!(e.key(), Some("process[1].fifo_priority"), "{e}");
         let e = err(&GOOD.replace("stop_timeout_ms = 500", "stop_timeout_ms = 1"));
         assert_eq!(e.key(), Some("supervisor.stop_timeout_ms"), "{e}");
+        let wake = "stop_timeout_ms = 500\ncpu_wake_latency_us = 3000000000";
+        let e = err(&GOOD.replace("stop_timeout_ms = 500", wake));
+        assert_eq!(e.key(), Some("supervisor.cpu_wake_latency_us"), "{e}");
+        let wake = "stop_timeout_ms = 500\ncpu_wake_latency_us = 0";
+        let s = parse(&GOOD.replace("stop_timeout_ms = 500", wake), f()).unwrap();
+        assert_eq!(s.supervisor.cpu_wake_latency_us, Some(0));
         let dup =
             "[[process]]\nname = \"a\"\ncmd = [\"x\"]\n[[process]]\nname = \"a\"\ncmd = [\"y\"]\n";
         let e = err(dup);

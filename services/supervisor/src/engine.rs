@@ -818,6 +818,25 @@ pub fn run(set: ProcessSet, ctx: Context) -> Result<(), EngineError> {
     );
     std::fs::create_dir_all(run_dir.join("logs"))
         .map_err(|e| EngineError::RunDir(run_dir.clone(), e))?;
+    let _wake = set.supervisor.cpu_wake_latency_us.and_then(|us| {
+        match crate::wake::WakeLatency::request(us) {
+            Ok(w) => {
+                tracing::info!(
+                    us,
+                    "CPU wake-up latency requested (PM QoS) while the set runs"
+                );
+                Some(w)
+            }
+            Err(e) => {
+                tracing::warn!(
+                    us,
+                    "CPU wake-up latency request refused ({}: {e}); idle CPUs may sleep",
+                    crate::wake::PM_QOS_CPU_LATENCY
+                );
+                None
+            }
+        }
+    });
     let bus = Bus::open_with(&ctx.instance, SUPERVISOR_NAME, SignalHandlingMode::Disabled)?;
     let ports = Ports {
         server: bus.control_server().map_err(|e| {

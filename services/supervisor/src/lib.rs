@@ -36,6 +36,7 @@ pub mod policy;
 pub mod proc_stats;
 pub mod soak;
 pub mod spawn;
+pub mod wake;
 
 /// The supervisor's own heartbeat name.
 pub const SUPERVISOR_NAME: &str = "supervisor";

@@ -2,7 +2,8 @@
 //! what this machine allows, measured with the simulated set running (both cameras streaming, recorder on).
 //!
 //! 1. The set (`--set`, default config/sim.toml) runs `--experiment` under gaze-supervisor in each
-//!    placement (`pipeline::SetPlacement`: as configured, one CPU, split, unpinned, no FIFO), one live run
+//!    placement (`pipeline::SetPlacement`: as configured, one CPU, split, unpinned, no FIFO, idle CPUs
+//!    sleeping instead of polling), one live run
 //!    each. A window of `--pipeline-seconds` measures every executed command's wire-to-wire latency (IMU
 //!    frame's last byte in gaze-imu → command's last byte written in gaze-motor) and its two stages, each
 //!    process's CPU, memory and placement, the motor bus and deadline misses.
@@ -75,7 +76,7 @@ struct Cli {
     #[arg(
         long,
         value_delimiter = ',',
-        default_value = "one-cpu,split,unpinned,no-fifo"
+        default_value = "one-cpu,split,unpinned,no-fifo,idle-sleep"
     )]
     placements: Vec<SetPlacement>,
 }
@@ -98,6 +99,8 @@ struct PlacementSummary {
     control_cpu_percent: f64,
     deadline_misses: u64,
     restarts: u32,
+    /// What the kernel held the CPUs' wake-up latency to, µs (0 = idle CPUs poll).
+    cpu_wake_latency_us: Option<i32>,
     /// CPUs each process was allowed, and its policy.
     processes: BTreeMap<String, String>,
 }
@@ -110,6 +113,7 @@ impl PlacementSummary {
             control_cpu_percent: w.control_cpu_percent,
             deadline_misses: w.deadline_misses.total,
             restarts: w.restarts,
+            cpu_wake_latency_us: w.cpu_wake_latency_us,
             processes: w
                 .placement
                 .iter()

@@ -13,6 +13,7 @@ use gaze_common::msg::{ControlKind, Health, MotorState, motor_outcome};
 use gaze_common::topics::{Bus, EYE_COMMAND, HEALTH, Instance, MOTOR_STATE};
 use gaze_supervisor::control;
 use gaze_supervisor::proc_stats;
+use gaze_supervisor::wake;
 use serde::Serialize;
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
@@ -36,6 +37,9 @@ pub enum SetPlacement {
     Unpinned,
     /// The configured CPUs without FIFO priorities: what real-time scheduling buys under the load.
     NoFifo,
+    /// As configured but without the supervisor's CPU wake-latency request: idle CPUs halt, and every
+    /// wake-up on the path pays for it.
+    IdleSleep,
 }
 
 impl SetPlacement {
@@ -46,6 +50,7 @@ impl SetPlacement {
             SetPlacement::Split => "split",
             SetPlacement::Unpinned => "unpinned",
             SetPlacement::NoFifo => "no_fifo",
+            SetPlacement::IdleSleep => "idle_sleep",
         }
     }
 }
@@ -101,6 +106,11 @@ impl SetFile {
             [a] => (*a, *a),
         };
         let mut table = self.table.clone();
+        if placement == SetPlacement::IdleSleep
+            && let Some(sup) = table.get_mut("supervisor").and_then(|s| s.as_table_mut())
+        {
+            sup.remove("cpu_wake_latency_us");
+        }
         for p in Self::processes(&mut table)? {
             let p = p.as_table_mut().context("[[process]] is not a table")?;
             let name = p
@@ -110,7 +120,7 @@ impl SetFile {
                 .to_string();
             let pin = |cpu: usize| toml::Value::Array(vec![toml::Value::Integer(cpu as i64)]);
             match placement {
-                SetPlacement::Configured => {}
+                SetPlacement::Configured | SetPlacement::IdleSleep => {}
                 SetPlacement::OneCpu => {
                     p.insert("cpus".into(), pin(last));
                 }
@@ -261,6 +271,9 @@ pub struct Window {
     pub placement: BTreeMap<String, ProcPlacement>,
     /// Restarts the supervisor made during the window (a restart makes that process's figures partial).
     pub restarts: u32,
+    /// The CPU wake-up latency the kernel held every CPU to during the window, µs (PM QoS: the lowest
+    /// request; 0 = idle CPUs poll); `None` if unreadable.
+    pub cpu_wake_latency_us: Option<i32>,
 }
 
 fn status(instance: &Instance) -> anyhow::Result<Vec<control::StatusRow>> {
@@ -407,6 +420,7 @@ pub fn measure_window(
         },
         placement,
         restarts: restarts_after.saturating_sub(restarts_before),
+        cpu_wake_latency_us: wake::current_us(),
     })
 }
 
@@ -424,6 +438,7 @@ mod tests {
     const SET: &str = r#"
         [supervisor]
         run_dir = "/tmp/x"
+        cpu_wake_latency_us = 0
         [[process]]
         name = "sim"
         cmd = ["${BIN_DIR}/gaze-sim", "--plant", "${CONFIG_DIR}/plant.toml"]
@@ -534,5 +549,28 @@ mod tests {
                 row("motor", Some(1), None)
             ]
         );
+    }
+
+    #[test]
+    fn only_idle_sleep_drops_the_wake_latency_request() {
+        let wake = |t: &toml::Table| t["supervisor"].get("cpu_wake_latency_us").cloned();
+        let configured = variant(SetPlacement::Configured);
+        assert_eq!(wake(&configured), Some(toml::Value::Integer(0)));
+        let sleeping = variant(SetPlacement::IdleSleep);
+        assert_eq!(wake(&sleeping), None);
+        assert_eq!(placement_of(sleeping), placement_of(configured));
+        for p in [
+            SetPlacement::OneCpu,
+            SetPlacement::Split,
+            SetPlacement::Unpinned,
+            SetPlacement::NoFifo,
+        ] {
+            assert_eq!(
+                wake(&variant(p)),
+                Some(toml::Value::Integer(0)),
+                "{}",
+                p.name()
+            );
+        }
     }
 }
