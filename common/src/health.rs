@@ -23,8 +23,14 @@ impl Heartbeat {
         }
     }
 
-    /// The next heartbeat with `counters` (at most `HEALTH_COUNTERS`, the rest are dropped).
+    /// The next heartbeat with `counters` (at most `HEALTH_COUNTERS`, the rest are dropped; a debug build
+    /// panics instead, so a counter added past the limit does not vanish unnoticed).
     pub fn beat(&mut self, state: ProcState, mode: u32, counters: &[(&str, u64)]) -> Health {
+        debug_assert!(
+            counters.len() <= HEALTH_COUNTERS,
+            "{} counters, a heartbeat holds {HEALTH_COUNTERS}",
+            counters.len()
+        );
         self.seq += 1;
         let mut h = Health {
             seq: self.seq,

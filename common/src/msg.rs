@@ -256,7 +256,7 @@ pub struct JointState {
 
 /// Motor bus state after each command, published on `motor_state`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("gaze.MotorState.v1")]
+#[type_name("gaze.MotorState.v2")]
 #[repr(C)]
 pub struct MotorState {
     pub seq: u64,
@@ -264,14 +264,25 @@ pub struct MotorState {
     pub t_ns: u64,
     pub origin_imu_seq: u64,
     pub command_seq: u64,
-    /// CLOCK_MONOTONIC ns at which the command's last byte was written to the bus.
+    /// CLOCK_MONOTONIC ns at which the command's last byte was written to the bus; when the cycle wrote no
+    /// command bytes (`command_bytes == 0`), the cycle's start.
     pub written_ns: u64,
-    /// Bytes written on the bus for this command.
+    /// CLOCK_MONOTONIC ns just before the command's first byte went to the kernel (right after the last
+    /// freshness check passed); 0 when the cycle wrote no command bytes.
+    pub write_start_ns: u64,
+    /// Every byte the cycle wrote on the bus: the command and the position queries.
     pub bytes_written: u32,
-    /// 0 = executed, 1 = held because stale, 2 = held because invalid (NaN).
+    /// Bytes of the command alone (changed targets and the broadcast start); 0 when no target changed.
+    pub command_bytes: u32,
+    /// 0 = executed, 1 = held because stale, 2 = held because invalid (NaN), 3 = neck.
     pub outcome: u32,
+    pub _pad: u32,
     pub joints: [JointState; JOINTS],
 }
+// No implicit padding (ZeroCopySend copies every byte): 6 × u64 + 4 × u32 + the joints.
+const _: () = assert!(
+    std::mem::size_of::<MotorState>() == 6 * 8 + 4 * 4 + JOINTS * std::mem::size_of::<JointState>()
+);
 
 /// `MotorState::outcome` values.
 pub mod motor_outcome {
@@ -323,11 +334,12 @@ impl ProcState {
     }
 }
 
-pub const HEALTH_COUNTERS: usize = 12;
+/// Counters a heartbeat can carry (the busiest process, gaze-motor, sends 13).
+pub const HEALTH_COUNTERS: usize = 16;
 
 /// Per-process heartbeat, published on `health` by every process.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("gaze.Health.v1")]
+#[type_name("gaze.Health.v2")]
 #[repr(C)]
 pub struct Health {
     pub seq: u64,

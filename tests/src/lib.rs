@@ -96,7 +96,9 @@ pub fn motor_state(i: u64) -> MotorState {
         origin_imu_seq: i + 1,
         command_seq: i + 2,
         written_ns: 11 * i + 400,
+        write_start_ns: 11 * i + 300,
         bytes_written: 80 + i as u32,
+        command_bytes: 40 + i as u32,
         outcome: (i % 3) as u32,
         ..MotorState::default()
     };

@@ -74,12 +74,18 @@ pub struct DriverStats {
 pub struct CycleReport {
     /// When the cycle started (its first byte was written, if any).
     pub start_ns: u64,
+    /// Just before the command's first byte went to the kernel, right after the freshness check passed;
+    /// 0 if the cycle wrote no command.
+    pub write_start_ns: u64,
     /// When its last command byte was on the line (= `start_ns` if nothing was written). Writes end in
     /// `tcdrain` (serialport's `flush`), so on a UART this is when the last bit left; a pty has no wire and
     /// drains at once, so there it is when the emulator could read it.
     pub written_ns: u64,
+    /// Bytes of the command (changed targets and the broadcast start); 0 if no target changed.
+    pub command_bytes: usize,
     /// When its last reply byte arrived (or the last read gave up).
     pub end_ns: u64,
+    /// Every byte written in the cycle: the command and the position queries.
     pub tx_bytes: usize,
     pub rx_bytes: usize,
     pub targets_sent: usize,
@@ -267,24 +273,32 @@ impl Driver {
             Ok(c) => c,
             Err(e) => return Ok(Err(e.into())),
         };
-        if !cycle.bytes.is_empty() {
+        let mut report = CycleReport {
+            targets_sent: cycle.sent.len(),
+            clamped: cycle.clamped.len(),
+            ..CycleReport::default()
+        };
+        if cycle.bytes.is_empty() {
+            report.start_ns = now_ns();
+            report.written_ns = report.start_ns;
+        } else {
             self.flush_input()?;
-            if now_ns() > fresh_until_ns {
+            let t = now_ns();
+            if t > fresh_until_ns {
                 // Nothing was written: the drives keep their old targets, and the plan must not think otherwise.
                 for &(i, _) in &cycle.sent {
                     self.plan.resend(i);
                 }
                 return Ok(Err(Refused::Stale));
             }
+            // Nothing runs between the check and the write: `write_start_ns` is when the command went out.
+            self.write(&cycle.bytes)?;
+            report.written_ns = now_ns();
+            (report.start_ns, report.write_start_ns) = (t, t);
+            report.command_bytes = cycle.bytes.len();
+            report.tx_bytes = cycle.bytes.len();
         }
-        let start_ns = now_ns();
-        let mut report = CycleReport {
-            start_ns,
-            written_ns: start_ns,
-            targets_sent: cycle.sent.len(),
-            clamped: cycle.clamped.len(),
-            ..CycleReport::default()
-        };
+        let start_ns = report.start_ns;
         for s in &mut self.state {
             s.status &= !(joint_status::FRESH | joint_status::CLAMPED);
         }
@@ -293,11 +307,6 @@ impl Driver {
         }
         for &(i, counts) in &cycle.sent {
             self.state[i].target = self.plan.joints()[i].angle(counts.into());
-        }
-        if !cycle.bytes.is_empty() {
-            self.write(&cycle.bytes)?;
-            report.written_ns = now_ns();
-            report.tx_bytes = cycle.bytes.len();
         }
         let rx0 = self.stats.rx_bytes;
         let budget = *self.plan.budget();

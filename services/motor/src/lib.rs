@@ -1,11 +1,12 @@
 //! gaze-motor: the Faulhaber MCDC 3003 bus. Pure parts: the ASCII protocol (`codec`), the configuration and
-//! its bus budget (`config`, `budget`), the per-cycle bus plan with its safety rules (`plan`) and the command
-//! checks (`command`). `driver` is the IO on the serial line; the binary wires it to the iceoryx2 services.
-//! The emulator in gaze-sim speaks the same `codec`.
+//! its bus budget (`config`, `budget`), the per-cycle bus plan with its safety rules (`plan`), the command
+//! checks (`command`) and rate-limited logging (`log_limit`). `driver` is the IO on the serial line; the
+//! binary wires it to the iceoryx2 services. The emulator in gaze-sim speaks the same `codec`.
 
 pub mod budget;
 pub mod codec;
 pub mod command;
 pub mod config;
 pub mod driver;
+pub mod log_limit;
 pub mod plan;

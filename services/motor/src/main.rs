@@ -18,6 +18,7 @@ use gaze_common::topics::{
 use gaze_motor::command::{Verdict, eye_targets, eye_verdict, neck_targets, neck_verdict};
 use gaze_motor::config::MotorConfig;
 use gaze_motor::driver::{Driver, DriverError, Refused};
+use gaze_motor::log_limit::LogLimit;
 use iceoryx2::prelude::*;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -38,6 +39,8 @@ struct Args {
 struct Counters {
     commands: u64,
     stale: u64,
+    /// Commands whose write started fresh but whose last byte went out past the deadline.
+    late_writes: u64,
     invalid: u64,
     clamped: u64,
     deadline_miss: u64,
@@ -67,7 +70,12 @@ struct Service {
     last_eye_ns: Option<u64>,
     hold: Option<Hold>,
     last_beat_ns: u64,
+    stale_before_write_log: LogLimit,
+    late_write_log: LogLimit,
 }
+
+/// At most one log line per second for events that can repeat every cycle.
+const LOG_PERIOD_NS: u64 = 1_000_000_000;
 
 /// What a cycle is published as.
 struct Origin {
@@ -228,10 +236,13 @@ impl Service {
         let report = match self.driver.cycle(targets, fresh_until, newer_command)? {
             Ok(r) => r,
             Err(Refused::Stale) => {
-                tracing::warn!(
-                    seq = o.command_seq,
-                    "command went stale before the write: held"
-                );
+                if let Some(n) = self.stale_before_write_log.hit(now_ns()) {
+                    tracing::warn!(
+                        seq = o.command_seq,
+                        since_last_log = n,
+                        "command went stale before the write: held"
+                    );
+                }
                 self.counters.stale += 1;
                 return Ok(newer);
             }
@@ -242,6 +253,19 @@ impl Service {
                 return Ok(newer);
             }
         };
+        if report.command_bytes > 0 && report.written_ns > fresh_until {
+            // It was fresh when the write started: the kernel (or the machine) held the write.
+            self.counters.late_writes += 1;
+            if let Some(n) = self.late_write_log.hit(report.written_ns) {
+                tracing::error!(
+                    seq = o.command_seq,
+                    late_ms = (report.written_ns - fresh_until) as f64 / 1e6,
+                    write_ms = (report.written_ns - report.write_start_ns) as f64 / 1e6,
+                    since_last_log = n,
+                    "command written past its deadline: the write started fresh and was held"
+                );
+            }
+        }
         self.counters.cycles += 1;
         self.counters.clamped += report.clamped as u64;
         self.counters.bus_bytes += (report.tx_bytes + report.rx_bytes) as u64;
@@ -253,8 +277,11 @@ impl Service {
             origin_imu_seq: o.imu_seq,
             command_seq: o.command_seq,
             written_ns: report.written_ns,
+            write_start_ns: report.write_start_ns,
             bytes_written: report.tx_bytes as u32,
+            command_bytes: report.command_bytes as u32,
             outcome: o.outcome,
+            _pad: 0,
             joints: self.driver.joint_states(),
         };
         if let Err(e) = self.state_pub.send(state) {
@@ -283,6 +310,7 @@ impl Service {
             &[
                 ("commands", c.commands),
                 ("stale", c.stale),
+                ("late_writes", c.late_writes),
                 ("invalid", c.invalid),
                 ("clamped", c.clamped),
                 ("deadline_miss", c.deadline_miss),
@@ -327,6 +355,8 @@ fn main() -> anyhow::Result<()> {
         last_eye_ns: None,
         last_beat_ns: 0,
         hold: None,
+        stale_before_write_log: LogLimit::new(LOG_PERIOD_NS),
+        late_write_log: LogLimit::new(LOG_PERIOD_NS),
         cfg,
     };
     let ws = WaitSetBuilder::new()

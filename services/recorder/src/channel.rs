@@ -200,7 +200,8 @@ impl Record {
             Record::MotorState(m) => json!({
                 "seq": m.seq, "t_ns": m.t_ns, "origin_imu_seq": m.origin_imu_seq,
                 "command_seq": m.command_seq, "written_ns": m.written_ns,
-                "bytes_written": m.bytes_written, "outcome": m.outcome,
+                "write_start_ns": m.write_start_ns, "bytes_written": m.bytes_written,
+                "command_bytes": m.command_bytes, "outcome": m.outcome,
                 "wire_to_wire_us": wire_to_wire_ns(m) as f64 / 1e3,
                 "joints": m.joints.map(|j| json!({
                     "angle": j.angle, "target": j.target, "read_ns": j.read_ns, "status": j.status,
@@ -338,6 +339,8 @@ mod tests {
     fn schema_types_follow_the_fields() {
         let s = Channel::MotorState.schema();
         assert_eq!(s["properties"]["written_ns"]["type"], "integer");
+        assert_eq!(s["properties"]["write_start_ns"]["type"], "integer");
+        assert_eq!(s["properties"]["command_bytes"]["type"], "integer");
         assert_eq!(s["properties"]["wire_to_wire_us"]["type"], "number");
         assert_eq!(s["properties"]["joints"]["maxItems"], JOINTS);
         assert_eq!(
@@ -372,10 +375,19 @@ mod tests {
         assert_eq!(j["counters"]["stale"], 3);
         let m = MotorState {
             t_ns: 1_000,
+            write_start_ns: 2_000,
             written_ns: 151_000,
+            bytes_written: 60,
+            command_bytes: 50,
             ..Default::default()
         };
-        assert_eq!(Record::MotorState(m).to_json()["wire_to_wire_us"], 150.0);
+        let j = Record::MotorState(m).to_json();
+        assert_eq!(j["wire_to_wire_us"], 150.0);
+        assert_eq!(j["write_start_ns"], 2_000);
+        assert_eq!(
+            (j["bytes_written"].as_u64(), j["command_bytes"].as_u64()),
+            (Some(60), Some(50))
+        );
     }
 
     #[test]

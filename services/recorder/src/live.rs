@@ -1,16 +1,20 @@
 //! Live metrics of a running recorder, published in its heartbeat.
 //!
-//! A heartbeat has 12 counters, so it carries the count of each service (rates follow from two successive
-//! heartbeats: Δcount / Δt_ns), the IMU rate over the last heartbeat period (the one rate that says at a
-//! glance whether the pipeline runs), the records dropped on the way to disk, and the wire-to-wire latency
-//! percentiles since start (`MotorState::written_ns − t_ns`).
+//! The heartbeat carries the count of each service (rates follow from two successive heartbeats:
+//! Δcount / Δt_ns), the IMU rate over the last heartbeat period (the one rate that says at a glance whether
+//! the pipeline runs), the records dropped on the way to disk, and the wire-to-wire latency percentiles
+//! since start (`MotorState::written_ns − t_ns`).
 
 use crate::channel::{Channel, wire_to_wire_ns};
 use gaze_common::msg::{HEALTH_COUNTERS, MotorState};
 use hdrhistogram::Histogram;
 
-/// Counter names, in heartbeat order. The two cameras share one counter to stay within 12.
-pub const COUNTER_NAMES: [&str; HEALTH_COUNTERS] = [
+/// How many counters the recorder's heartbeat carries.
+pub const LIVE_COUNTERS: usize = 12;
+const _: () = assert!(LIVE_COUNTERS <= HEALTH_COUNTERS);
+
+/// Counter names, in heartbeat order. The two cameras share one counter.
+pub const COUNTER_NAMES: [&str; LIVE_COUNTERS] = [
     "imu",
     "target",
     "eye_command",
@@ -78,11 +82,7 @@ impl LiveStats {
     }
 
     /// The heartbeat counters at time `now_ns`; also advances the IMU rate window.
-    pub fn counters(
-        &mut self,
-        now_ns: u64,
-        dropped: u64,
-    ) -> [(&'static str, u64); HEALTH_COUNTERS] {
+    pub fn counters(&mut self, now_ns: u64, dropped: u64) -> [(&'static str, u64); LIVE_COUNTERS] {
         let imu = self.received(Channel::Imu);
         if let Some(last) = self.last_beat_ns.filter(|&l| now_ns > l) {
             self.imu_mhz = (imu - self.imu_at_last_beat) * 1_000_000_000_000 / (now_ns - last);

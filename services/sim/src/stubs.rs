@@ -119,6 +119,8 @@ impl Faults {
 }
 
 /// A fixed-size message of one of the pub/sub streams.
+// By value on purpose: one is made per tick and sent at once; boxing would allocate per sample.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Sample {
     Imu(ImuSample),
@@ -213,8 +215,11 @@ pub fn sample(stream: Stream, seq: u64, t_ns: u64, t_s: f64, ctx: &Context) -> O
                 origin_imu_seq: seq,
                 command_seq: seq,
                 written_ns: t_ns + 150_000,
+                write_start_ns: t_ns + 100_000,
                 bytes_written: 90,
+                command_bytes: 80,
                 outcome: 0,
+                _pad: 0,
                 joints,
             })
         }
