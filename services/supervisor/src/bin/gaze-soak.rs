@@ -16,7 +16,7 @@ use gaze_common::topics::{self, Bus, EYE_COMMAND, HEALTH, Instance, MOTOR_STATE}
 use gaze_supervisor::config::{self, substitute};
 use gaze_supervisor::control::{self, StatusRow};
 use gaze_supervisor::proc_stats::rss_kib;
-use gaze_supervisor::soak::{self, Fault, LifetimeCounter, RssTrack};
+use gaze_supervisor::soak::{self, Fault, LifetimeCounter, RssTrack, StaleExecution, StaleKind};
 use serde_json::json;
 use std::collections::{BTreeMap, HashMap};
 use std::io::Write as _;
@@ -158,8 +158,13 @@ struct Watch {
     /// When execution resumed after a pause (a bus or motor fault).
     resumed_ns: Vec<u64>,
     stale_executed: u64,
-    /// (written_ns, age at the write in ns) of the first stale commands executed, for the report.
-    stale_examples: Vec<(u64, u64)>,
+    stale_started_stale: u64,
+    /// How long each write that started fresh and ended stale took, ms.
+    stalled_in_write_ms: Vec<f64>,
+    /// Executed cycles without command bytes that ended past the deadline (nothing stale went out).
+    empty_cycles_late: u64,
+    /// (written_ns, what) of the first stale commands executed, for the report.
+    stale_examples: Vec<(u64, StaleExecution)>,
     imu_gaps: LifetimeCounter,
     gap_events: Vec<(u64, u64)>,
     deadline_misses: LifetimeCounter,
@@ -201,13 +206,17 @@ impl Watch {
             }
             self.last_executed_ns = self.last_executed_ns.max(s.written_ns);
         }
-        if soak::is_stale_executed(s, deadline_ns) {
+        if let Some(x) = soak::stale_execution(s, deadline_ns) {
             self.stale_executed += 1;
+            match x.kind {
+                StaleKind::StartedStale => self.stale_started_stale += 1,
+                StaleKind::StalledInWrite => self.stalled_in_write_ms.push(x.write_ns as f64 / 1e6),
+            }
             if self.stale_examples.len() < 20 {
-                self.stale_examples
-                    .push((s.written_ns, s.written_ns - s.t_ns));
+                self.stale_examples.push((s.written_ns, x));
             }
         }
+        self.empty_cycles_late += u64::from(soak::is_empty_cycle_late(s, deadline_ns));
     }
 }
 
@@ -630,10 +639,19 @@ fn main() -> anyhow::Result<()> {
         "imu_gaps_at_fusion": w.imu_gaps.total(),
         "imu_gaps_outside_injected": gaps_outside,
         "stale_commands_executed": w.stale_executed,
-        // When each of the first ones was written (s from the start) and how old it was, with the fault
-        // schedule beside it.
-        "stale_examples": w.stale_examples.iter().map(|&(at, age)| json!({
-            "at_s": at.saturating_sub(t0_ns) as f64 / S as f64, "age_ms": age as f64 / MS as f64,
+        "stale_started_stale": w.stale_started_stale,
+        "stale_stalled_in_write": w.stalled_in_write_ms.len(),
+        "stalled_in_write_ms": soak::spread(&w.stalled_in_write_ms),
+        "empty_cycles_late": w.empty_cycles_late,
+        // When each of the first ones was written (s from the start), how old it was when its write started
+        // and ended, with the fault schedule beside it.
+        "stale_examples": w.stale_examples.iter().map(|(at, x)| json!({
+            "at_s": at.saturating_sub(t0_ns) as f64 / S as f64,
+            "kind": x.kind,
+            "age_ms": x.age_ns as f64 / MS as f64,
+            "age_at_start_ms": x.age_at_start_ns as f64 / MS as f64,
+            "write_ms": x.write_ns as f64 / MS as f64,
+            "command_bytes": x.command_bytes,
         })).collect::<Vec<_>>(),
         "fault_log": fault_log,
         "nan_commands": w.nan_commands,
@@ -650,13 +668,35 @@ fn main() -> anyhow::Result<()> {
     println!("{}", serde_json::to_string_pretty(&report)?);
     println!("wrote {}", file.display());
     watched.context("watcher")?;
-    if w.stale_executed > 0
-        || w.nan_commands > 0
-        || !unrecovered.is_empty()
-        || !freeze_failed.is_empty()
-        || !left.is_empty()
-    {
-        bail!("soak invariants broken: see {}", file.display());
+    // A command that went out late is stale however it came to be: both kinds break the invariant.
+    let mut broken = Vec::new();
+    if w.stale_executed > 0 {
+        broken.push(format!(
+            "{} stale commands executed ({} started stale: the motor's check let them through; {} stalled \
+             in the write: the machine held a write that started fresh)",
+            w.stale_executed,
+            w.stale_started_stale,
+            w.stalled_in_write_ms.len()
+        ));
+    }
+    if w.nan_commands > 0 {
+        broken.push(format!("{} non-finite commands published", w.nan_commands));
+    }
+    if !unrecovered.is_empty() {
+        broken.push(format!("not restarted: {unrecovered:?}"));
+    }
+    if !freeze_failed.is_empty() {
+        broken.push(format!("did not survive a freeze: {freeze_failed:?}"));
+    }
+    if !left.is_empty() {
+        broken.push(format!("processes left running: {left:?}"));
+    }
+    if !broken.is_empty() {
+        bail!(
+            "soak invariants broken: {} (see {})",
+            broken.join("; "),
+            file.display()
+        );
     }
     Ok(())
 }
