@@ -6,7 +6,7 @@
 //! The binaries must be built (`scripts/test` runs `cargo build --workspace --bins` first).
 
 use gaze_common::msg::{Mode, TargetObs};
-use gaze_common::topics::{Bus, EYE_COMMAND, Instance, TARGET, leftover_resources};
+use gaze_common::topics::{Bus, EYE_COMMAND, ScratchInstance, TARGET, leftover_resources};
 use gaze_fusion::{FusionConfig, Scheme};
 use gaze_sim::live::{self, LiveOptions};
 use gaze_sim::metrics::{self, MetricsSpec};
@@ -50,8 +50,8 @@ fn bin_dir() -> PathBuf {
     dir
 }
 
-fn instance(tag: &str) -> Instance {
-    Instance::new(&format!("{tag}{}", std::process::id())).unwrap()
+fn instance(tag: &str) -> ScratchInstance {
+    ScratchInstance::new(tag).unwrap()
 }
 
 fn load_configs(exp: &str) -> (PlantConfig, FusionConfig, Experiment) {
@@ -164,7 +164,8 @@ fn live_set_stabilizes_and_agrees_with_the_offline_runner() {
 /// The supervisor of a running set, reaped on drop.
 struct Running {
     sup: Child,
-    inst: Instance,
+    /// Dropped after `drop` reaped the supervisor.
+    inst: ScratchInstance,
     log: PathBuf,
 }
 

@@ -52,9 +52,9 @@ fn finish(mut p: Reaped, limit: Duration) -> (bool, String) {
 
 #[test]
 fn every_message_type_crosses_processes_intact_and_in_order() {
-    let instance = format!("rt{}", std::process::id());
-    let checker = start("check", &instance);
-    let sender = start("send", &instance);
+    let inst = gaze_common::topics::ScratchInstance::new("rt").unwrap();
+    let checker = start("check", inst.name());
+    let sender = start("send", inst.name());
     let (sent, send_out) = finish(sender, Duration::from_secs(60));
     let (checked, check_out) = finish(checker, Duration::from_secs(10));
     assert!(sent, "sender failed:\n{send_out}\nchecker:\n{check_out}");
@@ -63,7 +63,6 @@ fn every_message_type_crosses_processes_intact_and_in_order() {
         check_out.contains("roundtrip check ok: 50 rounds"),
         "{check_out}"
     );
-    let inst = gaze_common::topics::Instance::new(&instance).unwrap();
     let left = gaze_common::topics::leftover_resources(&inst);
     assert!(left.is_empty(), "iceoryx2 resources left behind: {left:?}");
 }

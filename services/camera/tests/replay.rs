@@ -2,21 +2,10 @@
 //! the real frame service; a subscriber here reads them in place and checks pixels and headers.
 
 use gaze_common::msg::{Eye, FOURCC_YUYV, FrameHeader};
-use gaze_common::topics::{Bus, HEALTH, Instance};
+use gaze_common::topics::{Bus, HEALTH, Instance, ScratchInstance};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command};
-use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
-
-static COUNTER: AtomicU32 = AtomicU32::new(0);
-
-fn unique() -> String {
-    format!(
-        "cam{}x{}",
-        std::process::id(),
-        COUNTER.fetch_add(1, Ordering::Relaxed)
-    )
-}
 
 /// Kills and reaps the child however the test ends.
 struct ChildGuard(Child);
@@ -88,8 +77,8 @@ fn stop(mut child: ChildGuard) {
 
 #[test]
 fn raw_yuyv_frames_arrive_intact_in_order_with_their_headers() {
-    let name = unique();
-    let inst = Instance::new(&name).unwrap();
+    let inst = ScratchInstance::new("cam").unwrap();
+    let name = inst.name().to_string();
     // Three 320×240 frames, each a different ramp, so order and content can be checked.
     let frame = |k: u8| -> Vec<u8> {
         (0..320 * 240 * 2)
@@ -169,8 +158,8 @@ fn red_right(px: &[u8]) -> bool {
 
 #[test]
 fn an_mjpg_stream_is_published_as_decoded_yuyv() {
-    let name = unique();
-    let inst = Instance::new(&name).unwrap();
+    let inst = ScratchInstance::new("cam").unwrap();
+    let name = inst.name().to_string();
     let cfg = fixture_config(&name);
     let bus = Bus::open(&inst, "test").unwrap();
     let child = start_camera(&inst, &cfg.0, Path::new(FIXTURE), "mjpg");
@@ -201,8 +190,8 @@ fn an_mjpg_stream_is_published_as_decoded_yuyv() {
 
 #[test]
 fn a_corrupt_jpeg_in_the_stream_is_counted_and_never_published() {
-    let name = unique();
-    let inst = Instance::new(&name).unwrap();
+    let inst = ScratchInstance::new("cam").unwrap();
+    let name = inst.name().to_string();
     let cfg = fixture_config(&name);
     // The fixture's two frames, then a JPEG that splits cleanly (SOI, a comment, SOS, data, EOI) but has no
     // tables and no frame header, so it cannot be decoded.

@@ -3,7 +3,7 @@
 //! returning as if asked to stop (fusion, tracker and motor all run that loop). SIGTERM still stops it.
 
 use gaze_common::msg::Health;
-use gaze_common::topics::{Bus, HEALTH, Instance, Sub};
+use gaze_common::topics::{Bus, HEALTH, ScratchInstance, Sub};
 use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
@@ -37,7 +37,7 @@ fn next_beat(health: &Sub<Health>, after: u64) -> Option<u64> {
 
 #[test]
 fn stop_and_continue_does_not_end_the_service_but_sigterm_does() {
-    let inst = Instance::new(&format!("fsc{}", std::process::id())).unwrap();
+    let inst = ScratchInstance::new("fsc").unwrap();
     let bus = Bus::open(&inst, "test").unwrap();
     let health = bus.subscriber(&HEALTH).unwrap();
     let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/fusion.toml");

@@ -2,23 +2,17 @@
 //! The emulator runs in this test process (gaze-sim's library), so its own counts are exact and at hand.
 
 use gaze_common::msg::{Health, ImuSample, imu_flags};
-use gaze_common::topics::{Bus, HEALTH, IMU, Instance, Sub};
+use gaze_common::topics::{Bus, HEALTH, IMU, Instance, ScratchInstance, Sub};
 use gaze_sim::xsens_emu::{
     EmuHandle, EmuOptions, Fault, FaultPlan, ImuSource, Measurement, SineMotion, spawn,
 };
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
-static COUNTER: AtomicUsize = AtomicUsize::new(0);
-
-fn unique() -> String {
-    format!(
-        "ti{}x{}",
-        std::process::id(),
-        COUNTER.fetch_add(1, Ordering::Relaxed)
-    )
+fn unique() -> ScratchInstance {
+    ScratchInstance::new("ti").unwrap()
 }
 
 /// A run directory for the pty symlink, removed at the end.
@@ -197,8 +191,8 @@ fn counters(samples: &[ImuSample]) -> Vec<u32> {
 
 #[test]
 fn ten_seconds_of_streaming_lose_nothing() {
-    let name = unique();
-    let instance = Instance::new(&name).unwrap();
+    let instance = unique();
+    let name = instance.name().to_string();
     let dir = RunDir::new(&name);
     let mut obs = Observer::new(&instance);
     let emu = emulator(dir.link(), FaultPlan::default(), 600, None);
@@ -251,8 +245,8 @@ fn ten_seconds_of_streaming_lose_nothing() {
 
 #[test]
 fn faulty_frames_are_counted_and_never_published() {
-    let name = unique();
-    let instance = Instance::new(&name).unwrap();
+    let instance = unique();
+    let name = instance.name().to_string();
     let dir = RunDir::new(&name);
     let plan = FaultPlan {
         every: 10,
@@ -321,8 +315,8 @@ impl ImuSource for Poisoned {
 
 #[test]
 fn non_finite_and_impossible_values_never_reach_the_bus() {
-    let name = unique();
-    let instance = Instance::new(&name).unwrap();
+    let instance = unique();
+    let name = instance.name().to_string();
     let dir = RunDir::new(&name);
     let mut obs = Observer::new(&instance);
     let source = Poisoned {
@@ -364,8 +358,8 @@ fn non_finite_and_impossible_values_never_reach_the_bus() {
 
 #[test]
 fn the_stream_resumes_after_the_pty_closes_and_reopens() {
-    let name = unique();
-    let instance = Instance::new(&name).unwrap();
+    let instance = unique();
+    let name = instance.name().to_string();
     let dir = RunDir::new(&name);
     let mut obs = Observer::new(&instance);
     let emu = emulator(dir.link(), FaultPlan::default(), 240, Some(120));
@@ -388,8 +382,8 @@ fn the_stream_resumes_after_the_pty_closes_and_reopens() {
 
 #[test]
 fn a_device_that_falls_silent_is_reopened_and_configured_again() {
-    let name = unique();
-    let instance = Instance::new(&name).unwrap();
+    let instance = unique();
+    let name = instance.name().to_string();
     let dir = RunDir::new(&name);
     let mut obs = Observer::new(&instance);
     // 60 samples, then the emulator stays on the line but sends nothing (and answers configuration).
@@ -414,8 +408,8 @@ fn a_device_that_falls_silent_is_reopened_and_configured_again() {
 #[test]
 fn euler_and_matrix_outputs_give_the_same_orientation() {
     for form in ["euler", "matrix"] {
-        let name = unique();
-        let instance = Instance::new(&name).unwrap();
+        let instance = unique();
+        let name = instance.name().to_string();
         let dir = RunDir::new(&name);
         let text = std::fs::read_to_string(shipped_config()).unwrap();
         let text = text.replace(
@@ -520,8 +514,8 @@ impl ScriptedDevice {
 
 #[test]
 fn a_refused_configuration_is_retried_and_stray_messages_while_measuring_are_skipped() {
-    let name = unique();
-    let instance = Instance::new(&name).unwrap();
+    let instance = unique();
+    let name = instance.name().to_string();
     let dir = RunDir::new(&name);
     let mut obs = Observer::new(&instance);
     let device = ScriptedDevice::start(&dir.link(), 90);

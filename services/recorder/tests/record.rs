@@ -6,14 +6,10 @@ use gaze_common::topics::*;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
-static COUNTER: AtomicU32 = AtomicU32::new(0);
-
-fn unique_instance() -> Instance {
-    let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-    Instance::new(&format!("rec{}x{}", std::process::id(), n)).unwrap()
+fn unique_instance() -> ScratchInstance {
+    ScratchInstance::new("rec").unwrap()
 }
 
 /// Kills and reaps the recorder whatever happens in the test.
@@ -240,7 +236,5 @@ fn records_what_is_published_and_finishes_on_sigterm() {
     drop((imu, cmd, motor, truth, cam, health, bus));
     let left = leftover_resources(&instance);
     assert!(left.is_empty(), "iceoryx2 resources left behind: {left:?}");
-    // SAFETY: the recorder has exited and this test's ports are dropped: nothing uses the instance.
-    unsafe { remove_domain_segment(&instance) }.unwrap();
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -569,7 +569,8 @@ fn bad_process_set_names_file_and_key() {
 
 #[test]
 fn stub_faults_arrive_as_asked() {
-    let instance = unique_instance();
+    // No supervisor here to remove the domain segment at its end.
+    let instance = topics::ScratchInstance::new("tf").unwrap();
     let bus = Bus::open(&instance, "faults").unwrap();
     let imu = bus.subscriber(&topics::IMU).unwrap();
     let mut stub = Command::new(stub_bin())

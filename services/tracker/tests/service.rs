@@ -3,18 +3,14 @@
 
 use gaze_common::clock::now_ns;
 use gaze_common::msg::{Eye, FrameHeader, MotorState, TargetObs};
-use gaze_common::topics::{Bus, HEALTH, Instance, MOTOR_STATE, TARGET};
+use gaze_common::topics::{Bus, HEALTH, Instance, MOTOR_STATE, ScratchInstance, TARGET};
 use gaze_sim::render::{RenderConfig, Renderer, Scene};
 use nalgebra::Isometry3;
 use std::process::{Child, Command};
-use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
-static COUNTER: AtomicU32 = AtomicU32::new(0);
-
-fn instance() -> Instance {
-    let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-    Instance::new(&format!("trk{}x{n}", std::process::id())).unwrap()
+fn instance() -> ScratchInstance {
+    ScratchInstance::new("trk").unwrap()
 }
 
 /// Kills and reaps the child however the test ends.
