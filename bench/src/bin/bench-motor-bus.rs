@@ -12,7 +12,9 @@ use gaze_common::clock::{now_ns, sleep_until_ns};
 use gaze_common::msg::{
     EyeAngles, EyeCommand, Health, MotorState, NeckCommand, joint_status, motor_outcome,
 };
-use gaze_common::topics::{Bus, EYE_COMMAND, HEALTH, Instance, MOTOR_STATE, NECK_COMMAND, Sub};
+use gaze_common::topics::{
+    Bus, EYE_COMMAND, HEALTH, Instance, MOTOR_STATE, NECK_COMMAND, ScratchInstance, Sub,
+};
 use gaze_motor::config::MotorConfig;
 use gaze_sim::faulhaber_emu::{EmuConfig, FaulhaberBus};
 use std::path::{Path, PathBuf};
@@ -71,7 +73,8 @@ fn run(cfg_path: &Path, motor_bin: &Path, seconds: f64) -> anyhow::Result<Measur
     let cfg: MotorConfig = gaze_common::config::load(cfg_path)?;
     let motors = cfg.nodes.len();
     let emu = FaulhaberBus::start(EmuConfig::from_motor_config(&cfg), None)?;
-    let inst = Instance::new(&format!("bmb{}x{motors}", std::process::id()))?;
+    // Before the ports and gaze-motor: dropped after them, it removes the instance's domain segment.
+    let inst = ScratchInstance::new("bmb")?;
     let bus = Bus::open(&inst, "bench-motor-bus")?;
     let eye = bus.publisher(&EYE_COMMAND)?;
     let neck = bus.publisher(&NECK_COMMAND)?;
@@ -100,13 +103,17 @@ fn run(cfg_path: &Path, motor_bin: &Path, seconds: f64) -> anyhow::Result<Measur
     let mut collect = |s: MotorState, measuring: bool| {
         if measuring && s.outcome == motor_outcome::EXECUTED {
             executed += 1;
+            // Every byte on the line, queries included.
             tx += u64::from(s.bytes_written);
             reads += s
                 .joints
                 .iter()
                 .filter(|j| j.status & joint_status::FRESH != 0)
                 .count();
-            latency_us.push((s.written_ns.saturating_sub(s.t_ns)) as f64 / 1e3);
+            // A cycle that wrote no command has no publish→last-byte latency.
+            if s.command_bytes > 0 {
+                latency_us.push((s.written_ns.saturating_sub(s.t_ns)) as f64 / 1e3);
+            }
         }
     };
     let mut next = now_ns();

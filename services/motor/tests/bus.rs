@@ -7,12 +7,12 @@ use gaze_common::msg::{
     EyeAngles, EyeCommand, Health, MotorState, NeckCommand, ProcState, joint_status, motor_outcome,
 };
 use gaze_common::topics::{
-    Bus, EYE_COMMAND, HEALTH, Instance, MOTOR_STATE, NECK_COMMAND, Pub, Sub,
+    Bus, EYE_COMMAND, HEALTH, Instance, MOTOR_STATE, NECK_COMMAND, Pub, ScratchInstance, Sub,
 };
 use gaze_sim::faulhaber_emu::{EmuConfig, FaulhaberBus, Fault};
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
-use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 const CPR: f64 = 85398.72;
@@ -21,14 +21,8 @@ const LIMIT_DEG: f64 = 30.0;
 const EYES: std::ops::Range<usize> = 3..9;
 const WAIT: Duration = Duration::from_secs(20);
 
-fn instance() -> Instance {
-    static N: AtomicU32 = AtomicU32::new(0);
-    Instance::new(&format!(
-        "mb{}x{}",
-        std::process::id(),
-        N.fetch_add(1, Ordering::Relaxed)
-    ))
-    .unwrap()
+fn instance() -> ScratchInstance {
+    ScratchInstance::new("mb").unwrap()
 }
 
 /// A motor configuration with a drive for each of `joints` (addresses 1, 2, ...) at `baud`, in a fresh file.
@@ -69,6 +63,8 @@ struct Rig {
     state: Sub<MotorState>,
     health: Sub<Health>,
     _bus: Bus,
+    /// Last: dropped after the ports and the process.
+    _instance: ScratchInstance,
 }
 
 impl Rig {
@@ -103,6 +99,7 @@ impl Rig {
             state,
             health,
             _bus: bus,
+            _instance: inst,
         };
         // Up once it has initialised every drive and sends heartbeats.
         rig.health_until(|_| true);
@@ -137,6 +134,10 @@ impl Rig {
         f: impl Fn(&MotorState, &FaulhaberBus) -> bool,
     ) -> MotorState {
         let end = Instant::now() + WAIT;
+        // Seqs unique across the test. Any send of this call will do (each is the same command): while a
+        // drive is silent, a cycle waits out its reply timeout, and a state comes after the next send.
+        let first = now_ns();
+        cmd.seq = first;
         while Instant::now() < end {
             cmd.seq += 1;
             cmd.t_ns = age_ns.map_or(now_ns(), |a| now_ns() - a);
@@ -147,12 +148,47 @@ impl Rig {
                 .receive_timeout(tick.saturating_duration_since(Instant::now()))
                 .unwrap()
             {
-                if s.command_seq == cmd.seq && s.outcome == outcome && f(&s, &self.emu) {
+                if (first + 1..=cmd.seq).contains(&s.command_seq)
+                    && s.outcome == outcome
+                    && f(&s, &self.emu)
+                {
                     return s;
                 }
             }
         }
         panic!("no motor state with outcome {outcome} satisfying the condition within {WAIT:?}");
+    }
+
+    /// Publishes commands with new targets (`make(k)` for attempt k = 1, 2, ...), each once, until one is
+    /// executed, and returns its state: a command held because it aged on a loaded machine is followed by
+    /// one with other targets, so the executed one has targets to write.
+    fn execute_new(&self, make: impl Fn(u64) -> EyeCommand) -> (EyeCommand, MotorState) {
+        let end = Instant::now() + WAIT;
+        for k in 1.. {
+            assert!(
+                Instant::now() < end,
+                "no new command executed within {WAIT:?}"
+            );
+            let mut cmd = make(k);
+            // Unique across the test, so no state of an earlier command is taken for this one.
+            cmd.seq = now_ns();
+            cmd.t_ns = now_ns();
+            self.eye.send(cmd).unwrap();
+            let attempt = Instant::now() + Duration::from_millis(500);
+            while let Some(s) = self
+                .state
+                .receive_timeout(attempt.saturating_duration_since(Instant::now()))
+                .unwrap()
+            {
+                if s.command_seq == cmd.seq {
+                    if s.outcome == motor_outcome::EXECUTED {
+                        return (cmd, s);
+                    }
+                    break;
+                }
+            }
+        }
+        unreachable!()
     }
 
     fn stop(&mut self) -> std::process::ExitStatus {
@@ -322,9 +358,10 @@ fn nan_and_stale_commands_are_never_executed() {
     );
     assert_eq!(
         held.bytes_written as usize,
-        held_read_bytes(&held),
+        query_bytes(&held),
         "only position queries went out"
     );
+    assert_eq!((held.command_bytes, held.write_start_ns), (0, 0));
     let h = rig.health_until(|h| {
         h.counter("stale").unwrap_or(0) >= 1 && h.counter("invalid").unwrap_or(0) >= 2
     });
@@ -347,14 +384,58 @@ fn nan_and_stale_commands_are_never_executed() {
     );
 }
 
-/// Bytes of the `nPOS\r` queries of a cycle that read the drives marked fresh (no targets, no `M`).
-fn held_read_bytes(s: &MotorState) -> usize {
+/// Bytes of the `nPOS\r` queries of a cycle that read the drives marked fresh.
+fn query_bytes(s: &MotorState) -> usize {
     let reads = s
         .joints
         .iter()
         .filter(|j| j.status & joint_status::FRESH != 0)
         .count();
     reads * b"1POS\r".len()
+}
+
+/// `command_bytes` and `write_start_ns` tell a cycle that wrote a command from one that wrote only queries
+/// (the soak tells a stale command executed from a late cycle that sent nothing by them).
+#[test]
+fn a_cycle_reports_its_command_bytes_and_when_its_write_started() {
+    use gaze_motor::codec::{Cmd, Command};
+    let rig = Rig::start("bytes", EYES);
+    let angles = |k: u64| {
+        let a = 0.002 * k as f64;
+        ([a, -a, 2.0 * a], [-2.0 * a, 3.0 * a, -3.0 * a])
+    };
+    let (cmd, s) = rig.execute_new(|k| {
+        let (l, r) = angles(k);
+        eyes(l, r)
+    });
+    // Every target is new: six `nLA` and the broadcast `M`.
+    let all: Vec<f64> = cmd.eyes.iter().flat_map(|e| e.angles).collect();
+    let expected: usize = all
+        .iter()
+        .enumerate()
+        .map(|(i, &rad)| {
+            Command::to(i as u8 + 1, Cmd::La(counts(rad) as i32))
+                .to_bytes()
+                .len()
+        })
+        .sum::<usize>()
+        + Command::broadcast(Cmd::M).to_bytes().len();
+    assert_eq!(s.command_bytes as usize, expected, "{s:?}");
+    assert_eq!(
+        s.bytes_written as usize,
+        expected + query_bytes(&s),
+        "bytes_written counts the command and the queries"
+    );
+    assert!(
+        s.t_ns <= s.write_start_ns && s.write_start_ns <= s.written_ns,
+        "the write starts after the IMU sample and before its last byte: {s:?}"
+    );
+    // The same targets again: nothing to write but the queries.
+    let again = rig.command_until(cmd, None, motor_outcome::EXECUTED, |s, _| {
+        s.command_bytes == 0
+    });
+    assert_eq!(again.write_start_ns, 0, "{again:?}");
+    assert_eq!(again.bytes_written as usize, query_bytes(&again));
 }
 
 #[test]
@@ -621,10 +702,11 @@ fn wrong_kind_error_and_stray_replies_never_pass_for_a_position() {
     driver.init().unwrap();
     faulty.store(true, Ordering::Relaxed);
     for _ in 0..30 {
-        driver
+        let r = driver
             .cycle(&[None; gaze_common::msg::JOINTS], u64::MAX, || false)
             .unwrap()
             .unwrap();
+        assert_eq!((r.command_bytes, r.write_start_ns), (0, 0), "no targets");
     }
     stop.store(true, Ordering::Relaxed);
     let queries = line.join().unwrap();
@@ -683,4 +765,6 @@ fn a_command_that_goes_stale_before_its_write_is_not_sent() {
         sent.targets_sent, 1,
         "the refused target is sent by the next cycle"
     );
+    assert!(sent.command_bytes > 0 && sent.tx_bytes >= sent.command_bytes);
+    assert!(sent.start_ns == sent.write_start_ns && sent.write_start_ns <= sent.written_ns);
 }
