@@ -284,6 +284,19 @@ const _: () = assert!(
     std::mem::size_of::<MotorState>() == 6 * 8 + 4 * 4 + JOINTS * std::mem::size_of::<JointState>()
 );
 
+impl MotorState {
+    /// Wire-to-wire latency of the command this cycle wrote, ns: the IMU frame's last byte in gaze-imu →
+    /// the command's last byte written. `None` when the cycle put no command on the wire (held, a neck
+    /// cycle, no target changed) or its stamps are out of order (a stub that did not fill them in).
+    pub fn wire_to_wire_ns(&self) -> Option<u64> {
+        (self.outcome == motor_outcome::EXECUTED
+            && self.command_bytes > 0
+            && self.t_ns != 0
+            && self.written_ns >= self.t_ns)
+            .then(|| self.written_ns - self.t_ns)
+    }
+}
+
 /// `MotorState::outcome` values.
 pub mod motor_outcome {
     pub const EXECUTED: u32 = 0;

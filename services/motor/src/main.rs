@@ -65,8 +65,8 @@ struct Service {
     heartbeat: Heartbeat,
     counters: Counters,
     seq: u64,
-    /// Neck targets waiting for the next eye cycle.
-    pending_neck: Option<[Option<f64>; JOINTS]>,
+    /// The latest fresh neck command, waiting for the next eye cycle.
+    pending_neck: Option<NeckCommand>,
     last_eye_ns: Option<u64>,
     hold: Option<Hold>,
     last_beat_ns: u64,
@@ -110,10 +110,12 @@ impl Service {
         self.counters.commands += 1;
         let now = now_ns();
         self.last_eye_ns = Some(now);
-        let mut targets = self.pending_neck.take().unwrap_or([None; JOINTS]);
+        let mut targets = [None; JOINTS];
+        let mut fresh_until = self.take_neck(now, &mut targets);
         let outcome = match eye_verdict(&c, now, self.cfg.deadline_ns()) {
             Verdict::Execute => {
                 eye_targets(&c, &mut targets);
+                fresh_until = fresh_until.min(c.t_ns.saturating_add(self.cfg.deadline_ns()));
                 self.set_hold(None);
                 motor_outcome::EXECUTED
             }
@@ -144,7 +146,26 @@ impl Service {
             command_seq: c.seq,
             outcome,
         };
-        self.run_cycle(&targets, origin, Some(eye))
+        self.run_cycle(&targets, origin, fresh_until, Some(eye))
+    }
+
+    /// Moves the pending neck command's targets into `targets` if it is still fresh at `now`, and returns
+    /// when it goes stale (`u64::MAX` if there is none): the cycle that carries it must write before then.
+    fn take_neck(&mut self, now: u64, targets: &mut [Option<f64>; JOINTS]) -> u64 {
+        let Some(n) = self.pending_neck.take() else {
+            return u64::MAX;
+        };
+        match neck_verdict(&n, now, self.cfg.deadline_ns()) {
+            Verdict::Execute => {
+                neck_targets(&n, targets);
+                n.t_ns.saturating_add(self.cfg.deadline_ns())
+            }
+            // It was checked on arrival, so only its age can have changed: it waited too long.
+            Verdict::Stale(_) | Verdict::Invalid => {
+                self.counters.stale += 1;
+                u64::MAX
+            }
+        }
     }
 
     fn neck_command(&mut self, c: NeckCommand) -> Result<(), DriverError> {
@@ -153,9 +174,8 @@ impl Service {
         let verdict = neck_verdict(&c, now, self.cfg.deadline_ns());
         let outcome = match verdict {
             Verdict::Execute => {
-                let mut t = self.pending_neck.unwrap_or([None; JOINTS]);
-                neck_targets(&c, &mut t);
-                self.pending_neck = Some(t);
+                // A neck command sets every neck joint: the latest replaces the one waiting.
+                self.pending_neck = Some(c);
                 motor_outcome::NECK
             }
             Verdict::Stale(_) => {
@@ -173,14 +193,16 @@ impl Service {
         if eyes_flowing {
             return Ok(());
         }
-        let targets = self.pending_neck.take().unwrap_or([None; JOINTS]);
+        let mut targets = [None; JOINTS];
+        let fresh_until = self.take_neck(now, &mut targets);
         let origin = Origin {
             t_ns: c.t_ns,
             imu_seq: 0,
             command_seq: c.seq,
             outcome,
         };
-        self.run_cycle(&targets, origin, None).map(|_| ())
+        self.run_cycle(&targets, origin, fresh_until, None)
+            .map(|_| ())
     }
 
     fn missed_deadline(&mut self) -> Result<(), DriverError> {
@@ -192,14 +214,16 @@ impl Service {
             );
             self.set_hold(Some(Hold::NoCommands));
         }
-        if let Some(targets) = self.pending_neck.take() {
+        if let Some(n) = self.pending_neck {
+            let mut targets = [None; JOINTS];
+            let fresh_until = self.take_neck(now_ns(), &mut targets);
             let origin = Origin {
-                t_ns: 0,
+                t_ns: n.t_ns,
                 imu_seq: 0,
-                command_seq: 0,
+                command_seq: n.seq,
                 outcome: motor_outcome::NECK,
             };
-            self.run_cycle(&targets, origin, None)?;
+            self.run_cycle(&targets, origin, fresh_until, None)?;
         }
         Ok(())
     }
@@ -211,12 +235,14 @@ impl Service {
         self.hold = hold;
     }
 
-    /// One bus cycle, published as `o`. With `eye`, the position reads stop as soon as a newer eye command
-    /// is waiting; that command is returned for the next cycle.
+    /// One bus cycle, published as `o`. Its bytes are not written after `fresh_until` (the moment the
+    /// oldest command it carries goes stale). With `eye`, the position reads stop as soon as a newer eye
+    /// command is waiting; that command is returned for the next cycle.
     fn run_cycle(
         &mut self,
         targets: &[Option<f64>; JOINTS],
         o: Origin,
+        fresh_until: u64,
         eye: Option<&Sub<EyeCommand>>,
     ) -> Result<Option<EyeCommand>, DriverError> {
         let mut newer = None;
@@ -225,13 +251,6 @@ impl Service {
                 newer = eye.and_then(|e| e.receive().ok().flatten());
             }
             newer.is_some()
-        };
-        // Executed eye and neck commands must still be fresh when their bytes go out.
-        let fresh_until = match o.outcome {
-            motor_outcome::EXECUTED | motor_outcome::NECK => {
-                o.t_ns.saturating_add(self.cfg.deadline_ns())
-            }
-            _ => u64::MAX,
         };
         let report = match self.driver.cycle(targets, fresh_until, newer_command)? {
             Ok(r) => r,

@@ -202,7 +202,7 @@ impl Record {
                 "command_seq": m.command_seq, "written_ns": m.written_ns,
                 "write_start_ns": m.write_start_ns, "bytes_written": m.bytes_written,
                 "command_bytes": m.command_bytes, "outcome": m.outcome,
-                "wire_to_wire_us": wire_to_wire_ns(m) as f64 / 1e3,
+                "wire_to_wire_us": m.wire_to_wire_ns().map(|ns| ns as f64 / 1e3),
                 "joints": m.joints.map(|j| json!({
                     "angle": j.angle, "target": j.target, "read_ns": j.read_ns, "status": j.status,
                 })),
@@ -234,12 +234,6 @@ impl Record {
             } => raw_image_json(*eye, header, pixels),
         }
     }
-}
-
-/// Wire-to-wire latency of one command: from the IMU frame's last byte to the command's last byte.
-/// Zero when the clock stamps are out of order (a stub that did not fill them in).
-pub fn wire_to_wire_ns(m: &MotorState) -> u64 {
-    m.written_ns.saturating_sub(m.t_ns)
 }
 
 fn mode_name(mode: u32) -> &'static str {
@@ -388,6 +382,18 @@ mod tests {
             (j["bytes_written"].as_u64(), j["command_bytes"].as_u64()),
             (Some(60), Some(50))
         );
+        // Position reads only: no command reached the wire, so there is no latency to report.
+        let reads_only = MotorState {
+            command_bytes: 0,
+            write_start_ns: 0,
+            ..m
+        };
+        assert!(Record::MotorState(reads_only).to_json()["wire_to_wire_us"].is_null());
+        let held = MotorState {
+            outcome: motor_outcome::STALE_HELD,
+            ..m
+        };
+        assert!(Record::MotorState(held).to_json()["wire_to_wire_us"].is_null());
     }
 
     #[test]

@@ -5,7 +5,7 @@
 //! the pipeline runs), the records dropped on the way to disk, and the wire-to-wire latency percentiles
 //! since start (`MotorState::written_ns − t_ns`).
 
-use crate::channel::{Channel, wire_to_wire_ns};
+use crate::channel::Channel;
 use gaze_common::msg::{HEALTH_COUNTERS, MotorState};
 use hdrhistogram::Histogram;
 
@@ -65,8 +65,10 @@ impl LiveStats {
     }
 
     pub fn motor_state(&mut self, m: &MotorState) {
-        self.latency_ns
-            .saturating_record(wire_to_wire_ns(m).clamp(1, MAX_LATENCY_NS));
+        if let Some(ns) = m.wire_to_wire_ns() {
+            self.latency_ns
+                .saturating_record(ns.clamp(1, MAX_LATENCY_NS));
+        }
     }
 
     pub fn received(&self, channel: Channel) -> u64 {

@@ -6,7 +6,7 @@
 //! The metrics come from the same `metrics::compute` as the offline runner's, so the two runners can be
 //! compared number for number.
 
-use gaze_common::msg::{Mode, Truth, motor_outcome};
+use gaze_common::msg::{Mode, Truth};
 use gaze_common::topics::{Bus, EYE_COMMAND, Instance, MOTOR_STATE, TRUTH};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -161,9 +161,8 @@ pub fn run_with(
             }
         })?;
         motor_sub.drain(|m| {
-            if m.outcome == motor_outcome::EXECUTED && m.t_ns > 0 && m.written_ns >= m.t_ns {
-                run.wire_to_wire_us
-                    .push((m.written_ns - m.t_ns) as f64 * 1e-3);
+            if let Some(ns) = m.wire_to_wire_ns() {
+                run.wire_to_wire_us.push(ns as f64 * 1e-3);
             }
         })?;
         command_sub.drain(|c| {

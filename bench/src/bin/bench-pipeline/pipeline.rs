@@ -9,7 +9,7 @@ use anyhow::{Context, bail, ensure};
 use clap::ValueEnum;
 use gaze_bench::{MotorBus, counter_growth};
 use gaze_common::clock::now_ns;
-use gaze_common::msg::{ControlKind, Health, MotorState, motor_outcome};
+use gaze_common::msg::{ControlKind, Health, MotorState};
 use gaze_common::topics::{Bus, EYE_COMMAND, HEALTH, Instance, MOTOR_STATE};
 use gaze_supervisor::control;
 use gaze_supervisor::proc_stats;
@@ -322,7 +322,7 @@ pub fn measure_window(
             published.insert(c.seq, c.published_ns);
         })?;
         for s in pending.drain(..) {
-            if s.outcome != motor_outcome::EXECUTED || s.t_ns == 0 || s.written_ns < s.t_ns {
+            if s.wire_to_wire_ns().is_none() {
                 continue;
             }
             w2w.record(s.t_ns, s.written_ns);
@@ -460,7 +460,11 @@ mod tests {
     "#;
 
     fn variant(p: SetPlacement) -> toml::Table {
-        let dir = std::env::temp_dir().join(format!("bp-test-{}-{}", std::process::id(), p.name()));
+        // Unique per call: the tests run in parallel and each removes its directory.
+        static CALLS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        let n = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let dir =
+            std::env::temp_dir().join(format!("bp-test-{}-{}-{n}", std::process::id(), p.name()));
         let path = set(SET).write_variant(p, &[0, 1], &dir).unwrap();
         let text = std::fs::read_to_string(&path).unwrap();
         std::fs::remove_dir_all(&dir).unwrap();
