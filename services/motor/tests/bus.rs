@@ -563,6 +563,40 @@ fn neck_commands_alone_get_their_own_cycles_and_stale_ones_are_held() {
     }
 }
 
+/// A neck command that arrives fresh while eye commands flow waits for the next eye cycle; if it has gone
+/// stale by then, that cycle must not carry it.
+#[test]
+fn a_neck_command_that_ages_while_waiting_for_an_eye_cycle_is_dropped() {
+    let mut rig = Rig::start("neck-wait", 0..9);
+    let eye_angles = |k: u64| {
+        let a = 0.003 * k as f64;
+        eyes([a, -a, a], [-a, a, -a])
+    };
+    rig.execute_new(eye_angles);
+    let stale_before = rig.health_until(|_| true).counter("stale").unwrap_or(0);
+    let neck_loads: Vec<u64> = (1..=3).map(|a| rig.emu.drive(a).unwrap().loads).collect();
+    rig.execute_new(|k| eye_angles(k + 100));
+    // 40 ms old on arrival (the deadline is 50 ms): fresh, so it waits for the next eye cycle...
+    rig.neck
+        .send(NeckCommand {
+            seq: 1,
+            t_ns: now_ns() - 40_000_000,
+            angles: [0.25, -0.25, 0.1],
+        })
+        .unwrap();
+    // ...which comes when it is past the deadline (eye commands still within theirs).
+    std::thread::sleep(Duration::from_millis(30));
+    rig.execute_new(|k| eye_angles(k + 200));
+    rig.health_until(|h| h.counter("stale").unwrap_or(0) > stale_before);
+    for (a, before) in (1..=3).zip(neck_loads) {
+        assert_eq!(
+            rig.emu.drive(a).unwrap().loads,
+            before,
+            "neck drive {a} was sent a stale target"
+        );
+    }
+}
+
 #[test]
 fn losing_the_serial_line_stops_the_service_with_a_clear_error() {
     let inst = instance();

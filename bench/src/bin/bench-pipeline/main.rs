@@ -133,6 +133,9 @@ impl PlacementSummary {
     }
 }
 
+/// The bound on the wire-to-wire p99, µs.
+const WIRE_TO_WIRE_P99_TARGET_US: f64 = 200.0;
+
 /// A measured figure against its target.
 #[derive(Debug, Serialize)]
 struct Target {
@@ -178,7 +181,9 @@ struct BenchJson {
     deadline_misses: DeadlineMisses,
     placement: BTreeMap<String, ProcPlacement>,
     pipeline_by_placement: BTreeMap<&'static str, PlacementSummary>,
-    /// The placement with the lowest wire-to-wire p99.
+    /// The placement with the lowest wire-to-wire p50 among those that meet the p99 target (the p99 of a
+    /// 30 s window moves by tens of µs from run to run on this machine; the p50 does not), or with the
+    /// lowest p99 if none does.
     best_placement: &'static str,
     targets: BTreeMap<&'static str, Target>,
     conditions: Conditions,
@@ -304,9 +309,16 @@ fn main() -> anyhow::Result<()> {
         SetPlacement::Configured.name(),
         PlacementSummary::of(&configured),
     );
+    let meets = |s: &PlacementSummary| s.wire_to_wire_us.p99 <= WIRE_TO_WIRE_P99_TARGET_US;
     let best_placement = by_placement
         .iter()
-        .min_by(|a, b| a.1.wire_to_wire_us.p99.total_cmp(&b.1.wire_to_wire_us.p99))
+        .filter(|(_, s)| meets(s))
+        .min_by(|a, b| a.1.wire_to_wire_us.p50.total_cmp(&b.1.wire_to_wire_us.p50))
+        .or_else(|| {
+            by_placement
+                .iter()
+                .min_by(|a, b| a.1.wire_to_wire_us.p99.total_cmp(&b.1.wire_to_wire_us.p99))
+        })
         .map(|(n, _)| *n)
         .expect("the configured run is there");
 
@@ -357,7 +369,7 @@ fn targets(w: &Window, ipc: &FloorResult, frames: &[FrameCase]) -> BTreeMap<&'st
     );
     t.insert(
         "wire_to_wire_p99_us",
-        Target::le(w.wire_to_wire_us.p99, 200.0),
+        Target::le(w.wire_to_wire_us.p99, WIRE_TO_WIRE_P99_TARGET_US),
     );
     t.insert(
         "control_cpu_percent",
