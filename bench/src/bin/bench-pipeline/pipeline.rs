@@ -1,8 +1,9 @@
 //! The running pipeline: the simulated set (a process-set file under gaze-supervisor, through
 //! `gaze_sim::live`) on an experiment, in one placement, and what a window of it measured.
 //!
-//! Placements are rewrites of the configured set's `cpus` and `fifo_priority`, written beside bench.json
-//! so a run can be repeated by hand (`gaze-supervisor run --config DIR/sets/NAME.toml`).
+//! Placements are rewrites of the configured set's `cpus`, `fifo_priority` and `cpu_wake_latency_us`,
+//! written beside bench.json so a run can be repeated by hand
+//! (`gaze-supervisor run --config DIR/sets/NAME.toml`).
 
 use crate::stats::{Latencies, Percentiles};
 use anyhow::{Context, bail, ensure};
