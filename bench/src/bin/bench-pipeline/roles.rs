@@ -6,7 +6,7 @@ use anyhow::{Context, bail, ensure};
 use clap::{Subcommand, ValueEnum};
 use gaze_common::clock::{now_ns, sleep_until_ns};
 use gaze_common::rt::pin_to_cpus;
-use gaze_common::topics::{Instance, remove_domain_segment};
+use gaze_common::topics::{Instance, ScratchInstance};
 use std::io::{BufRead, BufReader, Read, Write};
 use std::os::unix::net::UnixStream;
 use std::path::{Path, PathBuf};
@@ -201,35 +201,10 @@ pub fn pin_self(cpu: Option<usize>, allowed: &[usize]) -> anyhow::Result<()> {
 }
 
 /// A unique iceoryx2 instance per measurement, so no state carries over between cases. Declare it before
-/// the measurement's ports and processes: it is dropped after them, and then removes the instance's last
-/// file (iceoryx2 keeps a domain segment on purpose), so a bench run leaves nothing in /dev/shm.
-pub struct FreshInstance(Instance);
-
-impl std::ops::Deref for FreshInstance {
-    type Target = Instance;
-    fn deref(&self) -> &Instance {
-        &self.0
-    }
-}
-
-impl Drop for FreshInstance {
-    fn drop(&mut self) {
-        // SAFETY: every port and child process of the instance was dropped (and reaped) before this.
-        if let Err(e) = unsafe { remove_domain_segment(&self.0) } {
-            eprintln!("bench-pipeline: instance {}: {e}", self.0.name());
-        }
-    }
-}
-
-pub fn fresh_instance() -> anyhow::Result<FreshInstance> {
-    use std::sync::atomic::{AtomicU32, Ordering};
-    static N: AtomicU32 = AtomicU32::new(0);
-    let n = N.fetch_add(1, Ordering::Relaxed);
-    Ok(FreshInstance(Instance::new(&format!(
-        "bp{}x{}",
-        std::process::id(),
-        n
-    ))?))
+/// the measurement's ports and processes: it is dropped after them and then removes the instance's domain
+/// segment, so a bench run leaves nothing in /dev/shm.
+pub fn fresh_instance() -> anyhow::Result<ScratchInstance> {
+    Ok(ScratchInstance::new("bp")?)
 }
 
 pub fn fresh_dir() -> anyhow::Result<PathBuf> {
