@@ -109,6 +109,10 @@ impl Channel {
             Channel::CameraLeft | Channel::CameraRight => return raw_image_schema(),
         };
         let mut schema = schema_of(&example.to_json());
+        if self == Channel::MotorState {
+            // Null for a cycle that put no command on the wire (`MotorState::wire_to_wire_ns`).
+            schema["properties"]["wire_to_wire_us"] = json!({"type": ["number", "null"]});
+        }
         if self == Channel::Health {
             // Counter names vary per process: a map of name → value.
             schema["properties"]["counters"] =
@@ -335,7 +339,10 @@ mod tests {
         assert_eq!(s["properties"]["written_ns"]["type"], "integer");
         assert_eq!(s["properties"]["write_start_ns"]["type"], "integer");
         assert_eq!(s["properties"]["command_bytes"]["type"], "integer");
-        assert_eq!(s["properties"]["wire_to_wire_us"]["type"], "number");
+        assert_eq!(
+            s["properties"]["wire_to_wire_us"]["type"],
+            json!(["number", "null"])
+        );
         assert_eq!(s["properties"]["joints"]["maxItems"], JOINTS);
         assert_eq!(
             s["properties"]["joints"]["items"]["properties"]["angle"]["type"],

@@ -128,6 +128,7 @@ mod tests {
             let m = MotorState {
                 t_ns: 1_000,
                 written_ns: 1_000 + if i < 59 { 100_000 } else { 5_000_000 },
+                command_bytes: 47,
                 ..Default::default()
             };
             s.motor_state(&m);

@@ -115,6 +115,7 @@ fn records_what_is_published_and_finishes_on_sigterm() {
                 seq,
                 t_ns: base + seq * 1_000,
                 written_ns: base + seq * 1_000 + 150_000,
+                command_bytes: 47,
                 ..Default::default()
             })
             .unwrap();

@@ -57,6 +57,7 @@ fn make_recording(path: &Path) {
             seq: i,
             t_ns: t,
             written_ns: t + w2w,
+            command_bytes: 47,
             outcome: motor_outcome::EXECUTED,
             ..Default::default()
         }))
