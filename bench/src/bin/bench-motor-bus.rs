@@ -110,9 +110,8 @@ fn run(cfg_path: &Path, motor_bin: &Path, seconds: f64) -> anyhow::Result<Measur
                 .iter()
                 .filter(|j| j.status & joint_status::FRESH != 0)
                 .count();
-            // A cycle that wrote no command has no publish→last-byte latency.
-            if s.command_bytes > 0 {
-                latency_us.push((s.written_ns.saturating_sub(s.t_ns)) as f64 / 1e3);
+            if let Some(ns) = s.wire_to_wire_ns() {
+                latency_us.push(ns as f64 / 1e3);
             }
         }
     };

@@ -113,10 +113,6 @@ pub fn stale_execution(s: &MotorState, deadline_ns: u64) -> Option<StaleExecutio
     })
 }
 
-pub fn is_stale_executed(s: &MotorState, deadline_ns: u64) -> bool {
-    stale_execution(s, deadline_ns).is_some()
-}
-
 /// An executed eye cycle that wrote no command bytes (no target changed) and ended past the deadline: it
 /// put nothing stale on the wire. Counted only to show how often such cycles happen (before
 /// `MotorState::command_bytes` they counted as stale executions).
@@ -303,32 +299,17 @@ mod tests {
     #[test]
     fn stale_executed_needs_age_execution_and_command_bytes() {
         let d = 50 * MS;
-        assert!(is_stale_executed(
-            &cycle(1, 51, 40, motor_outcome::EXECUTED),
-            d
-        ));
-        assert!(!is_stale_executed(
-            &cycle(1, 49, 40, motor_outcome::EXECUTED),
-            d
-        ));
-        assert!(!is_stale_executed(
-            &cycle(1, 50, 40, motor_outcome::EXECUTED),
-            d
-        ));
-        assert!(!is_stale_executed(
-            &cycle(60, 80, 40, motor_outcome::STALE_HELD),
-            d
-        ));
-        assert!(!is_stale_executed(
-            &cycle(60, 80, 40, motor_outcome::NECK),
-            d
-        ));
+        assert!(stale_execution(&cycle(1, 51, 40, motor_outcome::EXECUTED), d).is_some());
+        assert!(stale_execution(&cycle(1, 49, 40, motor_outcome::EXECUTED), d).is_none());
+        assert!(stale_execution(&cycle(1, 50, 40, motor_outcome::EXECUTED), d).is_none());
+        assert!(stale_execution(&cycle(60, 80, 40, motor_outcome::STALE_HELD), d).is_none());
+        assert!(stale_execution(&cycle(60, 80, 40, motor_outcome::NECK), d).is_none());
         let mut no_origin = cycle(60, 80, 40, motor_outcome::EXECUTED);
         no_origin.t_ns = 0;
-        assert!(!is_stale_executed(&no_origin, d));
+        assert!(stale_execution(&no_origin, d).is_none());
         // Nothing written: a late cycle without command bytes executed nothing stale.
         let empty = cycle(0, 116, 0, motor_outcome::EXECUTED);
-        assert!(!is_stale_executed(&empty, d));
+        assert!(stale_execution(&empty, d).is_none());
         assert!(is_empty_cycle_late(&empty, d));
         assert!(!is_empty_cycle_late(
             &cycle(0, 40, 0, motor_outcome::EXECUTED),

@@ -157,7 +157,6 @@ struct Watch {
     last_executed_ns: u64,
     /// When execution resumed after a pause (a bus or motor fault).
     resumed_ns: Vec<u64>,
-    stale_executed: u64,
     stale_started_stale: u64,
     /// How long each write that started fresh and ended stale took, ms.
     stalled_in_write_ms: Vec<f64>,
@@ -196,6 +195,11 @@ impl Watch {
         self.nan_commands += u64::from(soak::is_non_finite(c));
     }
 
+    /// Stale commands executed, of either kind.
+    fn stale_executed(&self) -> u64 {
+        self.stale_started_stale + self.stalled_in_write_ms.len() as u64
+    }
+
     fn on_state(&mut self, s: &MotorState, deadline_ns: u64) {
         if s.outcome != motor_outcome::NECK {
             self.eye_states += 1;
@@ -207,7 +211,6 @@ impl Watch {
             self.last_executed_ns = self.last_executed_ns.max(s.written_ns);
         }
         if let Some(x) = soak::stale_execution(s, deadline_ns) {
-            self.stale_executed += 1;
             match x.kind {
                 StaleKind::StartedStale => self.stale_started_stale += 1,
                 StaleKind::StalledInWrite => self.stalled_in_write_ms.push(x.write_ns as f64 / 1e6),
@@ -638,7 +641,7 @@ fn main() -> anyhow::Result<()> {
                     "survived": freezes_survived, "ended": freeze_failed},
         "imu_gaps_at_fusion": w.imu_gaps.total(),
         "imu_gaps_outside_injected": gaps_outside,
-        "stale_commands_executed": w.stale_executed,
+        "stale_commands_executed": w.stale_executed(),
         "stale_started_stale": w.stale_started_stale,
         "stale_stalled_in_write": w.stalled_in_write_ms.len(),
         "stalled_in_write_ms": soak::spread(&w.stalled_in_write_ms),
@@ -670,11 +673,11 @@ fn main() -> anyhow::Result<()> {
     watched.context("watcher")?;
     // A command that went out late is stale however it came to be: both kinds break the invariant.
     let mut broken = Vec::new();
-    if w.stale_executed > 0 {
+    if w.stale_executed() > 0 {
         broken.push(format!(
             "{} stale commands executed ({} started stale: the motor's check let them through; {} stalled \
              in the write: the machine held a write that started fresh)",
-            w.stale_executed,
+            w.stale_executed(),
             w.stale_started_stale,
             w.stalled_in_write_ms.len()
         ));
