@@ -6,7 +6,7 @@
 //! The binaries must be built (`scripts/test` runs `cargo build --workspace --bins` first).
 
 use gaze_common::msg::{Mode, TargetObs};
-use gaze_common::topics::{Bus, EYE_COMMAND, ScratchInstance, TARGET, leftover_resources};
+use gaze_common::topics::{Bus, EYE_COMMAND, HEALTH, ScratchInstance, TARGET, leftover_resources};
 use gaze_fusion::{FusionConfig, Scheme};
 use gaze_sim::live::{self, LiveOptions};
 use gaze_sim::metrics::{self, MetricsSpec};
@@ -170,7 +170,8 @@ struct Running {
 }
 
 impl Running {
-    fn start(tag: &str) -> Self {
+    /// The simulated set on the combined stimulus; `env` is passed to every process of the set.
+    fn start(tag: &str, env: &[(&str, &str)]) -> Self {
         let inst = instance(tag);
         let log = std::env::temp_dir().join(format!("{}.log", inst.name()));
         let sup = Command::new(bin_dir().join("gaze-supervisor"))
@@ -182,12 +183,17 @@ impl Running {
                 root().join("config/experiments/combined.toml"),
             )
             .env("GAZE_DURATION", "600")
+            .envs(env.iter().copied())
             .stdin(Stdio::null())
             .stdout(std::fs::File::create(&log).unwrap())
             .stderr(std::fs::File::create(log.with_extension("err")).unwrap())
             .spawn()
             .unwrap();
-        Self { sup, inst, log }
+        let set = Self { sup, inst, log };
+        wait_for("every process running", Duration::from_secs(90), || {
+            set.all_running()
+        });
+        set
     }
 
     fn ctl(&self, args: &[&str]) -> String {
@@ -210,13 +216,16 @@ impl Running {
         serde_json::from_str(&self.ctl(&["status", "--json"])).unwrap()
     }
 
-    fn pid(&self, name: &str) -> i32 {
+    fn process(&self, name: &str) -> serde_json::Value {
         let s = self.status();
-        let p = s
-            .iter()
+        s.iter()
             .find(|p| p["name"] == name)
-            .unwrap_or_else(|| panic!("{name} in {s:?}"));
-        p["pid"].as_i64().unwrap() as i32
+            .unwrap_or_else(|| panic!("{name} in {s:?}"))
+            .clone()
+    }
+
+    fn pid(&self, name: &str) -> i32 {
+        self.process(name)["pid"].as_i64().unwrap() as i32
     }
 
     /// True once the supervisor answers and every process of the set runs.
@@ -228,6 +237,52 @@ impl Running {
             .unwrap();
         let s: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap_or_default();
         out.status.success() && s.len() == 6 && s.iter().all(|p| p["state"] == "running")
+    }
+
+    /// kill -9 of `name`; returns once the supervisor runs it again under another pid.
+    fn kill_and_wait_for_restart(&self, name: &str) {
+        let before = self.process(name);
+        let pid = before["pid"].as_i64().unwrap() as i32;
+        let restarts = before["restarts"].as_u64().unwrap();
+        // SAFETY: a pid of the set this test started.
+        assert_eq!(unsafe { libc::kill(pid, libc::SIGKILL) }, 0, "kill {name}");
+        wait_for(
+            &format!("{name} restarted"),
+            Duration::from_secs(60),
+            || {
+                let p = self.process(name);
+                p["state"] == "running"
+                    && p["restarts"].as_u64() > Some(restarts)
+                    && p["pid"].as_i64() != Some(i64::from(pid))
+            },
+        );
+    }
+
+    /// `ctl shutdown`; every process of the set stops and nothing is left in shared memory.
+    fn shut_down_clean(mut self) {
+        let pids: Vec<i32> = self
+            .status()
+            .iter()
+            .map(|p| p["pid"].as_i64().unwrap() as i32)
+            .collect();
+        self.ctl(&["shutdown"]);
+        wait_for("supervisor exit", Duration::from_secs(60), || {
+            self.sup.try_wait().unwrap().is_some()
+        });
+        for p in pids {
+            // SAFETY: probing a pid.
+            assert_ne!(
+                unsafe { libc::kill(p, 0) },
+                0,
+                "process {p} still alive after down"
+            );
+        }
+        let left = leftover_resources(&self.inst);
+        assert!(
+            left.is_empty(),
+            "left behind: {left:?}\n{}",
+            std::fs::read_to_string(&self.log).unwrap_or_default()
+        );
     }
 }
 
@@ -246,65 +301,81 @@ fn wait_for(what: &str, limit: Duration, mut f: impl FnMut() -> bool) {
     }
 }
 
-/// Watches the modes fusion commands in until `want` shows up, then until full mode is back.
-fn degrades_to_and_recovers(
-    cmds: &gaze_common::topics::Sub<gaze_common::msg::EyeCommand>,
-    want: Mode,
-) {
-    let mut seen = false;
+type Commands = gaze_common::topics::Sub<gaze_common::msg::EyeCommand>;
+type Heartbeats = gaze_common::topics::Sub<gaze_common::msg::Health>;
+
+/// Fusion's `vision_losses` and pid from a heartbeat sent after this call: counted by fusion itself, it
+/// misses no loss however late this test reads (a sampled command stream could).
+fn fusion_vision_losses(health: &Heartbeats) -> (u64, u32) {
+    health.drain(|_| {}).unwrap();
+    let mut latest = None;
+    wait_for("a heartbeat of fusion", Duration::from_secs(30), || {
+        health
+            .drain(|h| {
+                if h.name.as_str() == "fusion" {
+                    latest = h.counter("vision_losses").map(|v| (v, h.pid));
+                }
+            })
+            .unwrap();
+        latest.is_some()
+    });
+    latest.unwrap()
+}
+
+/// Waits until fusion commands in `want`, reading every command (a queue of old ones included).
+fn wait_for_mode(cmds: &Commands, want: Mode, limit: Duration) {
     let start = Instant::now();
     loop {
         assert!(
-            start.elapsed() < Duration::from_secs(30),
-            "mode {want:?} seen: {seen}, never back to full"
+            start.elapsed() < limit,
+            "no command in mode {want:?} within {limit:?}"
         );
-        if let Some(c) = cmds.receive_timeout(Duration::from_millis(100)).unwrap() {
-            let m = Mode::from_u32(c.mode).unwrap();
-            if m == want {
-                seen = true;
-            } else if seen && m == Mode::Full {
-                return;
-            }
+        if let Some(c) = cmds.receive_timeout(Duration::from_millis(100)).unwrap()
+            && Mode::from_u32(c.mode) == Some(want)
+        {
+            return;
         }
     }
 }
 
+/// Holds `name` away through the supervisor (no restart while stopped), sees fusion enter `degraded`,
+/// starts it again and sees full mode return. The hold lasts as long as it takes to see the mode: longer
+/// than any deadline, whatever the machine's speed.
+fn held_away_degrades_then_recovers(set: &Running, cmds: &Commands, name: &str, degraded: Mode) {
+    set.ctl(&["stop", name]);
+    assert_eq!(set.process(name)["state"], "stopped", "{name} after stop");
+    wait_for_mode(cmds, degraded, Duration::from_secs(30));
+    set.ctl(&["start", name]);
+    cmds.drain(|_| {}).unwrap();
+    wait_for_mode(cmds, Mode::Full, Duration::from_secs(60));
+}
+
 #[test]
-fn set_survives_kills_and_a_hot_swap_and_shuts_down_clean() {
+fn inputs_held_away_degrade_fusion_and_the_set_survives_kills_a_swap_and_down() {
     let _one = ONE_SET.lock().unwrap_or_else(|e| e.into_inner());
-    let set = Running::start("lk");
-    wait_for("every process running", Duration::from_secs(60), || {
-        set.all_running()
-    });
+    let set = Running::start("lk", &[]);
     let bus = Bus::open(&set.inst, "live-test").unwrap();
     let cmds = bus.subscriber(&EYE_COMMAND).unwrap();
-    wait_for("full mode", Duration::from_secs(30), || {
-        cmds.receive_timeout(Duration::from_millis(100))
-            .unwrap()
-            .is_some_and(|c| c.mode == Mode::Full as u32)
-    });
+    wait_for_mode(&cmds, Mode::Full, Duration::from_secs(30));
 
-    // kill -9 of the tracker: fusion goes VOR-only, the supervisor restarts it, fusion returns to full.
-    let tracker = set.pid("tracker");
-    unsafe { libc::kill(tracker, libc::SIGKILL) };
-    degrades_to_and_recovers(&cmds, Mode::VorOnly);
-    wait_for("tracker restarted", Duration::from_secs(30), || {
-        let s = set.status();
-        s.iter().any(|p| {
-            p["name"] == "tracker" && p["restarts"].as_u64() >= Some(1) && p["state"] == "running"
-        })
-    });
+    // No tracker for longer than fusion's vision deadline: VOR only; the tracker back: full again.
+    held_away_degrades_then_recovers(&set, &cmds, "tracker", Mode::VorOnly);
+    // No IMU: OKR only, then back.
+    held_away_degrades_then_recovers(&set, &cmds, "imu", Mode::OkrOnly);
 
-    // kill -9 of the IMU driver: OKR only, then back.
-    let imu = set.pid("imu");
-    unsafe { libc::kill(imu, libc::SIGKILL) };
-    degrades_to_and_recovers(&cmds, Mode::OkrOnly);
-
-    // A swap under motion: the target stream never pauses for more than two frame periods per camera, and
-    // fusion never leaves full mode because of it.
-    let target = bus.subscriber(&TARGET).unwrap();
-    std::thread::sleep(Duration::from_secs(1));
+    // kill -9: the supervisor restarts each, and the set returns to full mode. Whether fusion degrades in
+    // between depends on how the restart compares with its deadline (see the next test), so it is not asserted.
+    for name in ["tracker", "imu", "fusion"] {
+        set.kill_and_wait_for_restart(name);
+    }
     cmds.drain(|_| {}).unwrap();
+    wait_for_mode(&cmds, Mode::Full, Duration::from_secs(60));
+
+    // A swap under motion is make before break: the new tracker publishes before the old one stops, and
+    // the target stream never pauses for as long as fusion's vision deadline.
+    let target = bus.subscriber(&TARGET).unwrap();
+    let health = bus.subscriber(&HEALTH).unwrap();
+    let losses_before = fusion_vision_losses(&health);
     target.drain(|_| {}).unwrap();
     let old = set.pid("tracker");
     let swapper = {
@@ -320,14 +391,25 @@ fn set_survives_kills_and_a_hot_swap_and_shuts_down_clean() {
     };
     let mut last: [Option<u64>; 2] = [None, None];
     let mut max_gap = [0u64; 2];
-    let mut modes = [0u64; 4];
-    let mut ids = std::collections::BTreeSet::new();
+    // Per tracker id: the exposure times of its first and last observation.
+    let mut seen: std::collections::BTreeMap<u32, (u64, u64)> = Default::default();
+    // SAFETY: probing a pid.
+    let old_gone = || unsafe { libc::kill(old, 0) } != 0;
+    // The swap is answered at the commit; the old tracker runs a grace period longer, then stops. Once it is
+    // gone, every observation of both is in.
     let watch = Instant::now();
-    while watch.elapsed() < Duration::from_secs(6) {
+    while !(swapper.is_finished() && old_gone()) {
+        assert!(
+            watch.elapsed() < Duration::from_secs(60),
+            "swap answered: {}, old tracker gone: {}",
+            swapper.is_finished(),
+            old_gone()
+        );
         target.wait(Duration::from_millis(20));
         target
             .drain(|o: TargetObs| {
-                ids.insert(o.tracker_id);
+                let span = seen.entry(o.tracker_id).or_insert((o.t_ns, o.t_ns));
+                span.1 = span.1.max(o.t_ns);
                 let c = o.camera as usize;
                 if let Some(prev) = last[c]
                     && o.t_ns > prev
@@ -337,7 +419,7 @@ fn set_survives_kills_and_a_hot_swap_and_shuts_down_clean() {
                 last[c] = Some(last[c].map_or(o.t_ns, |p| p.max(o.t_ns)));
             })
             .unwrap();
-        cmds.drain(|c| modes[c.mode.min(3) as usize] += 1).unwrap();
+        assert!(seen.len() <= 2, "more than two trackers: {seen:?}");
     }
     let swap = swapper.join().unwrap();
     assert!(
@@ -346,55 +428,82 @@ fn set_survives_kills_and_a_hot_swap_and_shuts_down_clean() {
         String::from_utf8_lossy(&swap.stdout),
         String::from_utf8_lossy(&swap.stderr)
     );
-    let frame_period_ns = 1e9 / 15.0;
+    let spans: Vec<(u64, u64)> = seen.values().copied().collect();
+    assert_eq!(spans.len(), 2, "observations from both trackers: {seen:?}");
+    let (first_new, last_old) = (spans[1].0, spans[0].1);
+    assert!(
+        first_new <= last_old,
+        "make before break: the new tracker's first observation ({first_new} ns) came after the old one's \
+         last ({last_old} ns)"
+    );
+    let vision_deadline_ns = 270e6;
     for (c, gap) in max_gap.iter().enumerate() {
         assert!(
-            (*gap as f64) <= 2.0 * frame_period_ns * 1.05,
-            "camera {c}: target stream paused {gap} ns"
+            (*gap as f64) < vision_deadline_ns,
+            "camera {c}: the target stream paused {gap} ns during the swap"
         );
     }
-    // Vision may not drop out because of the swap (an IMU hiccup on a loaded machine is another matter).
     assert_eq!(
-        modes[Mode::VorOnly as usize] + modes[Mode::Hold as usize],
-        0,
-        "fusion lost vision during the swap: commands per mode {modes:?}"
-    );
-    assert!(
-        modes[Mode::Full as usize] > 200,
-        "commands per mode {modes:?}"
-    );
-    assert!(
-        ids.len() >= 2,
-        "observations from both trackers during the overlap: {ids:?}"
+        fusion_vision_losses(&health),
+        losses_before,
+        "fusion lost vision during the swap (vision_losses, fusion's pid)"
     );
     assert_ne!(set.pid("tracker"), old, "the old tracker was replaced");
-    // SAFETY: probing a pid.
-    assert_ne!(unsafe { libc::kill(old, 0) }, 0, "the old tracker is gone");
-
-    // down: every process stopped, nothing left in shared memory.
-    let pids: Vec<i32> = set
-        .status()
-        .iter()
-        .map(|p| p["pid"].as_i64().unwrap() as i32)
-        .collect();
-    drop((cmds, target, bus));
-    set.ctl(&["shutdown"]);
-    let mut set = set;
-    wait_for("supervisor exit", Duration::from_secs(60), || {
-        set.sup.try_wait().unwrap().is_some()
+    // The new tracker goes on alone after the old one's end.
+    let new_id = *seen.keys().next_back().unwrap();
+    wait_for("the new tracker alone", Duration::from_secs(30), || {
+        let mut later = false;
+        target
+            .drain(|o| later |= o.tracker_id == new_id && o.t_ns > last_old)
+            .unwrap();
+        later
     });
-    for p in pids {
-        // SAFETY: probing a pid.
-        assert_ne!(
-            unsafe { libc::kill(p, 0) },
-            0,
-            "process {p} still alive after down"
-        );
-    }
-    let left = leftover_resources(&set.inst);
+
+    drop((cmds, target, health, bus));
+    set.shut_down_clean();
+}
+
+/// A tracker restart that completes inside fusion's vision deadline is invisible to the eyes: fusion never
+/// leaves full mode. The deadline is set far beyond any restart (the supervisor's backoff of 200 ms plus the
+/// tracker's start-up, well under a second), so the outcome does not depend on the machine's speed.
+#[test]
+fn a_tracker_restart_inside_the_vision_deadline_does_not_degrade_fusion() {
+    let _one = ONE_SET.lock().unwrap_or_else(|e| e.into_inner());
+    let deadline = Duration::from_secs(10);
+    let ms = deadline.as_millis().to_string();
+    let set = Running::start("lr", &[("GAZE_VISION_DEADLINE_MS", &ms)]);
+    let bus = Bus::open(&set.inst, "live-test").unwrap();
+    let cmds = bus.subscriber(&EYE_COMMAND).unwrap();
+    let target = bus.subscriber(&TARGET).unwrap();
+    let health = bus.subscriber(&HEALTH).unwrap();
+    wait_for_mode(&cmds, Mode::Full, Duration::from_secs(30));
+    let losses_before = fusion_vision_losses(&health);
+
+    let killed = Instant::now();
+    set.kill_and_wait_for_restart("tracker");
+    let restarted_after = killed.elapsed();
     assert!(
-        left.is_empty(),
-        "left behind: {left:?}\n{}",
-        std::fs::read_to_string(&set.log).unwrap_or_default()
+        restarted_after < deadline / 2,
+        "the restart took {restarted_after:?}: this test needs it well inside the {deadline:?} it gives"
     );
+    // The new tracker's observations reach fusion: a few found targets after the restart.
+    target.drain(|_| {}).unwrap();
+    let mut found = 0;
+    wait_for(
+        "observations from the new tracker",
+        Duration::from_secs(30),
+        || {
+            target.drain(|o| found += u32::from(o.found)).unwrap();
+            found >= 4
+        },
+    );
+    assert_eq!(
+        fusion_vision_losses(&health),
+        losses_before,
+        "fusion lost vision over a tracker restart inside its deadline (vision_losses, fusion's pid)"
+    );
+    cmds.drain(|_| {}).unwrap();
+    wait_for_mode(&cmds, Mode::Full, Duration::from_secs(5));
+    drop((cmds, target, health, bus));
+    set.shut_down_clean();
 }

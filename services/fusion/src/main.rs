@@ -32,11 +32,11 @@ struct Args {
     #[arg(long, env = "GAZE_SCHEME", default_value = "best")]
     scheme: Scheme,
     /// The IMU is lost when no sample arrives for this long (3 periods at 60 Hz).
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, env = "GAZE_IMU_DEADLINE_MS", default_value_t = 50)]
     imu_deadline_ms: u64,
     /// Vision is lost when no observation arrives for this long (4 frame periods at 15 fps: a tracker swap,
     /// which pauses the stream for at most 2, never trips it).
-    #[arg(long, default_value_t = 270)]
+    #[arg(long, env = "GAZE_VISION_DEADLINE_MS", default_value_t = 270)]
     vision_deadline_ms: u64,
     /// Commands in OKR-only and hold modes (no IMU to pace them) are issued at this rate.
     #[arg(long, default_value_t = 60.0)]
