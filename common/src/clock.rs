@@ -1,4 +1,4 @@
-//! CLOCK_MONOTONIC nanoseconds: the one clock every process on a machine shares (DESIGN.md §4).
+//! CLOCK_MONOTONIC nanoseconds: the one clock every process on a machine shares (docs/design.md, "Time").
 
 /// Nanoseconds on CLOCK_MONOTONIC.
 pub fn now_ns() -> u64 {

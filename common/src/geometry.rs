@@ -52,7 +52,7 @@ impl Axis {
 ///
 /// The default is `Zyx` (yaw, pitch, roll): a Fick gimbal, vertical axis outermost, torsion about the line of
 /// sight innermost. This is the matrix of the paper's Eq. 3; its Eq. 1 prints the product as Rx·Ry·Rz, which
-/// does not expand to Eq. 3 and is not a Fick gimbal (see the fusion issue note).
+/// does not expand to Eq. 3 and is not a Fick gimbal (docs/design.md, "Frames and angles").
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum JointOrder {

@@ -11,7 +11,8 @@ pub struct Heartbeat {
     seq: u64,
 }
 
-/// How often processes send heartbeats, and the age after which the supervisor calls a process hung.
+/// How often processes send heartbeats. The supervisor calls a process hung when its last heartbeat is older
+/// than the set's `heartbeat_timeout_ms` (1 s in the shipped sets), not after one period.
 pub const HEARTBEAT_PERIOD_NS: u64 = 100_000_000;
 
 impl Heartbeat {

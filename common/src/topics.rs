@@ -1,4 +1,5 @@
-//! The one place where service names, payload types and QoS are defined (DESIGN.md §4).
+//! The one place where service names, payload types and QoS are defined. docs/design.md ("Topics") lists them
+//! in a table: change both together.
 //!
 //! The first process to create an iceoryx2 service fixes its QoS; every other process must ask for the same,
 //! so no service may open a topic except through this module. Every publish-subscribe service is paired with

@@ -63,7 +63,7 @@ pub struct Timing {
     pub reopen_max_ms: u64,
 }
 
-/// Largest rate the MTx outputs inertial data at (protocols.md §3).
+/// Largest rate the MTx outputs inertial data at (MT0100P.N; docs/protocols.md).
 pub const MAX_RATE_HZ: f64 = 512.0;
 
 impl XsensConfig {

@@ -70,7 +70,8 @@ mod tests {
 
     #[test]
     fn manual_frames() {
-        // MT low-level communication protocol example and protocols.md §3 worked frames.
+        // The MT low-level communication protocol example (GoToConfig, GoToMeasurement) and frames whose
+        // checksums follow from the checksum rule (docs/protocols.md, worked frames).
         assert_eq!(encode(0x30, &[]).unwrap(), [0xFA, 0xFF, 0x30, 0x00, 0xD1]);
         assert_eq!(encode(0x10, &[]).unwrap(), [0xFA, 0xFF, 0x10, 0x00, 0xF1]);
         assert_eq!(encode(0x00, &[]).unwrap(), [0xFA, 0xFF, 0x00, 0x00, 0x01]);

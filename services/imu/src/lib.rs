@@ -4,7 +4,7 @@
 //! decoder that resynchronises on garbage ([`decoder`]), host commands and device replies ([`message`]),
 //! the MTData layout ([`mtdata`]) and the device configuration sequence as a state machine ([`setup`]).
 //! The driver binary (`gaze-imu`) and the emulator in gaze-sim both use it. Protocol facts and their
-//! sources: `shared/reference/protocols.md` §3.
+//! sources: `docs/protocols.md` (Xsens MTx).
 
 pub mod config;
 pub mod decoder;

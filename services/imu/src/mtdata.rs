@@ -69,7 +69,7 @@ pub enum Orientation {
     /// Roll, pitch, yaw in **degrees**; R = Rz(yaw) · Ry(pitch) · Rx(roll).
     Euler([f32; 3]),
     /// Elements a..i of R, taken row by row as the ethz driver does (UNCONFIRMED against the manual,
-    /// protocols.md §3; driver and emulator share this code, so only hardware can show it wrong).
+    /// docs/protocols.md; driver and emulator share this code, so only hardware can show it wrong).
     Matrix([f32; 9]),
 }
 
@@ -334,7 +334,7 @@ mod tests {
 
     #[test]
     fn calib_euler_counter_is_50_bytes_big_endian() {
-        // protocols.md §3: calib (36) + Euler (12) + sample counter (2) = 50 B.
+        // docs/protocols.md (MTData): calib (36) + Euler (12) + sample counter (2) = 50 B.
         let f = fmt(
             OutputMode::CALIB | OutputMode::ORIENT,
             OutputSettings::EULER | OutputSettings::SAMPLE_COUNTER,

@@ -1,5 +1,5 @@
 //! The Faulhaber MCDC 300x RS232 ASCII protocol (Communication and Function Manual, MCBL/MCDC 300x RS;
-//! reference/protocols.md §4). Pure: bytes in, values out; no IO and no clock.
+//! docs/protocols.md). Pure: bytes in, values out; no IO and no clock.
 //!
 //! A command is `[node]CMD[arg]\r`: an optional decimal node number (absent = every drive on the line), a
 //! mnemonic, an optional signed decimal argument, CR. Spaces are ignored and case does not matter. A reply is

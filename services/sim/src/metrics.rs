@@ -1,5 +1,5 @@
-//! Stabilization metrics (DESIGN.md §6) from sampled truth, independent of who produced it (the offline
-//! runner here, the recorder on a live run).
+//! Stabilization metrics (docs/design.md, "What is measured") from sampled truth, independent of who produced
+//! it (the offline runner here, the recorder on a live run).
 //!
 //! Gaze error: the rotation between each camera's true orientation and the one that holds the target centred
 //! and upright (`Truth::gaze_error`, parts in `gaze_error_ypr`); the worse eye counts. Steady state: samples

@@ -107,9 +107,9 @@ pub enum State {
 
 /// How long a device waits for WakeUpAck after a Reset before it starts measuring.
 const WAKE_UP_WINDOW_NS: u64 = 500_000_000;
-/// Shortest SetPeriod: 512 Hz (protocols.md §3).
+/// Shortest SetPeriod: 512 Hz (docs/protocols.md, sampling).
 const MIN_PERIOD_TICKS: u16 = 225;
-/// Baud codes an MTx accepts (protocols.md §3).
+/// Baud codes an MTx accepts (docs/protocols.md, sampling and baud rate).
 const BAUD_CODES: [u8; 12] = [
     0x00, 0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 0x07, 0x08, 0x09, 0x0B, 0x80,
 ];

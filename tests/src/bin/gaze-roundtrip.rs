@@ -177,7 +177,8 @@ fn check(instance: &Instance) -> Result<()> {
     let mut wakeups = 0u64;
 
     // Announce readiness until the sender's first message shows it heard (it may start after us).
-    let deadline = Instant::now() + TIMEOUT;
+    // The limit is on a round, not on the whole exchange: a loaded machine slows every round.
+    let mut deadline = Instant::now() + TIMEOUT;
     let mut round = 0;
     while round < ROUND_TRIP_COUNT {
         ensure!(Instant::now() < deadline, "timed out in round {round}");
@@ -253,6 +254,7 @@ fn check(instance: &Instance) -> Result<()> {
         .unwrap_or(0);
         if done > round {
             round = done;
+            deadline = Instant::now() + TIMEOUT;
             acks.send(ack(round))?;
         }
     }

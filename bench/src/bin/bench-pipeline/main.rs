@@ -13,7 +13,7 @@
 //!    and 3 consumers, placed as the cameras and their consumers are, and unpinned).
 //!
 //! The top-level pipeline fields are the configured placement's; `pipeline_by_placement` compares them all,
-//! and `targets` checks the targets against what was measured.
+//! and `targets` checks the performance targets (docs/performance.md) against what was measured.
 
 mod floors;
 mod frames;
@@ -133,7 +133,7 @@ impl PlacementSummary {
     }
 }
 
-/// The bound on the wire-to-wire p99, µs.
+/// The target bound on the wire-to-wire p99, µs (docs/performance.md).
 const WIRE_TO_WIRE_P99_TARGET_US: f64 = 200.0;
 
 /// A measured figure against its target.
@@ -360,7 +360,7 @@ fn main() -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The targets. Frame transport is judged in the pipeline's placement.
+/// The performance targets (docs/performance.md). Frame transport is judged in the pipeline's placement.
 fn targets(w: &Window, ipc: &FloorResult, frames: &[FrameCase]) -> BTreeMap<&'static str, Target> {
     let mut t = BTreeMap::new();
     t.insert(

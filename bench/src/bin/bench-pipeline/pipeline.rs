@@ -22,7 +22,7 @@ use std::time::Duration;
 
 /// The processes on the path from an IMU frame to a motor command.
 const HOT_PATH: [&str; 3] = ["imu", "fusion", "motor"];
-/// The processes of the CPU budget (≤ 10 % of one core together).
+/// The processes of the CPU budget (≤ 10 % of one core together; docs/performance.md).
 const CONTROL: [&str; 4] = ["imu", "tracker", "fusion", "motor"];
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, ValueEnum)]

@@ -1,6 +1,7 @@
 //! gaze-sim: the plant in real time, standing in for the robot's hardware in the live process set.
 //!
-//! - an Xsens MTx emulator on a pty (`RUN_DIR/imu.tty`) streams the plant's IMU model to the real gaze-imu;
+//! - an Xsens MTx emulator on a pty (`RUN_DIR/imu.tty`) streams the plant's IMU model to the real gaze-imu,
+//!   which configures it over the line as it would the device (so gaze-sim reads no Xsens file);
 //! - a Faulhaber bus emulator on a pty (`RUN_DIR/motors.tty`) takes the real gaze-motor's commands; its
 //!   drives are the eyes (their shafts are the eyes' true angles) and the neck;
 //! - the two cameras are rendered from the eyes' true poses and published on `camera/left|right` (V4L2 can't
@@ -47,9 +48,6 @@ struct Args {
     /// The motor bus configuration (the drives to emulate).
     #[arg(long, default_value = "config/devices/motors.toml")]
     motors: PathBuf,
-    /// Accepted for symmetry with gaze-imu; the driver configures the emulated device over the line.
-    #[arg(long)]
-    xsens: Option<PathBuf>,
     /// The experiment whose stimulus to play.
     #[arg(
         long,
