@@ -1,7 +1,8 @@
 //! Every message that crosses a process boundary.
 //!
-//! Rules (DESIGN.md §4): `#[repr(C)]`, `ZeroCopySend`, plain fixed-size fields, an explicit versioned
-//! type name (iceoryx2 checks only name, size and alignment, so a layout change must bump the version).
+//! Rules (docs/design.md, "Messages"): `#[repr(C)]`, `ZeroCopySend`, plain fixed-size fields, an explicit
+//! versioned type name (iceoryx2 checks only name, size and alignment, so a layout change must bump the
+//! version).
 //! Every message carries its publisher's `seq` and the acquisition time `t_ns` (CLOCK_MONOTONIC) of the
 //! data it derives from, so latency can be traced end to end. Angles are radians, lengths metres.
 
@@ -248,7 +249,8 @@ pub struct JointState {
     pub angle: f64,
     /// Last target sent, radians.
     pub target: f64,
-    /// CLOCK_MONOTONIC ns at which `angle` was read.
+    /// CLOCK_MONOTONIC ns at which `angle` was read: when its query's last byte was written (the drive reads
+    /// as it parses it). A reply held up past its wire time is not used (gaze-motor counts `untimed_reads`).
     pub read_ns: u64,
     pub status: u32,
     pub _pad: u32,

@@ -19,11 +19,13 @@ const ANGULAR_ACCEL_FILTER_S: f64 = 0.01;
 /// Standard gravity, m/s².
 pub const G: f64 = 9.80665;
 
-/// One IMU sample as the laws use it: the motion over `dt` ending at `t` (data time, s).
+/// One IMU sample as the laws use it: the motion over `dt` ending at `t` (data time, s), delivered `delay`
+/// seconds later than an undelayed frame would have been (see `sample_clock`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ImuStep {
     pub t: f64,
     pub dt: f64,
+    pub delay: f64,
     pub gyr: Vec3,
     pub acc: Vec3,
 }
@@ -210,8 +212,9 @@ impl Best {
     }
 
     fn command(&self, s: &ImuStep) -> [[f64; 3]; 2] {
-        // The command is held for a period: aim at the middle of it.
-        let h = self.latency_s + self.actuation_s + self.period_s / 2.0;
+        // The command is held for a period: aim at the middle of it. A sample that came late is that much older
+        // when its command is sent.
+        let h = self.latency_s + s.delay + self.actuation_s + self.period_s / 2.0;
         let x = &self.state;
         let w = s.gyr - x.bias;
         let a = s.acc - G * x.up;
@@ -315,6 +318,7 @@ mod tests {
             b.step(&ImuStep {
                 t: k as f64 * dt,
                 dt,
+                delay: 0.0,
                 gyr: bias,
                 acc: f,
             });
@@ -341,6 +345,7 @@ mod tests {
             b.step(&ImuStep {
                 t,
                 dt,
+                delay: 0.0,
                 gyr: Vec3::zeros(),
                 acc: f,
             });
@@ -372,6 +377,7 @@ mod tests {
             b.step(&ImuStep {
                 t,
                 dt,
+                delay: 0.0,
                 gyr: Vec3::zeros(),
                 acc: f,
             });
@@ -411,6 +417,7 @@ mod tests {
             let s = ImuStep {
                 t: k as f64 * dt,
                 dt,
+                delay: 0.0,
                 gyr: gyr(k),
                 acc: f,
             };
@@ -440,6 +447,7 @@ mod tests {
             none.step(&ImuStep {
                 t: k as f64 * dt,
                 dt,
+                delay: 0.0,
                 gyr: gyr(k),
                 acc: f,
             });

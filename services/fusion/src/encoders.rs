@@ -36,6 +36,11 @@ impl EncoderHistory {
         true
     }
 
+    /// The newest read time, ns.
+    pub fn newest_ns(&self) -> Option<u64> {
+        self.samples.back().map(|s| s.0)
+    }
+
     /// Angles of `eye` at `t_ns`, linearly interpolated; held at the ends; `None` before any state.
     pub fn at(&self, eye: usize, t_ns: u64) -> Option<[f64; 3]> {
         let first = self.samples.front()?;

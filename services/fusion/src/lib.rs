@@ -10,6 +10,7 @@ pub mod best;
 pub mod config;
 pub mod encoders;
 pub mod paper;
+pub mod sample_clock;
 
 pub use config::FusionConfig;
 
@@ -18,6 +19,8 @@ use encoders::EncoderHistory;
 use gaze_common::geometry::{JointOrder, Rot, Vec3, from_wxyz};
 use gaze_common::msg::{EyeAngles, EyeCommand, ImuSample, Mode, TargetObs, imu_flags};
 use paper::{Okr, Paper};
+use sample_clock::SampleClock;
+use std::collections::VecDeque;
 
 /// Which law runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -78,9 +81,13 @@ pub struct FusionCounters {
     pub commands_held_invalid: u64,
 }
 
-/// IMU frames lost on the line that are bridged at the current rate (0.25 s at 60 Hz); a longer outage is
-/// not integrated.
-const MAX_BRIDGE_PERIODS: u32 = 15;
+/// Observations that wait for the encoder reading of their exposure: four frames of both cameras (0.27 s at
+/// 15 fps), within the estimator's history.
+const MAX_WAITING_OBSERVATIONS: usize = 8;
+
+/// A sample delivered late is commanded further ahead by its delay, up to this much: past it, a prediction
+/// from the head's rate is no better than holding.
+const MAX_EXTRA_HORIZON_S: f64 = 0.1;
 
 pub struct Fusion {
     scheme: Scheme,
@@ -97,8 +104,12 @@ pub struct Fusion {
     /// The eyes' pose at start (looking at the target), where `off` keeps them.
     home: [[f64; 3]; 2],
     last: [[f64; 3]; 2],
-    /// Arrival time and sensor counter of the last IMU sample.
-    last_imu: Option<(u64, u32)>,
+    /// Places each IMU sample on the sensor's time axis.
+    clock: SampleClock,
+    /// Observations newer than the newest encoder reading, oldest first.
+    waiting: VecDeque<(usize, TargetObs)>,
+    /// Observations that waited longer than `MAX_WAITING_OBSERVATIONS` frames for an encoder reading.
+    observations_waited_out: u64,
     seq: u64,
     counters: FusionCounters,
 }
@@ -123,7 +134,9 @@ impl Fusion {
             encoders: EncoderHistory::default(),
             home,
             last: home,
-            last_imu: None,
+            clock: SampleClock::new(cfg.imu_period_s),
+            waiting: VecDeque::new(),
+            observations_waited_out: 0,
             seq: 0,
             counters: FusionCounters::default(),
         }
@@ -135,7 +148,7 @@ impl Fusion {
 
     pub fn counters(&self) -> FusionCounters {
         FusionCounters {
-            observations_stale: self.best.stale_observations,
+            observations_stale: self.best.stale_observations + self.observations_waited_out,
             ..self.counters
         }
     }
@@ -174,34 +187,15 @@ impl Fusion {
             self.counters.imu_rejected += 1;
             return self.hold_or_okr(imu.t_ns, imu.seq);
         }
-        let dt = match self.last_imu {
-            Some((t0, c0)) if imu.t_ns > t0 => {
-                // The sensor's own clock first: counter periods are immune to transport jitter, and a frame lost
-                // on the line (counter jump) is bridged at the current rate. A stream without a counter, or a
-                // restart, falls back to arrival times.
-                let periods = imu.sensor_counter.wrapping_sub(c0) & 0xffff;
-                if (1..=MAX_BRIDGE_PERIODS).contains(&periods) {
-                    f64::from(periods) * self.nominal_dt
-                } else {
-                    let dt = (imu.t_ns - t0) as f64 * 1e-9;
-                    // After an outage the motion in between is unknown: integrate one nominal period only.
-                    if dt > 4.0 * self.nominal_dt {
-                        self.nominal_dt
-                    } else {
-                        dt
-                    }
-                }
-            }
-            Some(_) => {
-                self.counters.imu_rejected += 1;
-                return self.hold_or_okr(imu.t_ns, imu.seq);
-            }
-            None => self.nominal_dt,
+        let Ok(time) = self.clock.place(imu.t_ns, imu.sensor_counter) else {
+            self.counters.imu_rejected += 1;
+            return self.hold_or_okr(imu.t_ns, imu.seq);
         };
-        self.last_imu = Some((imu.t_ns, imu.sensor_counter));
+        let dt = time.dt;
         let step = ImuStep {
-            t: imu.t_ns as f64 * 1e-9 - self.latency_s,
+            t: time.t_ns as f64 * 1e-9 - self.latency_s,
             dt,
+            delay: time.delay_s.min(MAX_EXTRA_HORIZON_S),
             gyr: Vec3::from(imu.gyr),
             acc: Vec3::from(imu.acc),
         };
@@ -250,6 +244,21 @@ impl Fusion {
             return;
         }
         let e = eye.index();
+        // Where the eye pointed at the exposure must be known, not guessed from an older reading: vision
+        // compared with stale proprioception turns the eye's own motion into a target motion, and the loop
+        // that corrects it oscillates. A frame that is newer than the last encoder reading waits for one.
+        if self.encoders.newest_ns().is_some_and(|t| t < obs.t_ns) {
+            if self.waiting.len() == MAX_WAITING_OBSERVATIONS {
+                self.waiting.pop_front();
+                self.observations_waited_out += 1;
+            }
+            self.waiting.push_back((e, *obs));
+            return;
+        }
+        self.apply(e, obs);
+    }
+
+    fn apply(&mut self, e: usize, obs: &TargetObs) {
         let osm = self.encoders.at(e, obs.t_ns).unwrap_or(self.last[e]);
         let [yaw, pitch, roll] = obs.direction;
         let roll = if obs.has_roll { roll } else { 0.0 };
@@ -266,9 +275,18 @@ impl Fusion {
         }
     }
 
-    /// Encoder feedback from the motor service.
+    /// Encoder feedback from the motor service; applies the observations that waited for it.
     pub fn motor_state(&mut self, st: &gaze_common::msg::MotorState) {
-        self.encoders.push(st);
+        if !self.encoders.push(st) {
+            return;
+        }
+        let newest = self.encoders.newest_ns().unwrap_or(0);
+        while let Some((e, obs)) = self.waiting.front().copied()
+            && obs.t_ns <= newest
+        {
+            self.waiting.pop_front();
+            self.apply(e, &obs);
+        }
     }
 
     fn emit(&mut self, angles: [[f64; 3]; 2], t_ns: u64, imu_seq: u64, dt: f64) -> EyeCommand {
@@ -384,6 +402,64 @@ mod tests {
         let want = cfg.joint_order.compose(last.eyes[1].angles)
             * JointOrder::Zyx.compose([0.05, -0.02, 0.0]);
         assert!(geodesic(&cfg.joint_order.compose(okr.eyes[1].angles), &want) < 1e-12);
+    }
+
+    /// A frame newer than the last encoder reading is not matched with that reading: it waits, and is applied
+    /// with the eye's angle at its exposure once a reading after it arrives.
+    #[test]
+    fn an_observation_waits_for_the_encoders_of_its_exposure() {
+        let cfg = config();
+        let mut f = Fusion::new(&cfg, Scheme::Okr);
+        let state = |t_ns: u64, yaw: f64| {
+            let mut st = gaze_common::msg::MotorState::default();
+            for j in st.joints.iter_mut() {
+                j.read_ns = t_ns;
+            }
+            st.joints[gaze_common::msg::EYE_JOINT_BASE[1]].angle = yaw;
+            st
+        };
+        f.motor_state(&state(1_000_000_000, 0.0));
+        let obs = TargetObs {
+            t_ns: 1_100_000_000,
+            camera: 1,
+            found: true,
+            direction: [0.05, 0.0, 0.0],
+            ..TargetObs::default()
+        };
+        let before = f.step_without_imu(1_110_000_000).eyes[1].angles;
+        f.observe(&obs);
+        let waiting = f.step_without_imu(1_120_000_000).eyes[1].angles;
+        assert_eq!(
+            waiting, before,
+            "applied before the eye's pose at its exposure was known"
+        );
+        // The eye turned by 0.1 rad between the readings: at the exposure (halfway) it pointed 0.05 rad over.
+        f.motor_state(&state(1_200_000_000, 0.1));
+        let applied = f.step_without_imu(1_210_000_000).eyes[1].angles;
+        let want =
+            cfg.joint_order.compose([0.05, 0.0, 0.0]) * JointOrder::Zyx.compose([0.05, 0.0, 0.0]);
+        assert!(geodesic(&cfg.joint_order.compose(applied), &want) < 1e-9);
+        assert_eq!(f.counters().observations_stale, 0);
+    }
+
+    /// Frames that never get an encoder reading after them are dropped and counted, not kept forever.
+    #[test]
+    fn observations_waiting_too_long_are_counted_stale() {
+        let cfg = config();
+        let mut f = Fusion::new(&cfg, Scheme::Best);
+        let mut st = gaze_common::msg::MotorState::default();
+        for j in st.joints.iter_mut() {
+            j.read_ns = 1;
+        }
+        f.motor_state(&st);
+        for k in 0..MAX_WAITING_OBSERVATIONS as u64 + 3 {
+            f.observe(&TargetObs {
+                t_ns: 1_000 + k,
+                found: true,
+                ..TargetObs::default()
+            });
+        }
+        assert_eq!(f.counters().observations_stale, 3);
     }
 
     #[test]

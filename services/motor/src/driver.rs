@@ -67,6 +67,8 @@ pub struct DriverStats {
     pub faults: u64,
     /// Replies of the wrong kind (e.g. `OK` to a query).
     pub unexpected: u64,
+    /// Positions that came back too late to say when they were read (not used).
+    pub untimed_reads: u64,
 }
 
 /// One cycle on the wire, as measured.
@@ -92,6 +94,10 @@ pub struct CycleReport {
     pub clamped: usize,
     pub reads: usize,
 }
+
+/// A position reply may come this much later than its bytes' wire time (the drive's and the host's
+/// turnaround) and still be timed by its query.
+const REPLY_TURNAROUND_NS: f64 = 2e6;
 
 pub struct Driver {
     port: Box<dyn SerialPort>,
@@ -173,11 +179,11 @@ impl Driver {
     fn init_node(&mut self, i: usize) -> Result<(), DriverError> {
         let j = self.plan.joints()[i].clone();
         let node = |cmd| Command::to(j.address, cmd);
-        // Whether a drive confirms the command that turns confirmations on is not documented: accept either;
-        // the `OK`s below prove the drive is there.
+        // Whether a drive confirms the command that turns confirmations on is not documented: accept either,
+        // however late it comes (`sync`); the `OK`s below prove the drive is there.
         self.flush_input()?;
         self.write(&node(Cmd::Answ(2)).to_bytes())?;
-        self.await_reply(now_ns() + self.reply_timeout_ns.max(INIT_REPLY_TIMEOUT_NS / 10))?;
+        self.sync(i, node(Cmd::Pos))?;
         let (speed, accel) = self.profiles[i];
         let mut setup = vec![Cmd::Sp(speed), Cmd::Ac(accel), Cmd::Dec(accel)];
         // `LL` takes the sign to choose the limit, so only a positive upper and a negative lower can be set.
@@ -206,10 +212,29 @@ impl Driver {
             status: joint_status::ENABLED | joint_status::FRESH,
             _pad: 0,
         };
-        // Answer mode 0: the drive may or may not confirm this last command; either is fine.
+        // Answer mode 0: the drive may or may not confirm this last command; either is fine, and no reply
+        // is left on its way when the next node's set-up, or the first cycle, begins.
         self.write(&node(Cmd::Answ(0)).to_bytes())?;
-        self.await_reply(now_ns() + self.reply_timeout_ns)?;
+        self.sync(i, node(Cmd::Pos))?;
         Ok(())
+    }
+
+    /// Sends the value query `c` and waits for its value, passing over any `OK` before it: that confirmed
+    /// an earlier command that may or may not be confirmed (`ANSW`), and a confirmation can come later than
+    /// any timeout short enough to wait out on every start (a busy host, or a busy emulator). A query is
+    /// never answered `OK`, and a drive answers in order, so after the value no reply is outstanding.
+    fn sync(&mut self, i: usize, c: Command) -> Result<i64, DriverError> {
+        self.write(&c.to_bytes())?;
+        let deadline = now_ns() + self.reply_timeout_ns.max(INIT_REPLY_TIMEOUT_NS);
+        match self.await_reply_where(deadline, |r| *r != Reply::Ok)? {
+            Some(Reply::Value(v)) => Ok(v),
+            Some(other) => Err(self.unexpected(i, c, other)),
+            None => Err(DriverError::NoAnswer {
+                address: self.plan.joints()[i].address,
+                joint: self.plan.joints()[i].joint,
+                command: c.to_string(),
+            }),
+        }
     }
 
     fn expect_ok(&mut self, i: usize, c: Command) -> Result<(), DriverError> {
@@ -318,7 +343,16 @@ impl Driver {
             let t = now_ns();
             let behind_ns = if report.reads == 0 { commands_ns } else { 0.0 };
             let busy_ns = ((t - start_ns) as f64).max(behind_ns);
-            if busy_ns + self.read_ns.max(wire_ns) > budget.cycle_ns || newer_command() {
+            if busy_ns + self.read_ns.max(wire_ns) > budget.cycle_ns {
+                if report.reads == 0 {
+                    // Not one read fits. The estimate moves only when a read is made, so one slow spell (a
+                    // loaded host, a late drive) would otherwise forbid every later read for good: in the
+                    // cycles it forbids, it forgets, towards the wire time, until a read measures again.
+                    self.read_ns = 0.9 * self.read_ns + 0.1 * wire_ns;
+                }
+                break;
+            }
+            if newer_command() {
                 break;
             }
             report.reads += 1;
@@ -349,15 +383,26 @@ impl Driver {
         let c = Command::to(j.address, Cmd::Pos);
         self.flush_input()?;
         self.write(&c.to_bytes())?;
-        let reply = self.await_reply(now_ns() + self.reply_timeout_ns)?;
+        // The drive reads its encoder as it parses the query, right after the query's last byte.
+        let queried_ns = now_ns();
+        let reply = self.await_reply(queried_ns + self.reply_timeout_ns)?;
+        let round_trip_ns = (now_ns() - queried_ns) as f64;
+        let budget = self.plan.budget();
+        let timed = round_trip_ns <= budget.wire_ns(budget.worst_read_bytes) + REPLY_TURNAROUND_NS;
         let j = &self.plan.joints()[i];
         let s = &mut self.state[i];
         match reply {
-            Some(Reply::Value(v)) => {
+            Some(Reply::Value(v)) if timed => {
                 s.angle = j.angle(v);
-                s.read_ns = now_ns();
+                s.read_ns = queried_ns;
                 s.status |= joint_status::FRESH;
                 s.status &= !joint_status::NO_REPLY;
+            }
+            Some(Reply::Value(_)) => {
+                // Held up on the way (the kernel's tty worker on a busy host, a stalled adapter): when the
+                // drive read it is unknown, and a consumer that matches it with camera frames needs to know.
+                s.status &= !joint_status::NO_REPLY;
+                self.stats.untimed_reads += 1;
             }
             Some(Reply::Error(DriveError::Overtemperature)) => {
                 if s.status & joint_status::FAULT == 0 {
@@ -414,6 +459,16 @@ impl Driver {
 
     /// The first reply to arrive before `deadline_ns`, if any.
     fn await_reply(&mut self, deadline_ns: u64) -> Result<Option<Reply>, DriverError> {
+        self.await_reply_where(deadline_ns, |_| true)
+    }
+
+    /// The first reply that `wanted` accepts to arrive before `deadline_ns`, if any. Replies it passes
+    /// over before that one are dropped; any after it in the same read count as unexpected.
+    fn await_reply_where(
+        &mut self,
+        deadline_ns: u64,
+        wanted: impl Fn(&Reply) -> bool,
+    ) -> Result<Option<Reply>, DriverError> {
         let mut buf = [0u8; POLL_CHUNK];
         loop {
             let now = now_ns();
@@ -432,10 +487,10 @@ impl Driver {
             let mut first = None;
             let mut extra = 0;
             self.parser.push(&buf[..n], |r| {
-                if first.is_none() {
-                    first = Some(r);
-                } else {
+                if first.is_some() {
                     extra += 1;
+                } else if wanted(&r) {
+                    first = Some(r);
                 }
             });
             self.stats.unexpected += extra;

@@ -337,6 +337,7 @@ impl Service {
                 ("faults", d.faults),
                 ("garbage", self.driver.garbage_lines() + d.unexpected),
                 ("late_bytes", d.late_bytes),
+                ("untimed_reads", d.untimed_reads),
                 ("cycles", c.cycles),
                 ("bus_bytes", c.bus_bytes),
                 ("bus_us", c.bus_ns / 1000),
