@@ -35,6 +35,38 @@ fn next_beat(health: &Sub<Health>, after: u64) -> Option<u64> {
     None
 }
 
+/// The newest heartbeat seq of gaze-fusion already delivered (`after` if none is).
+fn last_beat(health: &Sub<Health>, after: u64) -> u64 {
+    let mut last = after;
+    health
+        .drain(|h| {
+            if h.name.as_str() == "fusion" {
+                last = last.max(h.seq);
+            }
+        })
+        .unwrap();
+    last
+}
+
+/// The process state letter in /proc/PID/stat (`T` when stopped by a signal).
+fn proc_state(pid: u32) -> Option<char> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    stat.rsplit(')').next()?.trim_start().chars().next()
+}
+
+/// Waits until the child is in the stopped state: a SIGSTOP takes effect when the kernel next schedules it.
+fn wait_stopped(child: &Child) {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while proc_state(child.id()) != Some('T') {
+        assert!(
+            Instant::now() < deadline,
+            "gaze-fusion never stopped: state {:?}",
+            proc_state(child.id())
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
 #[test]
 fn stop_and_continue_does_not_end_the_service_but_sigterm_does() {
     let inst = ScratchInstance::new("fsc").unwrap();
@@ -48,19 +80,31 @@ fn stop_and_continue_does_not_end_the_service_but_sigterm_does() {
             .spawn()
             .expect("start gaze-fusion"),
     );
-    let first = next_beat(&health, 0).expect("gaze-fusion never sent a heartbeat");
+    let mut last = next_beat(&health, 0).expect("gaze-fusion never sent a heartbeat");
 
-    for _ in 0..3 {
+    for round in 0..3 {
         signal(&fusion.0, libc::SIGSTOP);
+        wait_stopped(&fusion.0);
+        // Stopped in its wait (a heartbeat period is 100 ms; most of it is spent waiting). Every heartbeat
+        // sent before the stop is delivered by now; none can come until it continues.
         std::thread::sleep(Duration::from_millis(200));
+        last = last_beat(&health, last);
         signal(&fusion.0, libc::SIGCONT);
-        std::thread::sleep(Duration::from_millis(300));
+        // Two heartbeats newer than any sent before the stop: its loop waited again and runs on (one might
+        // be a send the stop interrupted).
+        for _ in 0..2 {
+            last = next_beat(&health, last).unwrap_or_else(|| {
+                panic!(
+                    "no heartbeat after SIGCONT #{round}: the loop is not running (exit: {:?})",
+                    fusion.0.try_wait()
+                )
+            });
+        }
         assert!(
             fusion.0.try_wait().unwrap().is_none(),
             "gaze-fusion exited after SIGSTOP/SIGCONT"
         );
     }
-    next_beat(&health, first).expect("no heartbeat after SIGCONT: the loop is not running");
 
     signal(&fusion.0, libc::SIGTERM);
     let deadline = Instant::now() + Duration::from_secs(10);

@@ -123,16 +123,19 @@ impl Observer {
         }
     }
 
-    /// Pumps until `done` holds or `timeout` passes; true if it held.
+    /// Pumps until `done` holds or `timeout` passes; true if it held. Pumps at least once, however late
+    /// this thread runs: what was delivered before the call is always taken.
     fn until(&mut self, timeout: Duration, mut done: impl FnMut(&Self) -> bool) -> bool {
         let deadline = Instant::now() + timeout;
-        while Instant::now() < deadline {
+        loop {
             self.pump();
             if done(self) {
                 return true;
             }
+            if Instant::now() >= deadline {
+                return false;
+            }
         }
-        false
     }
 
     fn counter(&self, name: &str) -> u64 {

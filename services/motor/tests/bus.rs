@@ -27,11 +27,31 @@ fn instance() -> ScratchInstance {
 
 /// A motor configuration with a drive for each of `joints` (addresses 1, 2, ...) at `baud`, in a fresh file.
 fn config_file(tag: &str, joints: std::ops::Range<usize>, baud: u32) -> PathBuf {
+    config_file_with(tag, joints, baud, DEADLINE_MS)
+}
+
+/// The command deadline of the shipped configuration.
+const DEADLINE_MS: u64 = 50;
+
+/// How long a read waits for its reply. The drives here are a thread of this test (the emulator), and a
+/// loaded machine holds it off the CPU for tens, at times hundreds, of ms: a reply that comes after its read
+/// timed out is taken by the next read, for another drive (replies carry no node number: that is the
+/// protocol, not the driver), and a test of what the reads found then fails for the machine's sake. A
+/// real drive answers in about a millisecond. A silent drive costs this much per read of it.
+const REPLY_TIMEOUT_MS: u64 = 1000;
+
+/// As `config_file`, with a command deadline of `deadline_ms`.
+fn config_file_with(
+    tag: &str,
+    joints: std::ops::Range<usize>,
+    baud: u32,
+    deadline_ms: u64,
+) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("gaze-motor-test-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let mut s = format!(
         "port = \"/dev/null\"\nbaud = {baud}\ncontrol_hz = 60\nbus_budget = 0.8\n\
-         deadline_ms = 50\nreply_timeout_ms = 50\n"
+         deadline_ms = {deadline_ms}\nreply_timeout_ms = {REPLY_TIMEOUT_MS}\n"
     );
     for (i, j) in joints.enumerate() {
         s += &format!(
@@ -69,8 +89,13 @@ struct Rig {
 
 impl Rig {
     fn start(tag: &str, joints: std::ops::Range<usize>) -> Rig {
+        Self::start_with(tag, joints, DEADLINE_MS)
+    }
+
+    /// With a command deadline of `deadline_ms`.
+    fn start_with(tag: &str, joints: std::ops::Range<usize>, deadline_ms: u64) -> Rig {
         let inst = instance();
-        let cfg_path = config_file(tag, joints, 115200);
+        let cfg_path = config_file_with(tag, joints, 115200, deadline_ms);
         let cfg = gaze_common::config::load(&cfg_path).unwrap();
         let emu = FaulhaberBus::start(EmuConfig::from_motor_config(&cfg), None).unwrap();
         let bus = Bus::open(&inst, "test").unwrap();
@@ -124,35 +149,50 @@ impl Rig {
         panic!("no matching heartbeat from gaze-motor within {WAIT:?}");
     }
 
-    /// Publishes `cmd` (fresh `t_ns` unless `age_ns` is given) at about 60 Hz until a motor state with
-    /// `outcome` for it satisfies `f`.
+    /// Publishes `cmd` (fresh `t_ns` unless `age_ns` is given) until a motor state with `outcome` for it
+    /// satisfies `f`. One command is in flight at a time: each send waits for its own cycle's state (or,
+    /// for a cycle that published none, longer than any cycle takes) before the next, and only the state
+    /// of the latest send counts. So a command waiting never cuts a cycle's position reads short (reads
+    /// never delay a command: a steady 60 Hz stream to a motor that a loaded machine keeps behind leaves
+    /// no time for reads at all), and when this returns no cycle of the call is still to come.
     fn command_until(
+        &self,
+        cmd: EyeCommand,
+        age_ns: Option<u64>,
+        outcome: u32,
+        f: impl Fn(&MotorState, &FaulhaberBus) -> bool,
+    ) -> MotorState {
+        self.command_until_with(cmd, age_ns, outcome, f, || {})
+    }
+
+    /// As `command_until`, calling `before_each` before every send (to send a fresh neck command along).
+    fn command_until_with(
         &self,
         mut cmd: EyeCommand,
         age_ns: Option<u64>,
         outcome: u32,
         f: impl Fn(&MotorState, &FaulhaberBus) -> bool,
+        before_each: impl Fn(),
     ) -> MotorState {
         let end = Instant::now() + WAIT;
-        // Seqs unique across the test. Any send of this call will do (each is the same command): while a
-        // drive is silent, a cycle waits out its reply timeout, and a state comes after the next send.
-        let first = now_ns();
-        cmd.seq = first;
+        // Seqs unique across the test.
+        cmd.seq = now_ns();
         while Instant::now() < end {
+            before_each();
             cmd.seq += 1;
             cmd.t_ns = age_ns.map_or(now_ns(), |a| now_ns() - a);
             self.eye.send(cmd).unwrap();
-            let tick = Instant::now() + Duration::from_millis(16);
+            let attempt = Instant::now() + Duration::from_millis(REPLY_TIMEOUT_MS + 1000);
             while let Some(s) = self
                 .state
-                .receive_timeout(tick.saturating_duration_since(Instant::now()))
+                .receive_timeout(attempt.saturating_duration_since(Instant::now()))
                 .unwrap()
             {
-                if (first + 1..=cmd.seq).contains(&s.command_seq)
-                    && s.outcome == outcome
-                    && f(&s, &self.emu)
-                {
-                    return s;
+                if s.command_seq == cmd.seq {
+                    if s.outcome == outcome && f(&s, &self.emu) {
+                        return s;
+                    }
+                    break;
                 }
             }
         }
@@ -174,7 +214,7 @@ impl Rig {
             cmd.seq = now_ns();
             cmd.t_ns = now_ns();
             self.eye.send(cmd).unwrap();
-            let attempt = Instant::now() + Duration::from_millis(500);
+            let attempt = Instant::now() + Duration::from_millis(REPLY_TIMEOUT_MS + 1000);
             while let Some(s) = self
                 .state
                 .receive_timeout(attempt.saturating_duration_since(Instant::now()))
@@ -227,6 +267,14 @@ fn eyes(left: [f64; 3], right: [f64; 3]) -> EyeCommand {
     }
 }
 
+/// No drive of the state lacks an answer (a read that timed out, as when the emulator's thread is held off
+/// the CPU past the reply timeout, marks its joint `NO_REPLY` until the drive answers again).
+fn all_answered(s: &MotorState) -> bool {
+    s.joints
+        .iter()
+        .all(|j| j.status & joint_status::NO_REPLY == 0)
+}
+
 fn counts(rad: f64) -> i64 {
     (rad * CPR).round() as i64
 }
@@ -239,15 +287,20 @@ fn commanded_positions_reach_the_drives_and_shutdown_leaves_them_holding() {
     let mut all = neck.to_vec();
     all.extend(left);
     all.extend(right);
-    // A neck command rides along with the next eye command.
-    rig.neck
-        .send(NeckCommand {
-            seq: 1,
-            t_ns: now_ns(),
-            angles: neck,
-        })
-        .unwrap();
-    let state = rig.command_until(
+    // A neck command rides along with the next eye command. Each goes stale 50 ms after it is sent, which a
+    // loaded machine can let pass before the motor's next cycle: a fresh one goes with every eye command.
+    let neck_seq = std::cell::Cell::new(0);
+    let send_neck = || {
+        neck_seq.set(neck_seq.get() + 1);
+        rig.neck
+            .send(NeckCommand {
+                seq: neck_seq.get(),
+                t_ns: now_ns(),
+                angles: neck,
+            })
+            .unwrap();
+    };
+    let state = rig.command_until_with(
         eyes(left, right),
         None,
         motor_outcome::EXECUTED,
@@ -256,6 +309,7 @@ fn commanded_positions_reach_the_drives_and_shutdown_leaves_them_holding() {
                 .iter()
                 .all(|d| (d.position - counts(all[d.joint])).abs() <= 20)
         },
+        send_neck,
     );
     for d in rig.emu.drives() {
         let want = counts(all[d.joint]);
@@ -264,12 +318,17 @@ fn commanded_positions_reach_the_drives_and_shutdown_leaves_them_holding() {
         assert!(d.enabled);
         assert!((state.joints[d.joint].target - all[d.joint]).abs() <= 1.0 / CPR);
     }
+    // The drives were read back: some joint's encoder angle is fresh and where it was sent. The state
+    // above may carry reads from before the shafts settled (it was only checked against the emulator when
+    // it arrived), so read them back in cycles that start now, with every query answered.
+    let state = rig.command_until(eyes(left, right), None, motor_outcome::EXECUTED, |s, _| {
+        all_answered(s) && s.joints.iter().any(|j| j.status & joint_status::FRESH != 0)
+    });
     assert!(
         state.written_ns >= state.t_ns,
         "the last byte goes out after the IMU sample"
     );
-    assert!(state.bytes_written > 0);
-    // The drives were read back: some joint's encoder angle is fresh and where it was sent.
+    assert!(state.bytes_written > 0, "the queries are counted");
     let fresh: Vec<_> = state
         .joints
         .iter()
@@ -277,7 +336,7 @@ fn commanded_positions_reach_the_drives_and_shutdown_leaves_them_holding() {
         .collect();
     assert!(!fresh.is_empty());
     // Targets of different joints differ by ≥ 850 counts, so a reply taken for the wrong drive shows; the
-    // read may date from just before the shaft settled, hence the 200-count margin.
+    // shafts had settled to within 20 counts before these reads, and the margin is 200.
     for j in fresh {
         assert!((j.angle - j.target).abs() < 200.0 / CPR, "{j:?}");
     }
@@ -315,11 +374,13 @@ fn out_of_range_commands_are_clamped_to_the_limits() {
         state.joints[0].status, 0,
         "joints without a drive stay empty"
     );
+    // Until the broadcast start that ends the write has moved drive 1: the emulator takes the bytes at the
+    // line's rate, and the targets before it (drives 2 and 3) have then all arrived.
     let state = rig.command_until(
         eyes([1.0, -5.0, 0.1], [0.0; 3]),
         None,
         motor_outcome::EXECUTED,
-        |_, emu| emu.drive(1).unwrap().loaded == max,
+        |_, emu| emu.drive(1).unwrap().moving_to == max,
     );
     assert_eq!(rig.emu.drive(1).unwrap().loaded, max);
     assert_eq!(rig.emu.drive(2).unwrap().loaded, -max);
@@ -339,8 +400,14 @@ fn out_of_range_commands_are_clamped_to_the_limits() {
 fn nan_and_stale_commands_are_never_executed() {
     let mut rig = Rig::start("hold", EYES);
     let good = [0.05, -0.04, 0.03];
+    // Every drive has taken the good targets and started (the emulator takes a cycle's bytes at the line's
+    // rate, and a state can be published before the last of them arrived), so nothing of the good command
+    // is still on its way to the drives when `before` is taken.
     rig.command_until(eyes(good, good), None, motor_outcome::EXECUTED, |_, emu| {
-        emu.drive(1).unwrap().loaded == counts(0.05)
+        emu.drives().iter().all(|d| {
+            let want = counts(good[(d.joint - 3) % 3]);
+            d.loaded == want && d.moving_to == want
+        })
     });
     let before = rig.emu.drives();
     let mut nan = eyes([0.2; 3], [0.2; 3]);
@@ -356,12 +423,8 @@ fn nan_and_stale_commands_are_never_executed() {
         motor_outcome::STALE_HELD,
         |_, _| true,
     );
-    assert_eq!(
-        held.bytes_written as usize,
-        query_bytes(&held),
-        "only position queries went out"
-    );
     assert_eq!((held.command_bytes, held.write_start_ns), (0, 0));
+    assert_queries(&held, 6, "only position queries went out");
     let h = rig.health_until(|h| {
         h.counter("stale").unwrap_or(0) >= 1 && h.counter("invalid").unwrap_or(0) >= 2
     });
@@ -384,14 +447,24 @@ fn nan_and_stale_commands_are_never_executed() {
     );
 }
 
-/// Bytes of the `nPOS\r` queries of a cycle that read the drives marked fresh.
-fn query_bytes(s: &MotorState) -> usize {
-    let reads = s
+/// What a cycle wrote besides its command is its position queries: whole `nPOS\r` (nodes 1–9), at most one
+/// per drive, at least one per joint it marks fresh. A read whose reply came late, or not at all, sent its
+/// query too but marks no joint fresh (how many there were depends on the machine), so the fresh joints
+/// are a lower bound, not the count.
+fn assert_queries(s: &MotorState, drives: usize, what: &str) {
+    let query = b"1POS\r".len();
+    let fresh = s
         .joints
         .iter()
         .filter(|j| j.status & joint_status::FRESH != 0)
         .count();
-    reads * b"1POS\r".len()
+    let rest = (s.bytes_written as usize)
+        .checked_sub(s.command_bytes as usize)
+        .unwrap_or_else(|| panic!("{what}: fewer bytes written than the command's: {s:?}"));
+    assert!(
+        rest.is_multiple_of(query) && (fresh..=drives).contains(&(rest / query)),
+        "{what}: {rest} bytes besides the command for {fresh} fresh reads of {drives} drives: {s:?}"
+    );
 }
 
 /// `command_bytes` and `write_start_ns` tell a cycle that wrote a command from one that wrote only queries
@@ -421,11 +494,7 @@ fn a_cycle_reports_its_command_bytes_and_when_its_write_started() {
         .sum::<usize>()
         + Command::broadcast(Cmd::M).to_bytes().len();
     assert_eq!(s.command_bytes as usize, expected, "{s:?}");
-    assert_eq!(
-        s.bytes_written as usize,
-        expected + query_bytes(&s),
-        "bytes_written counts the command and the queries"
-    );
+    assert_queries(&s, 6, "bytes_written counts the command and the queries");
     assert!(
         s.t_ns <= s.write_start_ns && s.write_start_ns <= s.written_ns,
         "the write starts after the IMU sample and before its last byte: {s:?}"
@@ -435,7 +504,7 @@ fn a_cycle_reports_its_command_bytes_and_when_its_write_started() {
         s.command_bytes == 0
     });
     assert_eq!(again.write_start_ns, 0, "{again:?}");
-    assert_eq!(again.bytes_written as usize, query_bytes(&again));
+    assert_queries(&again, 6, "nothing but the queries");
 }
 
 #[test]
@@ -451,6 +520,8 @@ fn faults_are_reported_and_the_bus_keeps_working() {
     rig.emu.inject(Fault::Overtemperature(3));
     rig.emu
         .inject(Fault::Garbage(b"\x00\xffnoise\r\n12".to_vec()));
+    // A state in which the healthy drive after them (joint 6) was read too. Until then it may carry
+    // NO_REPLY for a reason of its own: the garbage can land in its read, where it is a wrong reply.
     let state = rig.command_until(
         eyes([0.02; 3], [0.02; 3]),
         None,
@@ -458,6 +529,7 @@ fn faults_are_reported_and_the_bus_keeps_working() {
         |s, _| {
             s.joints[4].status & joint_status::NO_REPLY != 0
                 && s.joints[5].status & joint_status::FAULT != 0
+                && s.joints[6].status & joint_status::FRESH != 0
         },
     );
     assert_eq!(
@@ -465,10 +537,12 @@ fn faults_are_reported_and_the_bus_keeps_working() {
         0,
         "an overheated drive is disabled"
     );
+    // The silence and the fault are not put on the healthy drive.
     assert_eq!(
         state.joints[6].status & (joint_status::FAULT | joint_status::NO_REPLY),
         0
     );
+    assert_ne!(state.joints[6].status & joint_status::ENABLED, 0);
     // The noise is counted whether it came in while a reply was awaited (garbage) or between (late bytes).
     let h = rig.health_until(|h| {
         let c = |n| h.counter(n).unwrap_or(0);
@@ -544,6 +618,10 @@ fn neck_commands_alone_get_their_own_cycles_and_stale_ones_are_held() {
         "the eyes were not touched"
     );
     let before: Vec<_> = rig.emu.drives();
+    // The fresh ones above can have gone stale on a loaded machine: count from a heartbeat sent after them
+    // (the first one received may have been on its way already).
+    rig.health_until(|_| true);
+    let stale_before = rig.health_until(|_| true).counter("stale").unwrap_or(0);
     for k in 0..10 {
         let old = NeckCommand {
             seq: seq + 1 + k,
@@ -553,7 +631,7 @@ fn neck_commands_alone_get_their_own_cycles_and_stale_ones_are_held() {
         rig.neck.send(old).unwrap();
         std::thread::sleep(Duration::from_millis(20));
     }
-    rig.health_until(|h| h.counter("stale").unwrap_or(0) >= 1);
+    rig.health_until(|h| h.counter("stale").unwrap_or(0) > stale_before);
     for (d, b) in rig.emu.drives().iter().zip(&before) {
         assert_eq!(
             d.loads, b.loads,
@@ -565,27 +643,42 @@ fn neck_commands_alone_get_their_own_cycles_and_stale_ones_are_held() {
 
 /// A neck command that arrives fresh while eye commands flow waits for the next eye cycle; if it has gone
 /// stale by then, that cycle must not carry it.
+///
+/// The condition is set up with time to spare rather than raced against the motor's cycle: with a 1 s
+/// deadline, the neck command is stamped half a deadline before the eye command that was just executed,
+/// so it arrives fresh while eye commands flow (unless the machine holds this test for half a second),
+/// and goes stale 0.5 s after that eye command. The next eye command is sent 0.75 s after it: a quarter
+/// of a second after the neck command went stale, and a quarter of a second before the motor's deadline
+/// on eye commands runs out (its missed-deadline cycle would take and drop the stale neck command too).
 #[test]
 fn a_neck_command_that_ages_while_waiting_for_an_eye_cycle_is_dropped() {
-    let mut rig = Rig::start("neck-wait", 0..9);
+    const DEADLINE_MS: u64 = 1000;
+    const DEADLINE_NS: u64 = DEADLINE_MS * 1_000_000;
+    let mut rig = Rig::start_with("neck-wait", 0..9, DEADLINE_MS);
     let eye_angles = |k: u64| {
         let a = 0.003 * k as f64;
         eyes([a, -a, a], [-a, a, -a])
     };
     rig.execute_new(eye_angles);
-    let stale_before = rig.health_until(|_| true).counter("stale").unwrap_or(0);
     let neck_loads: Vec<u64> = (1..=3).map(|a| rig.emu.drive(a).unwrap().loads).collect();
-    rig.execute_new(|k| eye_angles(k + 100));
-    // 40 ms old on arrival (the deadline is 50 ms): fresh, so it waits for the next eye cycle...
+    // A heartbeat sent after that cycle (the first one received may have been on its way already).
+    rig.health_until(|_| true);
+    let stale_before = rig.health_until(|_| true).counter("stale").unwrap_or(0);
+    // Eye commands flow: one was executed just now, at `sent` or later.
+    let (cmd, _) = rig.execute_new(|k| eye_angles(k + 100));
+    let sent = cmd.t_ns;
+    let neck_t = sent - DEADLINE_NS / 2;
     rig.neck
         .send(NeckCommand {
             seq: 1,
-            t_ns: now_ns() - 40_000_000,
+            t_ns: neck_t,
             angles: [0.25, -0.25, 0.1],
         })
         .unwrap();
-    // ...which comes when it is past the deadline (eye commands still within theirs).
-    std::thread::sleep(Duration::from_millis(30));
+    // Past the neck command's deadline, before the eye commands' own runs out.
+    while now_ns() < neck_t + DEADLINE_NS + DEADLINE_NS / 4 {
+        std::thread::sleep(Duration::from_millis(10));
+    }
     rig.execute_new(|k| eye_angles(k + 200));
     rig.health_until(|h| h.counter("stale").unwrap_or(0) > stale_before);
     for (a, before) in (1..=3).zip(neck_loads) {
@@ -691,6 +784,7 @@ fn wrong_kind_error_and_stray_replies_never_pass_for_a_position() {
     use std::sync::atomic::AtomicBool;
     const STRAY: &[u8] = b"999999\r\n";
     let cfg_path = config_file("replies", 3..6, 115200);
+    // The line below is a thread of this test, as the emulator is (`REPLY_TIMEOUT_MS`).
     let cfg = gaze_common::config::load(&cfg_path).unwrap();
     let mut pty = gaze_sim::pty::open(None).unwrap();
     let (faulty, stop) = (

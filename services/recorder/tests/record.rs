@@ -63,6 +63,12 @@ fn recorder_beat(health: &Sub<Health>, timeout: Duration, ok: impl Fn(&Health) -
     }
 }
 
+/// The process state letter in /proc/PID/stat (`T` when stopped by a signal).
+fn proc_state(pid: u32) -> Option<char> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    stat.rsplit(')').next()?.trim_start().chars().next()
+}
+
 fn tmp_dir(tag: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("gaze-rec-{tag}-{}", std::process::id()));
     std::fs::create_dir_all(&d).unwrap();
@@ -85,11 +91,17 @@ fn records_what_is_published_and_finishes_on_sigterm() {
     // Its first heartbeat comes after every subscriber exists.
     recorder_beat(&health, Duration::from_secs(20), |_| true);
     // A stop and continue (SIGSTOP/SIGCONT, a debugger attaching) must not end it: it records on below.
-    for sig in [libc::SIGSTOP, libc::SIGCONT] {
-        // SAFETY: kill(2) on our own child's pid.
-        unsafe { libc::kill(recorder.0.id() as i32, sig) };
-        std::thread::sleep(Duration::from_millis(200));
+    // SAFETY: kill(2) on our own child's pid.
+    unsafe { libc::kill(recorder.0.id() as i32, libc::SIGSTOP) };
+    // The stop takes effect when the kernel next schedules it: continue only once it has.
+    let end = Instant::now() + Duration::from_secs(20);
+    while proc_state(recorder.0.id()) != Some('T') {
+        assert!(Instant::now() < end, "the recorder never stopped");
+        std::thread::sleep(Duration::from_millis(5));
     }
+    std::thread::sleep(Duration::from_millis(200));
+    // SAFETY: as above.
+    unsafe { libc::kill(recorder.0.id() as i32, libc::SIGCONT) };
 
     let base = 5_000_000_000u64;
     for seq in 1..=20u64 {
@@ -143,8 +155,10 @@ fn records_what_is_published_and_finishes_on_sigterm() {
         };
         cam.send_with(header, |buf| buf.copy_from_slice(&pixels))
             .unwrap();
-        // Frames have a 2-deep subscriber queue: let the recorder take each one.
-        std::thread::sleep(Duration::from_millis(100));
+        // Frames have a 2-deep subscriber queue: the recorder takes each one before the next is sent.
+        recorder_beat(&health, Duration::from_secs(20), |h| {
+            h.counter("frames").is_some_and(|n| n >= seq)
+        });
     }
 
     // The live metrics see everything before we stop it.

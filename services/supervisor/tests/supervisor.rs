@@ -1,7 +1,8 @@
 //! The supervisor with real `gaze-stub` processes on real iceoryx2 services: start, restart by policy, hangs,
 //! restart limits, shutdown without leftovers, make-before-break tracker swap, config errors.
 //!
-//! Each test uses its own instance; bounds are wide (seconds) so a loaded 2-core machine passes.
+//! Each test uses its own instance; bounds are wide (seconds) so a loaded 2-core machine passes, and every
+//! wait is on a condition: nothing here assumes how fast a process starts, exits or is reaped.
 
 use gaze_common::msg::{ControlKind, ControlResponse, ProcState, TargetObs};
 use gaze_common::topics::{self, Bus, Instance};
@@ -44,7 +45,7 @@ fn unique_instance() -> Instance {
 const SUPERVISOR: &str = r#"
 [supervisor]
 run_dir = "${RUN}"
-heartbeat_timeout_ms = 600
+heartbeat_timeout_ms = 2000
 ready_timeout_ms = 8000
 stop_timeout_ms = 1000
 backoff_initial_ms = 50
@@ -276,7 +277,7 @@ cmd = ["STUB", "--name", "oneshot", "--exit-after", "0.5"]
 restart = "on-failure"
 [[process]]
 name = "crash"
-cmd = ["STUB", "--name", "crash", "--exit-after", "0.5", "--exit-code", "3"]
+cmd = ["STUB", "--name", "crash", "--exit-after", "1.5", "--exit-code", "3"]
 restart = "never"
 "#,
     );
@@ -304,7 +305,8 @@ restart = "never"
         ("failed", 0),
         "error exit under never"
     );
-    // Started by hand, it runs again.
+    // Started by hand, it runs again. (The start is answered once its first heartbeat is in: the stub has
+    // 1.5 s to live after that, so a supervisor held off the CPU meanwhile does not see it dead first.)
     let resp = sup.call(ControlKind::Start, "crash", "");
     assert!(resp.ok, "{}", control::message(&resp));
     // Stopped by hand: down and not restarted; started by hand: back.
@@ -402,13 +404,15 @@ restart = "never"
 
 const TRACKER_HZ: f64 = 20.0;
 
-fn tracker_set() -> String {
+/// A set with a swappable tracker stub. A swap waits up to `timeout_ms` for the new one to publish: a
+/// swap that succeeds ends as soon as it does, so only a test of a swap that must fail pays for a long one.
+fn tracker_set(timeout_ms: u64) -> String {
     format!(
         r#"
 [swap]
 process = "tracker"
 algo_cmd = ["STUB", "--name", "tracker", "--publish", "target@{TRACKER_HZ}", "--tracker-id", "${{TRACKER_ID}}"]
-timeout_ms = 2000
+timeout_ms = {timeout_ms}
 [[process]]
 name = "tracker"
 cmd = ["STUB", "--name", "tracker", "--publish", "target@{TRACKER_HZ}", "--tracker-id", "${{TRACKER_ID}}"]
@@ -418,7 +422,7 @@ cmd = ["STUB", "--name", "tracker", "--publish", "target@{TRACKER_HZ}", "--track
 
 #[test]
 fn swap_is_make_before_break_and_the_target_stream_never_pauses() {
-    let sup = Sup::start(&tracker_set());
+    let sup = Sup::start(&tracker_set(20_000));
     let old = sup.wait_for(20, "tracker running", all_running)[0].pid;
     let bus = Bus::open(&sup.instance, "swaptest").unwrap();
     let target = bus.subscriber(&topics::TARGET).unwrap();
@@ -432,7 +436,12 @@ fn swap_is_make_before_break_and_the_target_stream_never_pauses() {
             }
         }
     };
+    // A second of the old stream, and at least one observation of it however slow the machine.
     collect(1.0, &mut seen);
+    let end = Instant::now() + Duration::from_secs(20);
+    while seen.is_empty() && Instant::now() < end {
+        collect(0.05, &mut seen);
+    }
     assert!(seen.iter().all(|o| o.tracker_id == 1) && !seen.is_empty());
     // The swap request blocks this thread; keep receiving meanwhile in a second client thread.
     let inst = sup.instance.clone();
@@ -473,7 +482,12 @@ fn swap_is_make_before_break_and_the_target_stream_never_pauses() {
         "old stopped {} ms before new published",
         (first_new - last_old) / 1_000_000
     );
-    assert!(!alive(old), "old tracker stopped and reaped");
+    // Stopped and reaped: after its grace period, and its stop, however long those take on this machine.
+    let end = Instant::now() + Duration::from_secs(20);
+    while alive(old) {
+        assert!(Instant::now() < end, "old tracker not stopped and reaped");
+        std::thread::sleep(Duration::from_millis(20));
+    }
     // The tail is the new tracker only.
     assert!(seen.iter().rev().take(10).all(|o| o.tracker_id == 2));
     // No gap longer than two frame periods in the union of both streams.
@@ -486,7 +500,7 @@ fn swap_is_make_before_break_and_the_target_stream_never_pauses() {
         max_gap / 1_000_000
     );
     // The supervisor names the new active tracker.
-    let end = Instant::now() + Duration::from_secs(5);
+    let end = Instant::now() + Duration::from_secs(20);
     let mut active = None;
     while active != Some(2) && Instant::now() < end {
         if let Some(h) = health.receive_timeout(Duration::from_millis(200)).unwrap()
@@ -503,7 +517,8 @@ fn swap_is_make_before_break_and_the_target_stream_never_pauses() {
 
 #[test]
 fn failed_swap_keeps_the_old_tracker_active() {
-    let sup = Sup::start(&tracker_set());
+    // 5 s: the silent candidate below is given all of it; the good one at the end needs a fraction.
+    let sup = Sup::start(&tracker_set(5_000));
     let old = sup.wait_for(20, "tracker running", all_running)[0].pid;
     // Heartbeats but never publishes a target observation.
     let silent = format!("{} --name tracker --publish imu@10", stub_bin().display());
@@ -577,8 +592,10 @@ fn stub_faults_arrive_as_asked() {
         .args([
             "--name",
             "imu",
+            // 50 Hz less the gaps: the 32-deep subscriber queue holds 0.8 s, so this test, held off the
+            // CPU for a while, still gets every sample.
             "--publish",
-            "imu@100",
+            "imu@50",
             "--nan-every",
             "5",
             "--gap-every",
@@ -586,7 +603,7 @@ fn stub_faults_arrive_as_asked() {
             "--gap-len",
             "2",
         ])
-        .args(["--exit-after", "2"])
+        .args(["--exit-after", "3"])
         .env(Instance::ENV, instance.name())
         .stderr(Stdio::null())
         .spawn()
