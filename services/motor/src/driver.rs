@@ -112,7 +112,13 @@ pub struct Driver {
     /// How long a position read takes here, query to reply, ns (a running average: the wire time plus the
     /// turnaround of host and drive), so the reads stop before they overrun the cycle.
     read_ns: f64,
+    /// A query timed out and its reply may still come until then (ns): no other drive is queried meanwhile,
+    /// since a reply names no drive and would be taken for the next one's.
+    reply_outstanding_until: Option<u64>,
 }
+
+/// How long a reply that missed its timeout may still be on its way (a stalled host or adapter).
+const LATE_REPLY_WINDOW_NS: u64 = 1_000_000_000;
 
 const POLL_CHUNK: usize = 64;
 /// How long an initialisation query may take before the drive counts as absent.
@@ -149,6 +155,7 @@ impl Driver {
             state,
             stats: DriverStats::default(),
             read_ns: budget.wire_ns(budget.worst_read_bytes),
+            reply_outstanding_until: None,
         }
     }
 
@@ -336,7 +343,11 @@ impl Driver {
         let rx0 = self.stats.rx_bytes;
         let budget = *self.plan.budget();
         let wire_ns = budget.wire_ns(budget.worst_read_bytes);
-        let reads = self.plan.reads(cycle.bytes.len());
+        let reads = if self.late_reply_may_come()? {
+            Vec::new()
+        } else {
+            self.plan.reads(cycle.bytes.len())
+        };
         // The first query waits behind the commands on the wire (the drive reads them first).
         let commands_ns = budget.wire_ns(cycle.bytes.len());
         for i in reads {
@@ -368,6 +379,7 @@ impl Driver {
             if !answered {
                 // The drive may have missed its target too; a timeout has used the cycle's slack.
                 self.plan.resend(i);
+                self.reply_outstanding_until = Some(now_ns() + LATE_REPLY_WINDOW_NS);
                 break;
             }
         }
@@ -446,6 +458,19 @@ impl Driver {
     }
 
     /// Drops input nobody asked for (late replies, line noise) and any partial reply line.
+    /// Whether a timed-out query's reply may still arrive; bytes that came meanwhile are that reply.
+    fn late_reply_may_come(&mut self) -> Result<bool, DriverError> {
+        let Some(until) = self.reply_outstanding_until else {
+            return Ok(false);
+        };
+        if self.port.bytes_to_read()? > 0 || now_ns() >= until {
+            self.flush_input()?;
+            self.reply_outstanding_until = None;
+            return Ok(false);
+        }
+        Ok(true)
+    }
+
     fn flush_input(&mut self) -> Result<(), DriverError> {
         let pending = self.port.bytes_to_read()?;
         if pending > 0 {

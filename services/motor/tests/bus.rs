@@ -896,3 +896,91 @@ fn a_command_that_goes_stale_before_its_write_is_not_sent() {
     assert!(sent.command_bytes > 0 && sent.tx_bytes >= sent.command_bytes);
     assert!(sent.start_ns == sent.write_start_ns && sent.write_start_ns <= sent.written_ns);
 }
+
+/// A reply names no drive, so one that comes after its read timed out would be taken for the next drive's
+/// position. After a timeout the driver queries nobody until the late reply has come (and is flushed) or
+/// cannot come any more: drive 1's position, held back on the line for 300 ms, never lands on another joint.
+#[test]
+fn a_reply_that_comes_after_its_timeout_is_not_taken_for_another_drive() {
+    use gaze_motor::codec::{Cmd, CommandSplitter};
+    use serialport::SerialPort;
+    use std::io::{Read, Write};
+    use std::sync::Arc;
+    use std::sync::atomic::AtomicBool;
+    const HELD: &[u8] = b"999999\r\n";
+    let text = std::fs::read_to_string(config_file("late-reply", 3..6, 115200)).unwrap();
+    let text = text.replace(
+        &format!("reply_timeout_ms = {REPLY_TIMEOUT_MS}"),
+        "reply_timeout_ms = 20",
+    );
+    let cfg_path =
+        std::env::temp_dir().join(format!("gaze-motor-late-{}.toml", std::process::id()));
+    std::fs::write(&cfg_path, text).unwrap();
+    let cfg = gaze_common::config::load(&cfg_path).unwrap();
+    let mut pty = gaze_sim::pty::open(None).unwrap();
+    let (hold, stop) = (
+        Arc::new(AtomicBool::new(false)),
+        Arc::new(AtomicBool::new(false)),
+    );
+    let line = {
+        let (hold, stop) = (hold.clone(), stop.clone());
+        let mut drives =
+            gaze_sim::faulhaber_emu::DriveBus::new(&EmuConfig::from_motor_config(&cfg));
+        std::thread::spawn(move || {
+            let mut splitter = CommandSplitter::new();
+            let mut held_until = None;
+            let mut buf = [0u8; 256];
+            pty.master.set_timeout(Duration::from_millis(5)).unwrap();
+            while !stop.load(Ordering::Relaxed) {
+                let n = pty.master.read(&mut buf).unwrap_or(0);
+                let mut out = Vec::new();
+                for &b in &buf[..n] {
+                    let mut reply = Vec::new();
+                    drives.push(b, &mut reply);
+                    let first_held = splitter
+                        .push(b)
+                        .and_then(|l| gaze_motor::codec::Command::parse(&l).ok())
+                        .is_some_and(|c| {
+                            c.cmd == Cmd::Pos && c.node == Some(1) && hold.load(Ordering::Relaxed)
+                        });
+                    if first_held {
+                        // Only the first one: its reply goes out 300 ms late, after every other read.
+                        hold.store(false, Ordering::Relaxed);
+                        held_until = Some(Instant::now() + Duration::from_millis(300));
+                        reply.clear();
+                    }
+                    out.extend(reply);
+                }
+                if held_until.is_some_and(|t| Instant::now() >= t) {
+                    held_until = None;
+                    out.extend_from_slice(HELD);
+                }
+                pty.master.write_all(&out).unwrap();
+            }
+        })
+    };
+    let mut driver = gaze_motor::driver::Driver::new(Box::new(pty.slave), &cfg);
+    driver.init().unwrap();
+    hold.store(true, Ordering::Relaxed);
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_millis(1500) {
+        driver
+            .cycle(&[None; gaze_common::msg::JOINTS], u64::MAX, || false)
+            .unwrap()
+            .unwrap();
+        for (j, s) in driver.joint_states().iter().enumerate().take(6).skip(3) {
+            assert!(
+                s.angle.abs() < 1e-3,
+                "joint {j} took the late reply for its position: {s:?}"
+            );
+        }
+    }
+    stop.store(true, Ordering::Relaxed);
+    line.join().unwrap();
+    assert!(!hold.load(Ordering::Relaxed), "drive 1 was read");
+    let s = driver.stats();
+    assert!(
+        s.no_reply >= 1 && s.late_bytes >= HELD.len() as u64,
+        "{s:?}"
+    );
+}
