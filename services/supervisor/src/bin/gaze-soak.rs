@@ -1,7 +1,15 @@
 //! gaze-soak: runs the soak set (`config/soak.toml`) under a real supervisor on an instance of its own,
 //! injects faults on a schedule (`kill -9` of each process in turn, garbage and silence on the serial line,
 //! subscriber restarts under running publishers; the stubs add NaN, infinite and wrong-size samples all the
-//! time), watches the bus, and writes `DIR/soak.json`. Exits non-zero when an invariant is broken.
+//! time), watches the bus, and writes `DIR/soak.json`. Exits non-zero when an invariant is broken, and
+//! only then: a stale or NaN command executed, a process not back within `RESTART_TIMEOUT`, a frozen process
+//! that did not go on, a process or an iceoryx2 resource left behind.
+//!
+//! A process that dies outside the schedule (killed by something else, crashed; the emulated bus also when
+//! its stdin closes) is listed in `unscheduled_deaths` and restarted as for any death: by the supervisor,
+//! and the bus by gaze-soak, which runs it. The soak goes on. A fault whose target is down waits for it to
+//! be back; one whose target died after it was found, or the bus's stdin closed, is counted in
+//! `faults_skipped`.
 //!
 //! `restart_ms` is, per fault, kill (or restart request) → the first heartbeat of the new pid; for the bus,
 //! kill → the motor executing commands again (gaze-motor may lose its line and be restarted on the way).
@@ -12,11 +20,14 @@ use anyhow::{Context as _, bail};
 use clap::Parser;
 use gaze_common::clock::now_ns;
 use gaze_common::msg::{ControlKind, EyeCommand, Health, MotorState, motor_outcome};
+use gaze_common::rt;
 use gaze_common::topics::{self, Bus, EYE_COMMAND, HEALTH, Instance, MOTOR_STATE};
 use gaze_supervisor::config::{self, substitute};
 use gaze_supervisor::control::{self, StatusRow};
 use gaze_supervisor::proc_stats::rss_kib;
-use gaze_supervisor::soak::{self, Fault, LifetimeCounter, RssTrack, StaleExecution, StaleKind};
+use gaze_supervisor::soak::{
+    self, DeathWatch, Fault, LifetimeCounter, RssTrack, StaleExecution, StaleKind, UnscheduledDeath,
+};
 use serde_json::json;
 use std::collections::{BTreeMap, HashMap};
 use std::io::Write as _;
@@ -59,6 +70,12 @@ const RSS_SETTLE_NS: u64 = 5 * S;
 const RESUMED_AFTER_NS: u64 = 100 * MS;
 /// The emulated bus's name in kills and RSS.
 const BUS: &str = "bus";
+/// Where and how the bus emulator runs: as config/sim.toml runs gaze-sim and its emulators (CPU 0, FIFO 20,
+/// below the hot path's), since it stands in for hardware no process can slow down. Unprioritised, a loaded
+/// machine starves it and gaze-motor's writes to its pty wait past the command deadline: two 1-minute soaks
+/// beside two busy loops executed 9 and 19 such stale commands, the same two at FIFO 20 none.
+const BUS_CPUS: [usize; 1] = [0];
+const BUS_FIFO: i32 = 20;
 
 /// A child that is killed and reaped when dropped.
 struct Guard {
@@ -107,10 +124,12 @@ fn dies_with_us(cmd: &mut Command) -> &mut Command {
     }
 }
 
-/// The emulated Faulhaber bus, with its stdin for faults.
+/// One life of the emulated Faulhaber bus, with its stdin for faults.
 struct Emulator {
     guard: Guard,
     stdin: ChildStdin,
+    /// A write to its stdin failed: it takes no more faults.
+    deaf: bool,
 }
 
 fn start_emulator(bin: &Path, motors: &Path, link: &Path, log: &Path) -> anyhow::Result<Emulator> {
@@ -119,7 +138,18 @@ fn start_emulator(bin: &Path, motors: &Path, link: &Path, log: &Path) -> anyhow:
         .create(true)
         .append(true)
         .open(log)?;
-    let mut child = dies_with_us(&mut Command::new(bin))
+    let cpus = rt::usable_cpus("bus emulator", &BUS_CPUS);
+    let mut cmd = Command::new(bin);
+    // SAFETY: sched_setaffinity and sched_setscheduler only, on memory allocated before the fork. Best
+    // effort, as the supervisor places its children: checked below.
+    unsafe {
+        cmd.pre_exec(move || {
+            let _ = rt::pin_to_cpus(&cpus);
+            let _ = rt::set_fifo(BUS_FIFO);
+            Ok(())
+        })
+    };
+    let mut child = dies_with_us(&mut cmd)
         .arg("--config")
         .arg(motors)
         .arg("--link")
@@ -129,6 +159,13 @@ fn start_emulator(bin: &Path, motors: &Path, link: &Path, log: &Path) -> anyhow:
         .stderr(logf)
         .spawn()
         .with_context(|| format!("start {}", bin.display()))?;
+    // SAFETY: reads the scheduling policy of our own child.
+    if unsafe { libc::sched_getscheduler(child.id() as i32) } != libc::SCHED_FIFO {
+        tracing::warn!(
+            priority = BUS_FIFO,
+            "the bus emulator runs SCHED_OTHER (no CAP_SYS_NICE?): on a loaded machine it delays the motor's writes"
+        );
+    }
     let stdin = child.stdin.take().context("emulator stdin")?;
     let emu = Emulator {
         guard: Guard {
@@ -136,6 +173,7 @@ fn start_emulator(bin: &Path, motors: &Path, link: &Path, log: &Path) -> anyhow:
             term: libc::SIGTERM,
         },
         stdin,
+        deaf: false,
     };
     let start = Instant::now();
     while !link.exists() {
@@ -145,6 +183,93 @@ fn start_emulator(bin: &Path, motors: &Path, link: &Path, log: &Path) -> anyhow:
         std::thread::sleep(Duration::from_millis(10));
     }
     Ok(emu)
+}
+
+/// The emulated bus. It is not one of the supervisor's children: it sends no heartbeat (the supervisor
+/// would call it hung) and its stdin is where the serial faults are typed, so gaze-soak supervises it
+/// itself, as the supervisor does the others: whenever it is found down, killed on schedule or not, it is
+/// started again at once.
+struct BusEmulator {
+    bin: PathBuf,
+    motors: PathBuf,
+    link: PathBuf,
+    log: PathBuf,
+    running: Option<Emulator>,
+    /// Every pid it had, in order.
+    pids: Vec<u32>,
+}
+
+impl BusEmulator {
+    fn new(bin: PathBuf, motors: PathBuf, link: PathBuf, log: PathBuf) -> Self {
+        Self {
+            bin,
+            motors,
+            link,
+            log,
+            running: None,
+            pids: Vec::new(),
+        }
+    }
+
+    fn pid(&self) -> Option<u32> {
+        self.running.as_ref().map(|e| e.guard.pid())
+    }
+
+    fn start(&mut self) -> anyhow::Result<()> {
+        let e = start_emulator(&self.bin, &self.motors, &self.link, &self.log)?;
+        self.pids.push(e.guard.pid());
+        self.running = Some(e);
+        Ok(())
+    }
+
+    /// Starts it if it is down; if that fails it stays down, to be tried again at the next call.
+    fn ensure_running(&mut self) {
+        if self.running.is_none()
+            && let Err(e) = self.start()
+        {
+            tracing::error!("bus emulator: {e:#}");
+        }
+    }
+
+    /// The scheduled kill: SIGKILL, reaped.
+    fn kill(&mut self) {
+        if let Some(mut e) = self.running.take() {
+            let _ = e.guard.child.kill();
+            let _ = e.guard.child.wait();
+        }
+    }
+
+    /// Types one fault line; false when it could not (the bus is down or its stdin closed).
+    fn send(&mut self, line: &str) -> bool {
+        let Some(e) = self.running.as_mut() else {
+            return false;
+        };
+        match writeln!(e.stdin, "{line}") {
+            Ok(()) => true,
+            Err(err) => {
+                tracing::warn!(line, "bus emulator's stdin: {err}");
+                e.deaf = true;
+                false
+            }
+        }
+    }
+
+    /// The pid and the end of the running emulator, if it ended, or if it can take no more faults (it is
+    /// stopped here then); it is down from then until `ensure_running`.
+    fn ended(&mut self) -> Option<(u32, String)> {
+        let e = self.running.as_mut()?;
+        let how = match e.guard.child.try_wait() {
+            Ok(Some(status)) => status.to_string(),
+            _ if e.deaf => {
+                e.guard.stop(Duration::from_secs(1));
+                "its stdin closed; stopped by gaze-soak".to_string()
+            }
+            _ => return None,
+        };
+        let pid = e.guard.pid();
+        self.running = None;
+        Some((pid, how))
+    }
 }
 
 /// What the watcher saw on the bus.
@@ -257,21 +382,46 @@ fn alive(pid: u32) -> bool {
     pid != 0 && unsafe { libc::kill(pid as i32, 0) } == 0
 }
 
-/// A killed or restarted process waiting to be back.
+/// A killed, restarted or dead process waiting to be back.
 struct Pending {
     name: String,
     back: Back,
+    /// The kill or restart request; for a death outside the schedule, the last time it was seen alive.
     since_ns: u64,
     /// An IMU-side fault: gaps at fusion until it is back are injected ones.
     imu_side: bool,
+    /// Its index in the unscheduled deaths; None for a fault gaze-soak injected.
+    unscheduled: Option<usize>,
 }
 
 /// When a faulted process counts as back.
 enum Back {
-    /// A new pid (not this one) sent its first heartbeat.
+    /// A new pid (not this one; 0 for any) sent its first heartbeat.
     NewPid(u32),
-    /// The motor executes commands again (the bus: gaze-motor may have lost its line and restarted too).
-    Executing,
+    /// The motor executes commands again after this time, when the bus was started again (the bus:
+    /// gaze-motor may have lost its line and restarted too).
+    Executing { after_ns: u64 },
+}
+
+/// What `DeathWatch` takes of a status: name, pid, restarts.
+fn snapshot_of(rows: &[StatusRow]) -> impl Iterator<Item = (&str, u32, u32)> {
+    rows.iter().map(|r| (r.name.as_str(), r.pid, r.restarts))
+}
+
+/// Gaps at fusion follow a fault of the IMU stub or of fusion itself.
+fn imu_side(name: &str) -> bool {
+    name == "imu" || name == "fusion"
+}
+
+/// The key a fault is counted under in `faults` and `faults_skipped`.
+fn fault_kind(f: &Fault) -> &'static str {
+    match f {
+        Fault::Kill(_) => "kill",
+        Fault::Garbage => "garbage",
+        Fault::Silence(_) => "silence",
+        Fault::RestartSubscriber(_) => "restart_subscriber",
+        Fault::Freeze(_) => "freeze",
+    }
 }
 
 /// The motor configuration's deadline and drive addresses.
@@ -338,11 +488,13 @@ fn main() -> anyhow::Result<()> {
     std::fs::create_dir_all(&run_dir)?;
 
     let resources_before = topics::leftover_resources(&instance).len();
-    let link = run_dir.join("motors.tty");
-    let emu_log = args.out.join("bus.log");
-    let emu_bin = bin_dir.join("gaze-emu-faulhaber");
-    let mut emu = start_emulator(&emu_bin, &motors, &link, &emu_log)?;
-    let mut emu_pids = vec![emu.guard.pid()];
+    let mut bus = BusEmulator::new(
+        bin_dir.join("gaze-emu-faulhaber"),
+        motors.clone(),
+        run_dir.join("motors.tty"),
+        args.out.join("bus.log"),
+    );
+    bus.start()?;
 
     let state = Arc::new(Mutex::new(Watch::default()));
     let stop = Arc::new(AtomicBool::new(false));
@@ -369,7 +521,7 @@ fn main() -> anyhow::Result<()> {
 
     // Up: every process sent its first heartbeat.
     let up_by = Instant::now() + Duration::from_secs(90);
-    let names: Vec<String> = loop {
+    let mut rows: Vec<StatusRow> = loop {
         if Instant::now() > up_by {
             bail!(
                 "the soak set did not come up in 90 s (see {})",
@@ -381,15 +533,18 @@ fn main() -> anyhow::Result<()> {
             continue;
         };
         if !rows.is_empty() && rows.iter().all(|r| r.state == "running") {
-            break rows.into_iter().map(|r| r.name).collect();
+            break rows;
         }
     };
-    let mut victims = names.clone();
+    let up_restarts: BTreeMap<String, u32> =
+        rows.iter().map(|r| (r.name.clone(), r.restarts)).collect();
+    let mut victims: Vec<String> = rows.iter().map(|r| r.name.clone()).collect();
     victims.push(BUS.to_string());
     tracing::info!(?victims, "set up; injecting faults");
 
     let t0 = Instant::now();
     let t0_ns = now_ns();
+    let since_start = |t: u64| t.saturating_sub(t0_ns) as f64 / S as f64;
     let run_for = Duration::from_secs_f64(args.minutes * 60.0);
     let every = Duration::from_secs_f64(args.kill_every.max(1.0));
     let mut next_fault = t0 + every;
@@ -400,13 +555,18 @@ fn main() -> anyhow::Result<()> {
     let mut gap_windows: Vec<(u64, u64)> = Vec::new();
     let mut kills: BTreeMap<String, u32> = BTreeMap::new();
     let mut faults: BTreeMap<&'static str, u32> = BTreeMap::new();
+    let mut skipped: BTreeMap<&'static str, u32> = BTreeMap::new();
     let mut silenced: Option<(u8, Instant)> = None;
     let mut rss: BTreeMap<String, RssTrack> = BTreeMap::new();
     let mut seen_pids: Vec<u32> = Vec::new();
-    let mut rows: Vec<StatusRow> = Vec::new();
     let mut frozen: Vec<(String, u32, Instant)> = Vec::new();
     let mut fault_log: Vec<(f64, String)> = Vec::new();
     let (mut freezes_survived, mut freeze_failed) = (0u32, Vec::<String>::new());
+    let mut deaths = DeathWatch::default();
+    deaths.unscheduled(snapshot_of(&rows), false);
+    let mut unscheduled: Vec<UnscheduledDeath> = Vec::new();
+    // When the set and the bus were last seen (alive, for what has not been found dead since).
+    let (mut rows_ns, mut bus_seen_ns) = (t0_ns, t0_ns);
 
     loop {
         let injecting = t0.elapsed() < run_for;
@@ -417,10 +577,58 @@ fn main() -> anyhow::Result<()> {
             break;
         }
         std::thread::sleep(Duration::from_millis(200));
+        let asked_ns = now_ns();
+        let snapshot = status(&instance);
+        // The bus after the status: a bus death before it is then known when a motor death in it is judged
+        // (the motor dies of the bus's death, so after it).
         let now = now_ns();
-        if let Ok(r) = status(&instance) {
-            rows = r;
+        if let Some((old_pid, exit)) = bus.ended() {
+            tracing::warn!(old_pid, %exit, "the bus emulator died outside the schedule; starting it again");
+            silenced = None;
+            pending.push(Pending {
+                name: BUS.into(),
+                back: Back::Executing { after_ns: now },
+                since_ns: bus_seen_ns,
+                imu_side: false,
+                unscheduled: Some(unscheduled.len()),
+            });
+            unscheduled.push(UnscheduledDeath {
+                process: BUS.into(),
+                t_s: since_start(now),
+                old_pid: Some(old_pid),
+                new_pid: None,
+                exit: Some(exit),
+                back_after_ms: None,
+            });
         }
+        bus_seen_ns = now;
+        if let Ok(r) = snapshot {
+            rows = r;
+            let bus_down = pending
+                .iter()
+                .any(|p| matches!(p.back, Back::Executing { .. }));
+            let died = deaths.unscheduled(snapshot_of(&rows), bus_down);
+            for (name, old_pid) in died {
+                tracing::warn!(process = %name, ?old_pid, "died outside the schedule");
+                pending.push(Pending {
+                    imu_side: imu_side(&name),
+                    name: name.clone(),
+                    back: Back::NewPid(old_pid.unwrap_or(0)),
+                    since_ns: rows_ns,
+                    unscheduled: Some(unscheduled.len()),
+                });
+                unscheduled.push(UnscheduledDeath {
+                    process: name,
+                    t_s: since_start(asked_ns),
+                    old_pid,
+                    new_pid: None,
+                    exit: None,
+                    back_after_ms: None,
+                });
+            }
+            rows_ns = asked_ns;
+        }
+        bus.ensure_running();
         for r in &rows {
             if r.pid != 0 {
                 if !seen_pids.contains(&r.pid) {
@@ -433,13 +641,15 @@ fn main() -> anyhow::Result<()> {
                 }
             }
         }
-        if let Some(kib) = rss_kib(emu.guard.pid()) {
+        if let Some(pid) = bus.pid()
+            && let Some(kib) = rss_kib(pid)
+        {
             rss.entry(BUS.into())
                 .or_default()
-                .sample(emu.guard.pid(), kib, now, RSS_SETTLE_NS);
+                .sample(pid, kib, now, RSS_SETTLE_NS);
         }
 
-        // Restarts resolved: a new pid whose first heartbeat arrived.
+        // Restarts resolved: a new pid whose first heartbeat arrived; the motor executing again.
         {
             let w = state.lock().expect("watch lock");
             pending.retain(|p| {
@@ -447,12 +657,26 @@ fn main() -> anyhow::Result<()> {
                     Back::NewPid(old) => rows
                         .iter()
                         .find(|r| r.name == p.name && r.pid != 0 && r.pid != old)
-                        .and_then(|r| w.first_beat_ns.get(&r.pid).copied()),
-                    Back::Executing => w.resumed_ns.iter().copied().find(|&t| t > p.since_ns),
+                        .and_then(|r| Some((w.first_beat_ns.get(&r.pid).copied()?, r.pid))),
+                    // Only a resumption from before the last status: a motor that died on the way was
+                    // found dead in it, while the bus was still down.
+                    Back::Executing { after_ns } => w
+                        .resumed_ns
+                        .iter()
+                        .copied()
+                        .find(|&t| t > after_ns && t < rows_ns)
+                        .zip(bus.pid()),
                 };
                 match back {
-                    Some(t) => {
-                        restart_ms.push(t.saturating_sub(p.since_ns) as f64 / MS as f64);
+                    Some((t, new_pid)) => {
+                        let ms = t.saturating_sub(p.since_ns) as f64 / MS as f64;
+                        match p.unscheduled {
+                            Some(i) => {
+                                unscheduled[i].new_pid = Some(new_pid);
+                                unscheduled[i].back_after_ms = Some(ms);
+                            }
+                            None => restart_ms.push(ms),
+                        }
                         if p.imu_side {
                             gap_windows.push((p.since_ns, t + GAP_GRACE_NS));
                         }
@@ -483,106 +707,121 @@ fn main() -> anyhow::Result<()> {
         if let Some((node, until)) = silenced
             && Instant::now() >= until
         {
-            writeln!(emu.stdin, "answer {node}")?;
+            // If this fails the bus is down or deaf: it is found at the next check, and its next life
+            // answers on every node.
+            bus.send(&format!("answer {node}"));
             silenced = None;
         }
         if !injecting || Instant::now() < next_fault {
             continue;
         }
-        // A process that is not running (still restarting) is faulted as soon as it is back.
+        // A fault's target: the pid of the process, or of the bus for the bus and the serial faults. One
+        // that is down (still restarting) is faulted as soon as it is back.
         let f = soak::fault(k, &victims, &nodes);
-        let target_down = match &f {
+        let target = match &f {
             Fault::Kill(name) | Fault::RestartSubscriber(name) | Fault::Freeze(name)
                 if name != BUS =>
             {
-                !rows.iter().any(|r| &r.name == name && r.pid != 0)
+                rows.iter()
+                    .find(|r| &r.name == name && r.pid != 0)
+                    .map(|r| r.pid)
             }
-            _ => false,
+            _ => bus.pid(),
         };
-        if target_down {
+        let Some(pid) = target else {
             continue;
-        }
+        };
         next_fault = Instant::now() + every;
         k += 1;
-        tracing::info!(?f, "fault");
-        fault_log.push(((now_ns() - t0_ns) as f64 / S as f64, format!("{f:?}")));
-        match f {
+        tracing::info!(?f, pid, "fault");
+        let (what, kind, at_s) = (format!("{f:?}"), fault_kind(&f), since_start(now_ns()));
+        // Whether it was injected: a target that died since the status it was found in, or a bus whose
+        // stdin is closed, takes no fault (it is counted as skipped).
+        let injected = match f {
             Fault::Kill(name) if name == BUS => {
-                *faults.entry("kill").or_default() += 1;
-                *kills.entry(name.clone()).or_default() += 1;
                 let since = now_ns();
-                // SAFETY: our own child.
-                unsafe { libc::kill(emu.guard.pid() as i32, libc::SIGKILL) };
-                emu.guard.stop(Duration::from_secs(1));
-                emu = start_emulator(&emu_bin, &motors, &link, &emu_log)?;
-                emu_pids.push(emu.guard.pid());
+                bus.kill();
+                bus.ensure_running();
                 silenced = None;
+                *kills.entry(name.clone()).or_default() += 1;
                 pending.push(Pending {
                     name,
-                    back: Back::Executing,
+                    back: Back::Executing { after_ns: since },
                     since_ns: since,
                     imu_side: false,
+                    unscheduled: None,
                 });
+                true
             }
             Fault::Kill(name) => {
-                let Some(row) = rows.iter().find(|r| r.name == name && r.pid != 0) else {
-                    continue;
-                };
-                *faults.entry("kill").or_default() += 1;
-                *kills.entry(name.clone()).or_default() += 1;
                 let since = now_ns();
                 // SAFETY: kill -9 of a pid the supervisor reports as its running child.
-                unsafe { libc::kill(row.pid as i32, libc::SIGKILL) };
-                pending.push(Pending {
-                    imu_side: name == "imu" || name == "fusion",
-                    name,
-                    back: Back::NewPid(row.pid),
-                    since_ns: since,
-                });
+                let hit = unsafe { libc::kill(pid as i32, libc::SIGKILL) } == 0;
+                if hit {
+                    deaths.ours(pid);
+                    *kills.entry(name.clone()).or_default() += 1;
+                    pending.push(Pending {
+                        imu_side: imu_side(&name),
+                        name,
+                        back: Back::NewPid(pid),
+                        since_ns: since,
+                        unscheduled: None,
+                    });
+                }
+                hit
             }
-            Fault::Garbage => {
-                *faults.entry("garbage").or_default() += 1;
-                writeln!(emu.stdin, "garbage")?;
-            }
+            Fault::Garbage => bus.send("garbage"),
             Fault::Silence(node) => {
-                *faults.entry("silence").or_default() += 1;
-                writeln!(emu.stdin, "silence {node}")?;
-                silenced = Some((node, Instant::now() + SILENCE));
+                let sent = bus.send(&format!("silence {node}"));
+                if sent {
+                    silenced = Some((node, Instant::now() + SILENCE));
+                }
+                sent
             }
             Fault::Freeze(name) => {
-                let Some(row) = rows.iter().find(|r| r.name == name && r.pid != 0) else {
-                    continue;
-                };
-                *faults.entry("freeze").or_default() += 1;
                 let since = now_ns();
                 // SAFETY: signals to a pid the supervisor reports as its running child.
-                unsafe { libc::kill(row.pid as i32, libc::SIGSTOP) };
-                std::thread::sleep(soak::FREEZE);
-                unsafe { libc::kill(row.pid as i32, libc::SIGCONT) };
-                if name == "fusion" {
-                    // Fusion takes the IMU backlog late; at 120 Hz its buffer does not hold it all.
-                    gap_windows.push((since, now_ns() + GAP_GRACE_NS));
+                let stopped = unsafe { libc::kill(pid as i32, libc::SIGSTOP) } == 0;
+                if stopped {
+                    std::thread::sleep(soak::FREEZE);
+                    unsafe { libc::kill(pid as i32, libc::SIGCONT) };
+                    if name == "fusion" {
+                        // Fusion takes the IMU backlog late; at 120 Hz its buffer does not hold it all.
+                        gap_windows.push((since, now_ns() + GAP_GRACE_NS));
+                    }
+                    frozen.push((name, pid, Instant::now() + FREEZE_CHECK));
                 }
-                frozen.push((name, row.pid, Instant::now() + FREEZE_CHECK));
+                stopped
             }
             Fault::RestartSubscriber(name) => {
-                let Some(row) = rows.iter().find(|r| r.name == name && r.pid != 0) else {
-                    continue;
-                };
-                *faults.entry("restart_subscriber").or_default() += 1;
                 let since = now_ns();
+                deaths.ours(pid);
                 let req = control::request(ControlKind::Restart, &name, "");
                 if let Err(e) = control::call(&instance, req, Duration::from_secs(10)) {
                     tracing::warn!(process = %name, "restart: {e}");
                 }
                 pending.push(Pending {
-                    imu_side: name == "fusion",
+                    imu_side: imu_side(&name),
                     name,
-                    back: Back::NewPid(row.pid),
+                    back: Back::NewPid(pid),
                     since_ns: since,
+                    unscheduled: None,
                 });
+                true
             }
-        }
+        };
+        let counted = if injected {
+            fault_log.push((at_s, what));
+            &mut faults
+        } else {
+            tracing::warn!(
+                fault = what,
+                "skipped: its target is gone or takes no fault"
+            );
+            fault_log.push((at_s, format!("{what} skipped")));
+            &mut skipped
+        };
+        *counted.entry(kind).or_default() += 1;
     }
     let duration_s = t0.elapsed().as_secs_f64();
     let final_rows = status(&instance).unwrap_or(rows);
@@ -597,9 +836,10 @@ fn main() -> anyhow::Result<()> {
     }
     let sup_pid = supervisor.pid();
     supervisor.stop(Duration::from_secs(30));
-    drop(emu);
+    let bus_pids = std::mem::take(&mut bus.pids);
+    drop(bus);
     let mut all_pids = seen_pids.clone();
-    all_pids.extend(&emu_pids);
+    all_pids.extend(&bus_pids);
     all_pids.push(sup_pid);
     let left: Vec<u32> = all_pids.into_iter().filter(|&p| alive(p)).collect();
     let resources_after = topics::leftover_resources(&instance);
@@ -608,12 +848,16 @@ fn main() -> anyhow::Result<()> {
         let _ = unsafe { topics::remove_domain_segment(&instance) };
     }
 
+    // Those of the soak: the supervisor's counters less what they were when the set was up.
     let restarts: BTreeMap<String, u32> = final_rows
         .iter()
-        .map(|r| (r.name.clone(), r.restarts))
+        .map(|r| {
+            let before = up_restarts.get(&r.name).copied().unwrap_or(0);
+            (r.name.clone(), r.restarts.saturating_sub(before))
+        })
         .chain(std::iter::once((
             BUS.to_string(),
-            emu_pids.len() as u32 - 1,
+            bus_pids.len() as u32 - 1,
         )))
         .collect();
     let gaps_outside = soak::outside_windows(&w.gap_events, &gap_windows);
@@ -633,10 +877,12 @@ fn main() -> anyhow::Result<()> {
         "kills": kills.values().sum::<u32>(),
         "kills_by_process": kills,
         "faults": faults,
+        "faults_skipped": skipped,
         "restarts": restarts.values().sum::<u32>(),
         "restarts_by_process": restarts,
         "restart_ms": restart,
         "not_restarted": unrecovered,
+        "unscheduled_deaths": unscheduled,
         "freezes": {"injected": faults.get("freeze").copied().unwrap_or(0),
                     "survived": freezes_survived, "ended": freeze_failed},
         "imu_gaps_at_fusion": w.imu_gaps.total(),
@@ -649,7 +895,7 @@ fn main() -> anyhow::Result<()> {
         // When each of the first ones was written (s from the start), how old it was when its write started
         // and ended, with the fault schedule beside it.
         "stale_examples": w.stale_examples.iter().map(|(at, x)| json!({
-            "at_s": at.saturating_sub(t0_ns) as f64 / S as f64,
+            "at_s": since_start(*at),
             "kind": x.kind,
             "age_ms": x.age_ns as f64 / MS as f64,
             "age_at_start_ms": x.age_at_start_ns as f64 / MS as f64,
@@ -702,4 +948,87 @@ fn main() -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::os::unix::fs::PermissionsExt as _;
+
+    /// A stand-in for gaze-emu-faulhaber in a directory of its own: a shell script, run as
+    /// `BIN --config FILE --link LINK` (so the link is `$4`).
+    fn fake_bus(name: &str, script: &str) -> (BusEmulator, PathBuf) {
+        let dir = std::env::temp_dir().join(format!("gaze-soak-{name}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let bin = dir.join("fake-emu");
+        std::fs::write(&bin, format!("#!/bin/sh\n{script}\n")).unwrap();
+        std::fs::set_permissions(&bin, std::fs::Permissions::from_mode(0o755)).unwrap();
+        let bus = BusEmulator::new(
+            bin,
+            dir.join("motors.toml"),
+            dir.join("motors.tty"),
+            dir.join("bus.log"),
+        );
+        (bus, dir)
+    }
+
+    /// Waits until `pid` (a child of ours) has exited and is not reaped yet.
+    fn wait_zombie(pid: u32) {
+        let start = Instant::now();
+        loop {
+            let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap();
+            let state = stat.rsplit(')').next().unwrap().trim_start();
+            if state.starts_with('Z') {
+                return;
+            }
+            assert!(start.elapsed() < Duration::from_secs(30), "{pid}: {stat}");
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    #[test]
+    fn a_bus_killed_by_someone_else_refuses_the_next_fault_and_is_started_again() {
+        let (mut bus, dir) = fake_bus("killed", r#": > "$4"; exec sleep 600"#);
+        bus.start().unwrap();
+        let first = bus.pid().unwrap();
+        assert!(bus.send("garbage"));
+        // SAFETY: our own child.
+        unsafe { libc::kill(first as i32, libc::SIGKILL) };
+        wait_zombie(first);
+        // Its stdin has no reader any more: the write fails (EPIPE), which is no error of the soak.
+        assert!(!bus.send("garbage"));
+        let (pid, how) = bus.ended().expect("the killed bus is found ended");
+        assert_eq!(pid, first);
+        assert!(how.contains("SIGKILL"), "{how}");
+        assert!(!bus.send("garbage"), "a bus that is down takes no fault");
+        bus.ensure_running();
+        let second = bus.pid().expect("started again");
+        assert_ne!(second, first);
+        assert!(bus.send("garbage"));
+        assert_eq!(bus.pids, [first, second]);
+        assert!(bus.ended().is_none());
+        drop(bus);
+        assert!(!alive(second));
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+
+    #[test]
+    fn a_bus_whose_stdin_closed_is_stopped_and_started_again() {
+        // Closes its stdin before it makes its link, then lives on: it can take no fault.
+        let (mut bus, dir) = fake_bus("deaf", r#"exec 0<&-; : > "$4"; exec sleep 600"#);
+        bus.start().unwrap();
+        let first = bus.pid().unwrap();
+        assert!(bus.ended().is_none(), "alive and not known deaf yet");
+        assert!(!bus.send("garbage"));
+        let (pid, how) = bus.ended().expect("a deaf bus is ended");
+        assert_eq!(
+            (pid, how.as_str()),
+            (first, "its stdin closed; stopped by gaze-soak")
+        );
+        assert!(!alive(first));
+        bus.ensure_running();
+        assert!(bus.pid().is_some_and(|p| p != first));
+        drop(bus);
+        std::fs::remove_dir_all(dir).unwrap();
+    }
 }
