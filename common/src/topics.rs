@@ -872,37 +872,6 @@ pub unsafe fn remove_domain_segment(instance: &Instance) -> Result<bool, BusErro
         .map_err(iox("remove domain segment", instance.name()))
 }
 
-/// A uniquely named instance for one test or benchmark run that removes the domain segment when dropped,
-/// so runs leave nothing in /dev/shm. It must outlive every port and process of the instance: declare it
-/// before them (locals drop in reverse order), or as a struct's last field (fields drop in order).
-pub struct ScratchInstance(Instance);
-
-impl ScratchInstance {
-    /// Named `<tag><pid>x<n>`, `n` counting up in this process; `tag` of at most 12 characters fits.
-    pub fn new(tag: &str) -> Result<Self, BusError> {
-        use std::sync::atomic::{AtomicU32, Ordering};
-        static N: AtomicU32 = AtomicU32::new(0);
-        let n = N.fetch_add(1, Ordering::Relaxed);
-        Instance::new(&format!("{tag}{}x{n}", std::process::id())).map(Self)
-    }
-}
-
-impl std::ops::Deref for ScratchInstance {
-    type Target = Instance;
-    fn deref(&self) -> &Instance {
-        &self.0
-    }
-}
-
-impl Drop for ScratchInstance {
-    fn drop(&mut self) {
-        // SAFETY: by the contract above, every port and process of the instance is gone by now.
-        if let Err(e) = unsafe { remove_domain_segment(&self.0) } {
-            eprintln!("instance {}: {e}", self.0.name());
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -927,73 +896,5 @@ mod tests {
         names.sort();
         names.dedup();
         assert_eq!(names.len(), n);
-    }
-
-    #[test]
-    fn frame_send_slice_delivers_the_bytes_and_their_length() {
-        let inst = ScratchInstance::new("uf").unwrap();
-        let bus = Bus::open(&inst, "unit").unwrap();
-        let p = bus.frame_publisher(Eye::Right, 64).unwrap();
-        let s = bus.frame_subscriber(Eye::Right).unwrap();
-        let pixels: Vec<u8> = (0..48).collect();
-        let header = FrameHeader {
-            seq: 3,
-            width: 4,
-            ..Default::default()
-        };
-        assert_eq!(p.send_slice(header, &pixels).unwrap(), 1);
-        let mut got = Vec::new();
-        s.drain(|h, px| got.push((*h, px.to_vec()))).unwrap();
-        assert_eq!(got.len(), 1);
-        assert_eq!((got[0].0.seq, got[0].0.bytes_used), (3, 48));
-        assert_eq!(got[0].1, pixels);
-    }
-
-    #[test]
-    fn in_process_round_trip_with_wakeup() {
-        let inst = ScratchInstance::new("ut").unwrap();
-        let bus = Bus::open(&inst, "unit").unwrap();
-        let p = bus.publisher(&IMU).unwrap();
-        let s = bus.subscriber(&IMU).unwrap();
-        let sample = ImuSample {
-            seq: 7,
-            t_ns: 11,
-            ..Default::default()
-        };
-        assert_eq!(p.send(sample).unwrap(), 1);
-        let got = s.receive_timeout(Duration::from_secs(2)).unwrap();
-        assert_eq!(got, Some(sample));
-        drop((p, s, bus));
-        assert!(
-            leftover_resources(&inst).is_empty(),
-            "{:?}",
-            leftover_resources(&inst)
-        );
-        let segment = domain_segment_files(&inst);
-        assert_eq!(segment.len(), 1, "the domain segment while the guard lives");
-        drop(inst);
-        assert!(segment.iter().all(|f| !f.exists()), "{segment:?}");
-    }
-
-    /// The instance's domain segment files in /dev/shm.
-    fn domain_segment_files(inst: &Instance) -> Vec<std::path::PathBuf> {
-        std::fs::read_dir("/dev/shm")
-            .unwrap()
-            .flatten()
-            .map(|e| e.path())
-            .filter(|p| {
-                let name = p.file_name().unwrap().to_string_lossy();
-                name.starts_with(&inst.file_prefix()) && name.ends_with(".global_mgmt")
-            })
-            .collect()
-    }
-
-    #[test]
-    fn scratch_instances_are_distinct() {
-        let (a, b) = (
-            ScratchInstance::new("s").unwrap(),
-            ScratchInstance::new("s").unwrap(),
-        );
-        assert_ne!(a.name(), b.name());
     }
 }

@@ -6,17 +6,18 @@
 //! The binaries must be built (`scripts/test` runs `cargo build --workspace --bins` first).
 
 use gaze_common::msg::{Mode, TargetObs};
-use gaze_common::topics::{Bus, EYE_COMMAND, HEALTH, ScratchInstance, TARGET, leftover_resources};
+use gaze_common::topics::{Bus, EYE_COMMAND, HEALTH, TARGET, leftover_resources};
 use gaze_fusion::{FusionConfig, Scheme};
 use gaze_sim::live::{self, LiveOptions};
 use gaze_sim::metrics::{self, MetricsSpec};
 use gaze_sim::plant::PlantConfig;
 use gaze_sim::plant::camera::ObservationModel;
 use gaze_sim::runner::{self, Experiment, RunOptions};
+use gaze_test_support::{ChildGuard, ScratchInstance, bin_dir, binary};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
@@ -27,10 +28,8 @@ fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
-/// target/<profile>, where cargo put this test and every binary of the workspace.
-fn bin_dir() -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let dir = exe.parent().unwrap().parent().unwrap().to_path_buf();
+/// target/<profile>, with the supervisor and every binary of the simulated set in it.
+fn set_bin_dir() -> PathBuf {
     for b in [
         "gaze-supervisor",
         "gaze-sim",
@@ -40,14 +39,9 @@ fn bin_dir() -> PathBuf {
         "gaze-fusion",
         "gaze-recorder",
     ] {
-        assert!(
-            dir.join(b).exists(),
-            "{} missing in {}: run `cargo build --workspace --bins` first (scripts/test does)",
-            b,
-            dir.display()
-        );
+        binary(b);
     }
-    dir
+    bin_dir()
 }
 
 fn instance(tag: &str) -> ScratchInstance {
@@ -80,7 +74,7 @@ fn live_and_offline(scheme: Scheme, exp_name: &str, freq: f64, duration: f64) ->
     let run = live::run(
         &inst,
         &LiveOptions {
-            bin_dir: bin_dir(),
+            bin_dir: set_bin_dir(),
             set: root().join("config/sim.toml"),
             experiment: root().join(format!("config/experiments/{exp_name}.toml")),
             freq_hz: freq,
@@ -161,10 +155,10 @@ fn live_set_stabilizes_and_agrees_with_the_offline_runner() {
     assert!(agree, "live ratio {live_ratio} vs offline {offline_ratio}");
 }
 
-/// The supervisor of a running set, reaped on drop.
+/// The supervisor of a running set, killed and reaped on drop.
 struct Running {
-    sup: Child,
-    /// Dropped after `drop` reaped the supervisor.
+    sup: ChildGuard,
+    /// Dropped after the supervisor was reaped.
     inst: ScratchInstance,
     log: PathBuf,
 }
@@ -174,7 +168,7 @@ impl Running {
     fn start(tag: &str, env: &[(&str, &str)]) -> Self {
         let inst = instance(tag);
         let log = std::env::temp_dir().join(format!("{}.log", inst.name()));
-        let sup = Command::new(bin_dir().join("gaze-supervisor"))
+        let sup = Command::new(set_bin_dir().join("gaze-supervisor"))
             .args(["run", "--config"])
             .arg(root().join("config/sim.toml"))
             .env("GAZE_INSTANCE", inst.name())
@@ -189,7 +183,11 @@ impl Running {
             .stderr(std::fs::File::create(log.with_extension("err")).unwrap())
             .spawn()
             .unwrap();
-        let set = Self { sup, inst, log };
+        let set = Self {
+            sup: ChildGuard::new(sup),
+            inst,
+            log,
+        };
         wait_for("every process running", Duration::from_secs(90), || {
             set.all_running()
         });
@@ -197,7 +195,7 @@ impl Running {
     }
 
     fn ctl(&self, args: &[&str]) -> String {
-        let out = Command::new(bin_dir().join("gaze-supervisor"))
+        let out = Command::new(binary("gaze-supervisor"))
             .arg("ctl")
             .args(args)
             .env("GAZE_INSTANCE", self.inst.name())
@@ -230,7 +228,7 @@ impl Running {
 
     /// True once the supervisor answers and every process of the set runs.
     fn all_running(&self) -> bool {
-        let out = Command::new(bin_dir().join("gaze-supervisor"))
+        let out = Command::new(binary("gaze-supervisor"))
             .args(["ctl", "status", "--json"])
             .env("GAZE_INSTANCE", self.inst.name())
             .output()
@@ -283,13 +281,6 @@ impl Running {
             "left behind: {left:?}\n{}",
             std::fs::read_to_string(&self.log).unwrap_or_default()
         );
-    }
-}
-
-impl Drop for Running {
-    fn drop(&mut self) {
-        let _ = self.sup.kill();
-        let _ = self.sup.wait();
     }
 }
 
@@ -380,7 +371,7 @@ fn inputs_held_away_degrade_fusion_and_the_set_survives_kills_a_swap_and_down() 
     let old = set.pid("tracker");
     let swapper = {
         let inst = set.inst.name().to_string();
-        let bin = bin_dir().join("gaze-supervisor");
+        let bin = binary("gaze-supervisor");
         std::thread::spawn(move || {
             Command::new(bin)
                 .args(["ctl", "swap", "--algo", "centroid"])

@@ -1,20 +1,12 @@
 //! Two real processes exchange messages of every type over the real topics, event-driven, and every field
 //! arrives intact and in order (issue 2).
 
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use gaze_test_support::{ChildGuard, ScratchInstance};
+use std::process::{Command, Stdio};
+use std::time::Duration;
 
-struct Reaped(Child);
-
-impl Drop for Reaped {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn start(role: &str, instance: &str) -> Reaped {
-    Reaped(
+fn start(role: &str, instance: &str) -> ChildGuard {
+    ChildGuard::new(
         Command::new(env!("CARGO_BIN_EXE_gaze-roundtrip"))
             .arg(role)
             .env("GAZE_INSTANCE", instance)
@@ -26,20 +18,16 @@ fn start(role: &str, instance: &str) -> Reaped {
 }
 
 /// Waits up to `limit` for the process to exit; returns success and everything it printed.
-fn finish(mut p: Reaped, limit: Duration) -> (bool, String) {
+fn finish(mut p: ChildGuard, limit: Duration) -> (bool, String) {
     use std::io::Read;
-    let start = Instant::now();
-    while p.0.try_wait().unwrap().is_none() {
-        if start.elapsed() > limit {
-            return (false, "timed out".into());
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let success = p.0.wait().unwrap().success();
+    let Some(status) = p.wait_timeout(limit) else {
+        return (false, "timed out".into());
+    };
+    let success = status.success();
     let mut out = String::new();
     for stream in [
-        p.0.stdout.take().map(|s| Box::new(s) as Box<dyn Read>),
-        p.0.stderr.take().map(|s| Box::new(s) as Box<dyn Read>),
+        p.stdout.take().map(|s| Box::new(s) as Box<dyn Read>),
+        p.stderr.take().map(|s| Box::new(s) as Box<dyn Read>),
     ]
     .into_iter()
     .flatten()
@@ -52,7 +40,7 @@ fn finish(mut p: Reaped, limit: Duration) -> (bool, String) {
 
 #[test]
 fn every_message_type_crosses_processes_intact_and_in_order() {
-    let inst = gaze_common::topics::ScratchInstance::new("rt").unwrap();
+    let inst = ScratchInstance::new("rt").unwrap();
     let checker = start("check", inst.name());
     let sender = start("send", inst.name());
     let (sent, send_out) = finish(sender, Duration::from_secs(60));

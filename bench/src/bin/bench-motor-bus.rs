@@ -12,13 +12,12 @@ use gaze_common::clock::{now_ns, sleep_until_ns};
 use gaze_common::msg::{
     EyeAngles, EyeCommand, Health, MotorState, NeckCommand, joint_status, motor_outcome,
 };
-use gaze_common::topics::{
-    Bus, EYE_COMMAND, HEALTH, Instance, MOTOR_STATE, NECK_COMMAND, ScratchInstance, Sub,
-};
+use gaze_common::topics::{Bus, EYE_COMMAND, HEALTH, Instance, MOTOR_STATE, NECK_COMMAND, Sub};
 use gaze_motor::config::MotorConfig;
 use gaze_sim::faulhaber_emu::{EmuConfig, FaulhaberBus};
+use gaze_test_support::{ChildGuard, ScratchInstance, bin_dir};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::Duration;
 
 #[derive(Parser)]
@@ -40,15 +39,6 @@ struct Args {
     /// gaze-motor binary (default: beside this one).
     #[arg(long)]
     motor_bin: Option<PathBuf>,
-}
-
-struct ChildGuard(Child);
-
-impl Drop for ChildGuard {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
 }
 
 /// What one configuration measured.
@@ -80,7 +70,7 @@ fn run(cfg_path: &Path, motor_bin: &Path, seconds: f64) -> anyhow::Result<Measur
     let neck = bus.publisher(&NECK_COMMAND)?;
     let states = bus.subscriber(&MOTOR_STATE)?;
     let health = bus.subscriber(&HEALTH)?;
-    let mut motor = ChildGuard(
+    let mut motor = ChildGuard::new(
         Command::new(motor_bin)
             .arg("--config")
             .arg(cfg_path)
@@ -163,9 +153,9 @@ fn run(cfg_path: &Path, motor_bin: &Path, seconds: f64) -> anyhow::Result<Measur
     let (h0, e0) = start.context("no warm-up")?;
     let h1 = latest_motor_health(&health, Duration::from_secs(2))?;
     let e1 = emu.stats();
-    let pid = motor.0.id().to_string();
+    let pid = motor.id().to_string();
     let _ = Command::new("kill").args(["-TERM", &pid]).status();
-    let _ = motor.0.wait();
+    let _ = motor.wait();
 
     let period_ms = period_ns as f64 / 1e6;
     let bus = MotorBus::between(&h0, &h1, period_ms)?;
@@ -195,13 +185,9 @@ fn percentile(v: &mut [f64], p: f64) -> f64 {
 fn main() -> anyhow::Result<()> {
     gaze_common::logging::init();
     let args = Args::parse();
-    let motor_bin = match args.motor_bin {
-        Some(p) => p,
-        None => std::env::current_exe()?
-            .parent()
-            .context("no directory for this binary")?
-            .join("gaze-motor"),
-    };
+    let motor_bin = args
+        .motor_bin
+        .unwrap_or_else(|| bin_dir().join("gaze-motor"));
     if !motor_bin.exists() {
         bail!(
             "{} not found: build gaze-motor (scripts/bench does)",

@@ -2,20 +2,11 @@
 //! the real frame service; a subscriber here reads them in place and checks pixels and headers.
 
 use gaze_common::msg::{Eye, FOURCC_YUYV, FrameHeader};
-use gaze_common::topics::{Bus, HEALTH, Instance, ScratchInstance};
+use gaze_common::topics::{Bus, HEALTH, Instance};
+use gaze_test_support::{ChildGuard, ScratchInstance};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command};
+use std::process::Command;
 use std::time::{Duration, Instant};
-
-/// Kills and reaps the child however the test ends.
-struct ChildGuard(Child);
-
-impl Drop for ChildGuard {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
 
 /// A temporary file removed on drop.
 struct TempFile(PathBuf);
@@ -35,7 +26,7 @@ fn shipped_config() -> String {
 }
 
 fn start_camera(inst: &Instance, config: &Path, file: &Path, format: &str) -> ChildGuard {
-    ChildGuard(
+    ChildGuard::new(
         Command::new(env!("CARGO_BIN_EXE_gaze-camera"))
             .args(["--eye", "left", "--repeat", "--file-format", format])
             .arg("--config")
@@ -62,17 +53,10 @@ fn collect(bus: &Bus, n: usize) -> Vec<(FrameHeader, Vec<u8>)> {
 }
 
 fn stop(mut child: ChildGuard) {
-    // SAFETY: kill(2) on our own child's pid.
-    assert_eq!(unsafe { libc::kill(child.0.id() as i32, libc::SIGTERM) }, 0);
-    let deadline = Instant::now() + Duration::from_secs(10);
-    loop {
-        if let Some(s) = child.0.try_wait().unwrap() {
-            assert!(s.success(), "{s:?}");
-            return;
-        }
-        assert!(Instant::now() < deadline, "camera did not stop on SIGTERM");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let s = child
+        .terminate(Duration::from_secs(10))
+        .expect("camera did not stop on SIGTERM");
+    assert!(s.success(), "{s:?}");
 }
 
 #[test]

@@ -3,24 +3,10 @@
 //! returning as if asked to stop (fusion, tracker and motor all run that loop). SIGTERM still stops it.
 
 use gaze_common::msg::Health;
-use gaze_common::topics::{Bus, HEALTH, ScratchInstance, Sub};
-use std::process::{Child, Command};
+use gaze_common::topics::{Bus, HEALTH, Sub};
+use gaze_test_support::{ChildGuard, ScratchInstance};
+use std::process::Command;
 use std::time::{Duration, Instant};
-
-/// Kills and reaps the child however the test ends.
-struct ChildGuard(Child);
-
-impl Drop for ChildGuard {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn signal(child: &Child, sig: i32) {
-    // SAFETY: kill(2) on our own, not yet reaped, child.
-    assert_eq!(unsafe { libc::kill(child.id() as i32, sig) }, 0);
-}
 
 /// Waits for a heartbeat of gaze-fusion that is newer than `after` (its seq).
 fn next_beat(health: &Sub<Health>, after: u64) -> Option<u64> {
@@ -48,32 +34,13 @@ fn last_beat(health: &Sub<Health>, after: u64) -> u64 {
     last
 }
 
-/// The process state letter in /proc/PID/stat (`T` when stopped by a signal).
-fn proc_state(pid: u32) -> Option<char> {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    stat.rsplit(')').next()?.trim_start().chars().next()
-}
-
-/// Waits until the child is in the stopped state: a SIGSTOP takes effect when the kernel next schedules it.
-fn wait_stopped(child: &Child) {
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while proc_state(child.id()) != Some('T') {
-        assert!(
-            Instant::now() < deadline,
-            "gaze-fusion never stopped: state {:?}",
-            proc_state(child.id())
-        );
-        std::thread::sleep(Duration::from_millis(5));
-    }
-}
-
 #[test]
 fn stop_and_continue_does_not_end_the_service_but_sigterm_does() {
     let inst = ScratchInstance::new("fsc").unwrap();
     let bus = Bus::open(&inst, "test").unwrap();
     let health = bus.subscriber(&HEALTH).unwrap();
     let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/fusion.toml");
-    let mut fusion = ChildGuard(
+    let mut fusion = ChildGuard::new(
         Command::new(env!("CARGO_BIN_EXE_gaze-fusion"))
             .args(["--config", config])
             .env("GAZE_INSTANCE", inst.name())
@@ -83,37 +50,30 @@ fn stop_and_continue_does_not_end_the_service_but_sigterm_does() {
     let mut last = next_beat(&health, 0).expect("gaze-fusion never sent a heartbeat");
 
     for round in 0..3 {
-        signal(&fusion.0, libc::SIGSTOP);
-        wait_stopped(&fusion.0);
+        fusion.suspend(Duration::from_secs(20));
         // Stopped in its wait (a heartbeat period is 100 ms; most of it is spent waiting). Every heartbeat
         // sent before the stop is delivered by now; none can come until it continues.
         std::thread::sleep(Duration::from_millis(200));
         last = last_beat(&health, last);
-        signal(&fusion.0, libc::SIGCONT);
+        fusion.signal(libc::SIGCONT);
         // Two heartbeats newer than any sent before the stop: its loop waited again and runs on (one might
         // be a send the stop interrupted).
         for _ in 0..2 {
             last = next_beat(&health, last).unwrap_or_else(|| {
                 panic!(
                     "no heartbeat after SIGCONT #{round}: the loop is not running (exit: {:?})",
-                    fusion.0.try_wait()
+                    fusion.try_wait()
                 )
             });
         }
         assert!(
-            fusion.0.try_wait().unwrap().is_none(),
+            fusion.try_wait().unwrap().is_none(),
             "gaze-fusion exited after SIGSTOP/SIGCONT"
         );
     }
 
-    signal(&fusion.0, libc::SIGTERM);
-    let deadline = Instant::now() + Duration::from_secs(10);
-    let status = loop {
-        if let Some(s) = fusion.0.try_wait().unwrap() {
-            break s;
-        }
-        assert!(Instant::now() < deadline, "gaze-fusion ignored SIGTERM");
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let status = fusion
+        .terminate(Duration::from_secs(10))
+        .expect("gaze-fusion ignored SIGTERM");
     assert!(status.success(), "SIGTERM is a clean stop: {status}");
 }

@@ -61,13 +61,8 @@ fn main() -> Result<()> {
         },
         Box::new(source),
     )?;
-    // The driver binary next to this example (same profile).
-    let exe = std::env::current_exe()?;
-    let driver_path = exe
-        .parent()
-        .and_then(|p| p.parent())
-        .context("target dir")?
-        .join("gaze-imu");
+    // The driver binary of this example's profile.
+    let driver_path = gaze_test_support::binary("gaze-imu");
     let config = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../config/devices/xsens.toml");
     let mut driver = std::process::Command::new(&driver_path)
         .arg("--config")
@@ -77,7 +72,7 @@ fn main() -> Result<()> {
         .env(Instance::ENV, instance.name())
         .env("RUST_LOG", "warn")
         .spawn()
-        .with_context(|| format!("start {} (build it first)", driver_path.display()))?;
+        .with_context(|| format!("start {}", driver_path.display()))?;
     let mut got = Vec::new();
     let deadline = Instant::now() + Duration::from_secs(frames / 60 + 30);
     while (got.len() as u64) < frames && Instant::now() < deadline {

@@ -2,12 +2,13 @@
 //! The emulator runs in this test process (gaze-sim's library), so its own counts are exact and at hand.
 
 use gaze_common::msg::{Health, ImuSample, imu_flags};
-use gaze_common::topics::{Bus, HEALTH, IMU, Instance, ScratchInstance, Sub};
+use gaze_common::topics::{Bus, HEALTH, IMU, Instance, Sub};
 use gaze_sim::xsens_emu::{
     EmuHandle, EmuOptions, Fault, FaultPlan, ImuSource, Measurement, SineMotion, spawn,
 };
+use gaze_test_support::{ChildGuard, ScratchInstance};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command};
+use std::process::Command;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
@@ -35,49 +36,26 @@ impl Drop for RunDir {
     }
 }
 
-/// The driver process; SIGTERM and reap on drop (kill if it does not stop).
-struct Driver(Child);
+/// How long the driver has to stop on SIGTERM, at the end of a test or when its guard drops.
+const STOP: Duration = Duration::from_secs(5);
 
-impl Driver {
-    /// SIGTERM, then the exit status (killed after 5 s).
-    fn stop(&mut self) -> std::process::ExitStatus {
-        // SAFETY: kill(2) on our own child's pid.
-        unsafe { libc::kill(self.0.id() as i32, libc::SIGTERM) };
-        let deadline = Instant::now() + Duration::from_secs(5);
-        while Instant::now() < deadline {
-            if let Ok(Some(status)) = self.0.try_wait() {
-                return status;
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        let _ = self.0.kill();
-        self.0.wait().expect("reap gaze-imu")
-    }
-
-    fn start(instance: &Instance, link: &Path) -> Self {
-        Self::start_with(instance, link, &shipped_config())
-    }
-
-    fn start_with(instance: &Instance, link: &Path, config: &Path) -> Self {
-        let child = Command::new(env!("CARGO_BIN_EXE_gaze-imu"))
-            .arg("--config")
-            .arg(config)
-            .arg("--port")
-            .arg(link)
-            .env(Instance::ENV, instance.name())
-            .env("RUST_LOG", "warn")
-            .spawn()
-            .expect("start gaze-imu");
-        Self(child)
-    }
+/// The driver process on `link` with the shipped configuration; SIGTERM and reap on drop (killed if it
+/// does not stop).
+fn start_driver(instance: &Instance, link: &Path) -> ChildGuard {
+    start_driver_with(instance, link, &shipped_config())
 }
 
-impl Drop for Driver {
-    fn drop(&mut self) {
-        if let Ok(None) = self.0.try_wait() {
-            self.stop();
-        }
-    }
+fn start_driver_with(instance: &Instance, link: &Path, config: &Path) -> ChildGuard {
+    let child = Command::new(env!("CARGO_BIN_EXE_gaze-imu"))
+        .arg("--config")
+        .arg(config)
+        .arg("--port")
+        .arg(link)
+        .env(Instance::ENV, instance.name())
+        .env("RUST_LOG", "warn")
+        .spawn()
+        .expect("start gaze-imu");
+    ChildGuard::with_grace(child, STOP)
 }
 
 fn shipped_config() -> PathBuf {
@@ -199,10 +177,13 @@ fn ten_seconds_of_streaming_lose_nothing() {
     let dir = RunDir::new(&name);
     let mut obs = Observer::new(&instance);
     let emu = emulator(dir.link(), FaultPlan::default(), 600, None);
-    let mut driver = Driver::start(&instance, &dir.link());
+    let mut driver = start_driver(&instance, &dir.link());
     obs.settle(600, Duration::from_secs(45));
     let stats = emu.stop().unwrap();
-    assert!(driver.stop().success(), "gaze-imu exits cleanly on SIGTERM");
+    assert!(
+        driver.terminate(STOP).is_some_and(|s| s.success()),
+        "gaze-imu exits cleanly on SIGTERM"
+    );
 
     assert_eq!(stats.good, 600);
     assert_eq!(obs.samples.len(), 600, "one sample per emulated frame");
@@ -272,7 +253,7 @@ fn faulty_frames_are_counted_and_never_published() {
 
     let mut obs = Observer::new(&instance);
     let emu = emulator(dir.link(), plan, slots, None);
-    let _driver = Driver::start(&instance, &dir.link());
+    let _driver = start_driver(&instance, &dir.link());
     obs.settle(delivered.len(), Duration::from_secs(40));
     let stats = emu.stop().unwrap();
 
@@ -333,7 +314,7 @@ fn non_finite_and_impossible_values_never_reach_the_bus() {
         None,
         Box::new(source),
     );
-    let _driver = Driver::start(&instance, &dir.link());
+    let _driver = start_driver(&instance, &dir.link());
     let ok = obs.until(Duration::from_secs(30), |o| {
         o.last_health.as_ref().is_some_and(|h| {
             h.counter("published").unwrap_or(0) + h.counter("rejected").unwrap_or(0) >= 120
@@ -366,7 +347,7 @@ fn the_stream_resumes_after_the_pty_closes_and_reopens() {
     let dir = RunDir::new(&name);
     let mut obs = Observer::new(&instance);
     let emu = emulator(dir.link(), FaultPlan::default(), 240, Some(120));
-    let _driver = Driver::start(&instance, &dir.link());
+    let _driver = start_driver(&instance, &dir.link());
     obs.settle(240, Duration::from_secs(40));
     let stats = emu.stop().unwrap();
 
@@ -391,7 +372,7 @@ fn a_device_that_falls_silent_is_reopened_and_configured_again() {
     let mut obs = Observer::new(&instance);
     // 60 samples, then the emulator stays on the line but sends nothing (and answers configuration).
     let emu = emulator(dir.link(), FaultPlan::default(), 60, None);
-    let _driver = Driver::start(&instance, &dir.link());
+    let _driver = start_driver(&instance, &dir.link());
     obs.settle(60, Duration::from_secs(30));
     // No MTData for `silence_timeout_ms` (1 s): the port is closed, opened again and the device configured
     // again (wide margin: the machine may be loaded).
@@ -424,7 +405,7 @@ fn euler_and_matrix_outputs_give_the_same_orientation() {
         std::fs::write(&config, text).unwrap();
         let mut obs = Observer::new(&instance);
         let emu = emulator(dir.link(), FaultPlan::default(), 90, None);
-        let _driver = Driver::start_with(&instance, &dir.link(), &config);
+        let _driver = start_driver_with(&instance, &dir.link(), &config);
         obs.settle(90, Duration::from_secs(30));
         emu.stop().unwrap();
         assert_eq!(obs.samples.len(), 90, "{form}");
@@ -522,7 +503,7 @@ fn a_refused_configuration_is_retried_and_stray_messages_while_measuring_are_ski
     let dir = RunDir::new(&name);
     let mut obs = Observer::new(&instance);
     let device = ScriptedDevice::start(&dir.link(), 90);
-    let _driver = Driver::start(&instance, &dir.link());
+    let _driver = start_driver(&instance, &dir.link());
     obs.settle(90, Duration::from_secs(30));
     let injected = device.stop();
     assert_eq!(injected, 60);

@@ -7,11 +7,12 @@ use gaze_common::msg::{
     EyeAngles, EyeCommand, Health, MotorState, NeckCommand, ProcState, joint_status, motor_outcome,
 };
 use gaze_common::topics::{
-    Bus, EYE_COMMAND, HEALTH, Instance, MOTOR_STATE, NECK_COMMAND, Pub, ScratchInstance, Sub,
+    Bus, EYE_COMMAND, HEALTH, Instance, MOTOR_STATE, NECK_COMMAND, Pub, Sub,
 };
 use gaze_sim::faulhaber_emu::{EmuConfig, FaulhaberBus, Fault};
+use gaze_test_support::{ChildGuard, ScratchInstance};
 use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
@@ -65,16 +66,6 @@ fn config_file_with(
     path
 }
 
-/// Kills and reaps the child on drop.
-struct ChildGuard(Child);
-
-impl Drop for ChildGuard {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 struct Rig {
     emu: FaulhaberBus,
     motor: ChildGuard,
@@ -105,7 +96,7 @@ impl Rig {
         );
         let state = bus.subscriber(&MOTOR_STATE).unwrap();
         let health = bus.subscriber(&HEALTH).unwrap();
-        let motor = ChildGuard(
+        let motor = ChildGuard::new(
             Command::new(env!("CARGO_BIN_EXE_gaze-motor"))
                 .arg("--config")
                 .arg(&cfg_path)
@@ -135,7 +126,7 @@ impl Rig {
     fn health_until(&mut self, f: impl Fn(&Health) -> bool) -> Health {
         let end = Instant::now() + WAIT;
         while Instant::now() < end {
-            if let Some(status) = self.motor.0.try_wait().unwrap() {
+            if let Some(status) = self.motor.try_wait().unwrap() {
                 panic!("gaze-motor exited: {status}");
             }
             let h = self
@@ -232,22 +223,9 @@ impl Rig {
     }
 
     fn stop(&mut self) -> std::process::ExitStatus {
-        let pid = self.motor.0.id().to_string();
-        assert!(
-            Command::new("kill")
-                .args(["-TERM", &pid])
-                .status()
-                .unwrap()
-                .success()
-        );
-        let end = Instant::now() + WAIT;
-        loop {
-            if let Some(s) = self.motor.0.try_wait().unwrap() {
-                return s;
-            }
-            assert!(Instant::now() < end, "gaze-motor did not stop on SIGTERM");
-            std::thread::sleep(Duration::from_millis(20));
-        }
+        self.motor
+            .terminate(WAIT)
+            .expect("gaze-motor did not stop on SIGTERM")
     }
 }
 
@@ -699,7 +677,7 @@ fn losing_the_serial_line_stops_the_service_with_a_clear_error() {
     let bus = Bus::open(&inst, "test").unwrap();
     let eye = bus.publisher(&EYE_COMMAND).unwrap();
     let state = bus.subscriber(&MOTOR_STATE).unwrap();
-    let mut motor = ChildGuard(
+    let mut motor = ChildGuard::new(
         Command::new(env!("CARGO_BIN_EXE_gaze-motor"))
             .arg("--config")
             .arg(&cfg_path)
@@ -730,7 +708,7 @@ fn losing_the_serial_line_stops_the_service_with_a_clear_error() {
     }
     drop(emu);
     let status = loop {
-        if let Some(s) = motor.0.try_wait().unwrap() {
+        if let Some(s) = motor.try_wait().unwrap() {
             break s;
         }
         assert!(
@@ -742,7 +720,7 @@ fn losing_the_serial_line_stops_the_service_with_a_clear_error() {
     };
     assert!(!status.success());
     let mut err = String::new();
-    std::io::Read::read_to_string(motor.0.stderr.as_mut().unwrap(), &mut err).unwrap();
+    std::io::Read::read_to_string(motor.stderr.as_mut().unwrap(), &mut err).unwrap();
     assert!(err.contains("serial"), "{err}");
 }
 

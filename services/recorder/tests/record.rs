@@ -3,38 +3,14 @@
 
 use gaze_common::msg::*;
 use gaze_common::topics::*;
+use gaze_test_support::{ChildGuard, ScratchInstance};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 fn unique_instance() -> ScratchInstance {
     ScratchInstance::new("rec").unwrap()
-}
-
-/// Kills and reaps the recorder whatever happens in the test.
-struct ChildGuard(Child);
-
-impl Drop for ChildGuard {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-impl ChildGuard {
-    fn terminate(&mut self, timeout: Duration) -> std::process::ExitStatus {
-        // SAFETY: kill(2) on our own child's pid.
-        unsafe { libc::kill(self.0.id() as i32, libc::SIGTERM) };
-        let start = Instant::now();
-        loop {
-            if let Some(status) = self.0.try_wait().unwrap() {
-                return status;
-            }
-            assert!(start.elapsed() < timeout, "recorder ignored SIGTERM");
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
 }
 
 fn start_recorder(instance: &Instance, out: &Path, frame_hz: &str) -> ChildGuard {
@@ -45,7 +21,7 @@ fn start_recorder(instance: &Instance, out: &Path, frame_hz: &str) -> ChildGuard
         .stderr(Stdio::inherit())
         .spawn()
         .expect("start gaze-recorder");
-    ChildGuard(child)
+    ChildGuard::new(child)
 }
 
 /// The recorder's latest heartbeat that satisfies `ok`, waiting up to `timeout`.
@@ -61,12 +37,6 @@ fn recorder_beat(health: &Sub<Health>, timeout: Duration, ok: impl Fn(&Health) -
             return h;
         }
     }
-}
-
-/// The process state letter in /proc/PID/stat (`T` when stopped by a signal).
-fn proc_state(pid: u32) -> Option<char> {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    stat.rsplit(')').next()?.trim_start().chars().next()
 }
 
 fn tmp_dir(tag: &str) -> PathBuf {
@@ -91,17 +61,10 @@ fn records_what_is_published_and_finishes_on_sigterm() {
     // Its first heartbeat comes after every subscriber exists.
     recorder_beat(&health, Duration::from_secs(20), |_| true);
     // A stop and continue (SIGSTOP/SIGCONT, a debugger attaching) must not end it: it records on below.
-    // SAFETY: kill(2) on our own child's pid.
-    unsafe { libc::kill(recorder.0.id() as i32, libc::SIGSTOP) };
-    // The stop takes effect when the kernel next schedules it: continue only once it has.
-    let end = Instant::now() + Duration::from_secs(20);
-    while proc_state(recorder.0.id()) != Some('T') {
-        assert!(Instant::now() < end, "the recorder never stopped");
-        std::thread::sleep(Duration::from_millis(5));
-    }
+    // Continued only once the stop has taken effect.
+    recorder.suspend(Duration::from_secs(20));
     std::thread::sleep(Duration::from_millis(200));
-    // SAFETY: as above.
-    unsafe { libc::kill(recorder.0.id() as i32, libc::SIGCONT) };
+    recorder.signal(libc::SIGCONT);
 
     let base = 5_000_000_000u64;
     for seq in 1..=20u64 {
@@ -172,7 +135,9 @@ fn records_what_is_published_and_finishes_on_sigterm() {
     let p50 = beat.counter("w2w_p50_ns").unwrap();
     assert!((149_000..=151_000).contains(&p50), "p50 {p50}");
 
-    let status = recorder.terminate(Duration::from_secs(20));
+    let status = recorder
+        .terminate(Duration::from_secs(20))
+        .expect("recorder ignored SIGTERM");
     assert!(status.success(), "recorder exit: {status:?}");
 
     let bytes = std::fs::read(&out).unwrap();

@@ -12,9 +12,10 @@ use gaze_common::msg::ControlKind;
 use gaze_common::topics::{self, Instance};
 use gaze_supervisor::control::{self, StatusRow};
 use gaze_supervisor::soak::{self, Fault};
+use gaze_test_support::{ChildGuard, binary};
 use serde_json::Value;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::path::Path;
+use std::process::{Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
 /// The soak's schedule: 90 s of faults, one every 8 s (the IMU stub is killed first, the bus 80 s later).
@@ -27,39 +28,9 @@ const SPACING: Duration = Duration::from_secs(4);
 /// For one condition to come true (a process up or back); generous for a loaded machine.
 const LIMIT: Duration = Duration::from_secs(120);
 
-/// target/<profile>: the grandparent of target/<profile>/deps/soak-HASH.
-fn bin_dir() -> PathBuf {
-    let exe = std::env::current_exe().expect("current exe");
-    exe.parent()
-        .and_then(Path::parent)
-        .expect("target/<profile>")
-        .to_path_buf()
-}
-
-fn binary(name: &str) -> PathBuf {
-    let p = bin_dir().join(name);
-    assert!(
-        p.exists(),
-        "{} is missing: build the workspace's binaries first (cargo build --workspace --bins)",
-        p.display()
-    );
-    p
-}
-
-/// Kills (SIGTERM: its supervisor and emulator die with it) and reaps gaze-soak if the test fails early.
-struct Soak(Child);
-
-impl Drop for Soak {
-    fn drop(&mut self) {
-        if matches!(self.0.try_wait(), Ok(None)) {
-            // SAFETY: our own unreaped child.
-            unsafe { libc::kill(self.0.id() as i32, libc::SIGTERM) };
-            std::thread::sleep(Duration::from_secs(2));
-            let _ = self.0.kill();
-        }
-        let _ = self.0.wait();
-    }
-}
+/// gaze-soak, stopped (SIGTERM: its supervisor and emulator die with it, then SIGKILL) and reaped if the test
+/// fails early.
+struct Soak(ChildGuard);
 
 impl Soak {
     /// Polls `f` until it gives a value; panics, naming `what`, if gaze-soak exits first or after `limit`.
@@ -225,7 +196,7 @@ fn short_soak_keeps_every_invariant() {
     let out = std::env::temp_dir().join(format!("gaze-soak-test-{}", std::process::id()));
     let set = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/soak.toml");
     let start = Instant::now();
-    let mut soak = Soak(
+    let mut soak = Soak(ChildGuard::with_grace(
         Command::new(binary("gaze-soak"))
             .arg("--minutes")
             .arg(MINUTES.to_string())
@@ -239,7 +210,8 @@ fn short_soak_keeps_every_invariant() {
             .stdout(Stdio::null())
             .spawn()
             .expect("start gaze-soak"),
-    );
+        Duration::from_secs(2),
+    ));
     let instance = Instance::new(&format!("soak{}", soak.0.id())).unwrap();
     let outside = kill_from_outside(&mut soak, &instance);
     // 90 s of faults, start-up, the last restarts and the shutdown; generous for a loaded machine.

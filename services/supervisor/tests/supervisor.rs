@@ -7,10 +7,9 @@
 use gaze_common::msg::{ControlKind, ControlResponse, ProcState, TargetObs};
 use gaze_common::topics::{self, Bus, Instance};
 use gaze_supervisor::{ACTIVE_TRACKER_COUNTER, SUPERVISOR_NAME, control, spawn};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::OnceLock;
-use std::sync::atomic::{AtomicU32, Ordering};
+use gaze_test_support::{ChildGuard, ScratchInstance, binary, unique_name};
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 fn supervisor_bin() -> PathBuf {
@@ -19,27 +18,13 @@ fn supervisor_bin() -> PathBuf {
 
 /// gaze-stub is a gaze-sim binary, in the same target directory (`scripts/test` builds every binary of the
 /// workspace before the tests; a nested cargo build here would rebuild with other features and take minutes).
-fn stub_bin() -> &'static Path {
-    static STUB: OnceLock<PathBuf> = OnceLock::new();
-    STUB.get_or_init(|| {
-        let stub = supervisor_bin().parent().unwrap().join("gaze-stub");
-        assert!(
-            stub.exists(),
-            "{} missing: run `cargo build --workspace --bins` first (scripts/test does)",
-            stub.display()
-        );
-        stub
-    })
+fn stub_bin() -> PathBuf {
+    binary("gaze-stub")
 }
 
+/// Not a `ScratchInstance`: the supervisor removes the instance's domain segment when it stops.
 fn unique_instance() -> Instance {
-    static N: AtomicU32 = AtomicU32::new(0);
-    Instance::new(&format!(
-        "t{}x{}",
-        std::process::id(),
-        N.fetch_add(1, Ordering::Relaxed)
-    ))
-    .unwrap()
+    Instance::new(&unique_name("t")).unwrap()
 }
 
 const SUPERVISOR: &str = r#"
@@ -58,7 +43,7 @@ output = "files"
 /// A running supervisor; Drop stops it (SIGTERM, then SIGKILL) and reaps it. Its children get SIGTERM
 /// from their parent-death signal if it is killed.
 struct Sup {
-    child: Child,
+    child: ChildGuard,
     instance: Instance,
     dir: PathBuf,
 }
@@ -85,6 +70,7 @@ impl Sup {
             .stderr(std::fs::File::create(dir.join("supervisor.log")).unwrap())
             .spawn()
             .unwrap();
+        let child = ChildGuard::with_grace(child, Duration::from_secs(15));
         Sup {
             child,
             instance,
@@ -141,37 +127,13 @@ impl Sup {
     }
 
     fn wait_exit(&mut self, secs: u64) -> std::process::ExitStatus {
-        let end = Instant::now() + Duration::from_secs(secs);
-        loop {
-            if let Some(s) = self.child.try_wait().unwrap() {
-                return s;
-            }
-            assert!(
-                Instant::now() < end,
-                "supervisor did not exit\n{}",
-                self.log()
-            );
-            std::thread::sleep(Duration::from_millis(20));
-        }
+        self.child
+            .wait_timeout(Duration::from_secs(secs))
+            .unwrap_or_else(|| panic!("supervisor did not exit\n{}", self.log()))
     }
 
     fn log(&self) -> String {
         std::fs::read_to_string(self.dir.join("supervisor.log")).unwrap_or_default()
-    }
-}
-
-impl Drop for Sup {
-    fn drop(&mut self) {
-        if self.child.try_wait().ok().flatten().is_none() {
-            // SAFETY: plain kill on our own child.
-            unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
-            let end = Instant::now() + Duration::from_secs(15);
-            while self.child.try_wait().ok().flatten().is_none() && Instant::now() < end {
-                std::thread::sleep(Duration::from_millis(20));
-            }
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
     }
 }
 
@@ -244,8 +206,7 @@ fn set_comes_up_pinned_and_sigint_stops_it_leaving_nothing() {
     assert_eq!(first["name"], "sim");
     assert_eq!(first["pid"], sim.pid);
     // Ctrl-C on `scripts/gaze up`.
-    // SAFETY: plain kill on our own child.
-    unsafe { libc::kill(sup.child.id() as i32, libc::SIGINT) };
+    sup.child.signal(libc::SIGINT);
     assert!(sup.wait_exit(20).success(), "{}", sup.log());
     for pid in pids {
         assert!(!alive(pid), "pid {pid} survived");
@@ -585,29 +546,31 @@ fn bad_process_set_names_file_and_key() {
 #[test]
 fn stub_faults_arrive_as_asked() {
     // No supervisor here to remove the domain segment at its end.
-    let instance = topics::ScratchInstance::new("tf").unwrap();
+    let instance = ScratchInstance::new("tf").unwrap();
     let bus = Bus::open(&instance, "faults").unwrap();
     let imu = bus.subscriber(&topics::IMU).unwrap();
-    let mut stub = Command::new(stub_bin())
-        .args([
-            "--name",
-            "imu",
-            // 50 Hz less the gaps: the 32-deep subscriber queue holds 0.8 s, so this test, held off the
-            // CPU for a while, still gets every sample.
-            "--publish",
-            "imu@50",
-            "--nan-every",
-            "5",
-            "--gap-every",
-            "10",
-            "--gap-len",
-            "2",
-        ])
-        .args(["--exit-after", "3"])
-        .env(Instance::ENV, instance.name())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut stub = ChildGuard::new(
+        Command::new(stub_bin())
+            .args([
+                "--name",
+                "imu",
+                // 50 Hz less the gaps: the 32-deep subscriber queue holds 0.8 s, so this test, held off the
+                // CPU for a while, still gets every sample.
+                "--publish",
+                "imu@50",
+                "--nan-every",
+                "5",
+                "--gap-every",
+                "10",
+                "--gap-len",
+                "2",
+            ])
+            .args(["--exit-after", "3"])
+            .env(Instance::ENV, instance.name())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
     let mut got = Vec::new();
     let end = Instant::now() + Duration::from_secs(15);
     while stub.try_wait().unwrap().is_none() && Instant::now() < end {
@@ -615,8 +578,7 @@ fn stub_faults_arrive_as_asked() {
             got.push(s);
         }
     }
-    let _ = stub.kill();
-    let _ = stub.wait();
+    drop(stub);
     while let Some(s) = imu.receive().unwrap() {
         got.push(s);
     }
@@ -673,8 +635,7 @@ fn running(pid: u32) -> bool {
 fn a_killed_supervisor_takes_its_children_down_and_the_next_one_starts_clean() {
     let mut sup = Sup::start(THREE);
     let rows = sup.wait_for(20, "all running", all_running);
-    // SAFETY: kill -9 of our own child, the supervisor.
-    unsafe { libc::kill(sup.child.id() as i32, libc::SIGKILL) };
+    sup.child.signal(libc::SIGKILL);
     sup.wait_exit(20);
     // Their parent-death signal (SIGTERM) stops every child.
     let end = Instant::now() + Duration::from_secs(20);

@@ -3,29 +3,20 @@
 
 use gaze_common::clock::now_ns;
 use gaze_common::msg::{Eye, FrameHeader, MotorState, TargetObs};
-use gaze_common::topics::{Bus, HEALTH, Instance, MOTOR_STATE, ScratchInstance, TARGET};
+use gaze_common::topics::{Bus, HEALTH, Instance, MOTOR_STATE, TARGET};
 use gaze_sim::render::{RenderConfig, Renderer, Scene};
+use gaze_test_support::{ChildGuard, ScratchInstance};
 use nalgebra::Isometry3;
-use std::process::{Child, Command};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 fn instance() -> ScratchInstance {
     ScratchInstance::new("trk").unwrap()
 }
 
-/// Kills and reaps the child however the test ends.
-struct ChildGuard(Child);
-
-impl Drop for ChildGuard {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 fn start_tracker(inst: &Instance, algo: &str) -> ChildGuard {
     let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/tracker.toml");
-    ChildGuard(
+    ChildGuard::new(
         Command::new(env!("CARGO_BIN_EXE_gaze-tracker"))
             .args(["--algo", algo, "--config", config])
             .env("GAZE_INSTANCE", inst.name())
@@ -150,16 +141,9 @@ fn rendered_frames_become_observations_with_roll_and_depth() {
     }
 
     // SIGTERM: a clean exit, code 0.
-    // SAFETY: kill(2) on our own child's pid.
-    assert_eq!(unsafe { libc::kill(child.0.id() as i32, libc::SIGTERM) }, 0);
-    let deadline = Instant::now() + Duration::from_secs(10);
-    let status = loop {
-        if let Some(s) = child.0.try_wait().unwrap() {
-            break s;
-        }
-        assert!(Instant::now() < deadline, "tracker did not stop on SIGTERM");
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let status = child
+        .terminate(Duration::from_secs(10))
+        .expect("tracker did not stop on SIGTERM");
     assert!(status.success(), "{status:?}");
     // Nothing of the instance is left behind once both sides are gone.
     drop((cams, motor, target, health, bus));

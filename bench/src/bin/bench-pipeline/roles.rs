@@ -2,15 +2,16 @@
 //! share (fresh instances, pinning, pacing, stream helpers).
 
 use crate::{floors, frames};
-use anyhow::{Context, bail, ensure};
+use anyhow::{Context, ensure};
 use clap::{Subcommand, ValueEnum};
 use gaze_common::clock::{now_ns, sleep_until_ns};
 use gaze_common::rt::pin_to_cpus;
-use gaze_common::topics::{Instance, ScratchInstance};
+use gaze_common::topics::Instance;
+use gaze_test_support::{ChildGuard, ScratchInstance};
 use std::io::{BufRead, BufReader, Read, Write};
 use std::os::unix::net::UnixStream;
 use std::path::{Path, PathBuf};
-use std::process::{Child, ChildStdout, Command, Stdio};
+use std::process::{ChildStdout, Command, Stdio};
 use std::time::Duration;
 
 #[derive(Subcommand, Clone)]
@@ -120,7 +121,7 @@ pub fn run(role: Role) -> anyhow::Result<()> {
 
 /// A role process; SIGTERM then SIGKILL and reap on drop.
 pub struct RoleProcess {
-    child: Child,
+    child: ChildGuard,
     stdout: BufReader<ChildStdout>,
 }
 
@@ -136,6 +137,8 @@ impl RoleProcess {
             .spawn()
             .context("starting a role process")?;
         let stdout = BufReader::new(child.stdout.take().expect("piped"));
+        // SIGTERM first: an iceoryx2 role then removes its resources itself.
+        let child = ChildGuard::with_grace(child, Duration::from_secs(3));
         let mut p = Self { child, stdout };
         let mut line = String::new();
         p.stdout.read_line(&mut line)?;
@@ -147,29 +150,12 @@ impl RoleProcess {
     }
 
     pub fn wait(&mut self, timeout: Duration) -> anyhow::Result<()> {
-        let deadline = now_ns() + timeout.as_nanos() as u64;
-        while now_ns() < deadline {
-            if let Some(status) = self.child.try_wait()? {
-                ensure!(status.success(), "role process failed: {status}");
-                return Ok(());
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        bail!("role process did not finish in {timeout:?}")
-    }
-}
-
-impl Drop for RoleProcess {
-    fn drop(&mut self) {
-        if let Ok(None) = self.child.try_wait() {
-            // SIGTERM first: an iceoryx2 role then removes its resources itself.
-            // SAFETY: kill(2) on our own, not yet reaped, child.
-            unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
-            if self.wait(Duration::from_secs(3)).is_err() {
-                let _ = self.child.kill();
-            }
-        }
-        let _ = self.child.wait();
+        let status = self
+            .child
+            .wait_timeout(timeout)
+            .with_context(|| format!("role process did not finish in {timeout:?}"))?;
+        ensure!(status.success(), "role process failed: {status}");
+        Ok(())
     }
 }
 
