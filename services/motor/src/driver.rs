@@ -95,9 +95,9 @@ pub struct CycleReport {
     pub reads: usize,
 }
 
-/// A position reply may come this much later than its bytes' wire time (the drive's and the host's
-/// turnaround) and still be timed by its query.
-const REPLY_TURNAROUND_NS: f64 = 2e6;
+/// A position reply may take twice as long as reads usually take, and this much more, and still be timed by
+/// its query; a reply held up longer (a stalled host or adapter) is not used.
+const REPLY_TURNAROUND_NS: f64 = 3e6;
 
 pub struct Driver {
     port: Box<dyn SerialPort>,
@@ -117,8 +117,10 @@ pub struct Driver {
     reply_outstanding_until: Option<u64>,
 }
 
-/// How long a reply that missed its timeout may still be on its way (a stalled host or adapter).
-const LATE_REPLY_WINDOW_NS: u64 = 1_000_000_000;
+/// How long a reply that missed its timeout may still be on its way (a stalled host or adapter), at least:
+/// ten reply timeouts if that is longer. Reads pause that long when a drive does not answer at all, so it is
+/// kept to a few cycles.
+const LATE_REPLY_WINDOW_NS: u64 = 100_000_000;
 
 const POLL_CHUNK: usize = 64;
 /// How long an initialisation query may take before the drive counts as absent.
@@ -367,7 +369,7 @@ impl Driver {
                 break;
             }
             report.reads += 1;
-            let answered = self.read_position(i)?;
+            let answered = self.read_position(i, start_ns + behind_ns as u64)?;
             let took_ns = (now_ns() - t) as f64 - behind_ns;
             if answered && took_ns > 0.0 {
                 // A timeout says nothing about how long a read usually takes.
@@ -379,7 +381,8 @@ impl Driver {
             if !answered {
                 // The drive may have missed its target too; a timeout has used the cycle's slack.
                 self.plan.resend(i);
-                self.reply_outstanding_until = Some(now_ns() + LATE_REPLY_WINDOW_NS);
+                let window = LATE_REPLY_WINDOW_NS.max(10 * self.reply_timeout_ns);
+                self.reply_outstanding_until = Some(now_ns() + window);
                 break;
             }
         }
@@ -389,18 +392,21 @@ impl Driver {
         Ok(Ok(report))
     }
 
-    /// Reads drive `i`'s position into its state; `false` if it did not answer.
-    fn read_position(&mut self, i: usize) -> Result<bool, DriverError> {
+    /// Reads drive `i`'s position into its state; `false` if it did not answer. The drive cannot parse the
+    /// query before `parsed_ns` at the earliest (it reads the cycle's commands ahead of it first).
+    fn read_position(&mut self, i: usize, parsed_ns: u64) -> Result<bool, DriverError> {
         let j = &self.plan.joints()[i];
         let c = Command::to(j.address, Cmd::Pos);
         self.flush_input()?;
         self.write(&c.to_bytes())?;
         // The drive reads its encoder as it parses the query, right after the query's last byte.
-        let queried_ns = now_ns();
+        let queried_ns = now_ns().max(parsed_ns);
         let reply = self.await_reply(queried_ns + self.reply_timeout_ns)?;
-        let round_trip_ns = (now_ns() - queried_ns) as f64;
+        let round_trip_ns = now_ns().saturating_sub(queried_ns) as f64;
+        // Timed if it came about as fast as reads usually do here (`read_ns`, at least the wire time).
         let budget = self.plan.budget();
-        let timed = round_trip_ns <= budget.wire_ns(budget.worst_read_bytes) + REPLY_TURNAROUND_NS;
+        let usual_ns = self.read_ns.max(budget.wire_ns(budget.worst_read_bytes));
+        let timed = round_trip_ns <= 2.0 * usual_ns + REPLY_TURNAROUND_NS;
         let j = &self.plan.joints()[i];
         let s = &mut self.state[i];
         match reply {

@@ -877,7 +877,8 @@ fn a_command_that_goes_stale_before_its_write_is_not_sent() {
 
 /// A reply names no drive, so one that comes after its read timed out would be taken for the next drive's
 /// position. After a timeout the driver queries nobody until the late reply has come (and is flushed) or
-/// cannot come any more: drive 1's position, held back on the line for 300 ms, never lands on another joint.
+/// cannot come any more (here 10 × the 20 ms timeout): drive 1's position, held back on the line for 60 ms,
+/// never lands on another joint.
 #[test]
 fn a_reply_that_comes_after_its_timeout_is_not_taken_for_another_drive() {
     use gaze_motor::codec::{Cmd, CommandSplitter};
@@ -922,9 +923,9 @@ fn a_reply_that_comes_after_its_timeout_is_not_taken_for_another_drive() {
                             c.cmd == Cmd::Pos && c.node == Some(1) && hold.load(Ordering::Relaxed)
                         });
                     if first_held {
-                        // Only the first one: its reply goes out 300 ms late, after every other read.
+                        // Only the first one: its reply goes out 60 ms late, past its timeout.
                         hold.store(false, Ordering::Relaxed);
-                        held_until = Some(Instant::now() + Duration::from_millis(300));
+                        held_until = Some(Instant::now() + Duration::from_millis(60));
                         reply.clear();
                     }
                     out.extend(reply);
@@ -941,7 +942,7 @@ fn a_reply_that_comes_after_its_timeout_is_not_taken_for_another_drive() {
     driver.init().unwrap();
     hold.store(true, Ordering::Relaxed);
     let start = Instant::now();
-    while start.elapsed() < Duration::from_millis(1500) {
+    while start.elapsed() < Duration::from_millis(600) {
         driver
             .cycle(&[None; gaze_common::msg::JOINTS], u64::MAX, || false)
             .unwrap()
