@@ -118,7 +118,7 @@ pub struct Driver {
 }
 
 /// How long a reply that missed its timeout may still be on its way (a stalled host or adapter), at least:
-/// ten reply timeouts if that is longer. Reads pause that long when a drive does not answer at all, so it is
+/// ten reply timeouts if that is longer, up to ten times this. Reads pause that long when a drive does not answer at all, so it is
 /// kept to a few cycles.
 const LATE_REPLY_WINDOW_NS: u64 = 100_000_000;
 
@@ -381,7 +381,8 @@ impl Driver {
             if !answered {
                 // The drive may have missed its target too; a timeout has used the cycle's slack.
                 self.plan.resend(i);
-                let window = LATE_REPLY_WINDOW_NS.max(10 * self.reply_timeout_ns);
+                let window = (10 * self.reply_timeout_ns)
+                    .clamp(LATE_REPLY_WINDOW_NS, 10 * LATE_REPLY_WINDOW_NS);
                 self.reply_outstanding_until = Some(now_ns() + window);
                 break;
             }
