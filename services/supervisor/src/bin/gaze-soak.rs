@@ -394,6 +394,19 @@ struct Pending {
     unscheduled: Option<usize>,
 }
 
+impl Pending {
+    /// A process gaze-soak killed or had restarted at `since_ns`: back when another pid than `pid` beats.
+    fn scheduled(name: String, pid: u32, since_ns: u64) -> Self {
+        Self {
+            imu_side: imu_side(&name),
+            name,
+            back: Back::NewPid(pid),
+            since_ns,
+            unscheduled: None,
+        }
+    }
+}
+
 /// When a faulted process counts as back.
 enum Back {
     /// A new pid (not this one; 0 for any) sent its first heartbeat.
@@ -760,13 +773,7 @@ fn main() -> anyhow::Result<()> {
                 if hit {
                     deaths.ours(pid);
                     *kills.entry(name.clone()).or_default() += 1;
-                    pending.push(Pending {
-                        imu_side: imu_side(&name),
-                        name,
-                        back: Back::NewPid(pid),
-                        since_ns: since,
-                        unscheduled: None,
-                    });
+                    pending.push(Pending::scheduled(name, pid, since));
                 }
                 hit
             }
@@ -800,13 +807,7 @@ fn main() -> anyhow::Result<()> {
                 if let Err(e) = control::call(&instance, req, Duration::from_secs(10)) {
                     tracing::warn!(process = %name, "restart: {e}");
                 }
-                pending.push(Pending {
-                    imu_side: imu_side(&name),
-                    name,
-                    back: Back::NewPid(pid),
-                    since_ns: since,
-                    unscheduled: None,
-                });
+                pending.push(Pending::scheduled(name, pid, since));
                 true
             }
         };
