@@ -755,56 +755,34 @@ fn a_drive_missing_at_start_is_named() {
 /// asked for, as a late reply meant for another node would come) no wrong line ever passes for a position.
 #[test]
 fn wrong_kind_error_and_stray_replies_never_pass_for_a_position() {
-    use gaze_motor::codec::{Cmd, CommandSplitter, DriveError, Reply};
-    use serialport::SerialPort;
-    use std::io::{Read, Write};
+    use gaze_motor::codec::{Cmd, DriveError, Reply};
     use std::sync::Arc;
-    use std::sync::atomic::AtomicBool;
+    use std::sync::atomic::{AtomicBool, AtomicU64};
     const STRAY: &[u8] = b"999999\r\n";
     let cfg_path = config_file("replies", 3..6, 115200);
     // The line below is a thread of this test, as the emulator is (`REPLY_TIMEOUT_MS`).
     let cfg = gaze_common::config::load(&cfg_path).unwrap();
-    let mut pty = gaze_sim::pty::open(None).unwrap();
-    let (faulty, stop) = (
-        Arc::new(AtomicBool::new(false)),
-        Arc::new(AtomicBool::new(false)),
-    );
-    let line = {
-        let (faulty, stop) = (faulty.clone(), stop.clone());
-        let mut drives =
-            gaze_sim::faulhaber_emu::DriveBus::new(&EmuConfig::from_motor_config(&cfg));
-        std::thread::spawn(move || {
-            let mut splitter = CommandSplitter::new();
-            let mut queries = [0u64; 4];
-            let mut buf = [0u8; 256];
-            pty.master.set_timeout(Duration::from_millis(10)).unwrap();
-            while !stop.load(Ordering::Relaxed) {
-                let n = pty.master.read(&mut buf).unwrap_or(0);
-                let mut out = Vec::new();
-                for &b in &buf[..n] {
-                    let mut reply = Vec::new();
-                    drives.push(b, &mut reply);
-                    let query = splitter
-                        .push(b)
-                        .and_then(|l| gaze_motor::codec::Command::parse(&l).ok())
-                        .filter(|c| c.cmd == Cmd::Pos && faulty.load(Ordering::Relaxed));
-                    match query.and_then(|c| c.node) {
-                        Some(1) => reply = Reply::Ok.to_bytes(),
-                        Some(2) => reply = Reply::Error(DriveError::UnknownCommand).to_bytes(),
-                        Some(3) => reply.extend_from_slice(STRAY),
-                        _ => {}
-                    }
-                    if let Some(node) = query.and_then(|c| c.node) {
-                        queries[node as usize] += 1;
-                    }
-                    out.extend(reply);
-                }
-                pty.master.write_all(&out).unwrap();
+    let faulty = Arc::new(AtomicBool::new(false));
+    let queries: Arc<[AtomicU64; 4]> = Arc::default();
+    let (port, stop, line) = scripted_line(&cfg, {
+        let (faulty, queries) = (faulty.clone(), queries.clone());
+        move |cmd, reply| {
+            let Some(c) = cmd.filter(|c| c.cmd == Cmd::Pos && faulty.load(Ordering::Relaxed))
+            else {
+                return;
+            };
+            match c.node {
+                Some(1) => *reply = Reply::Ok.to_bytes(),
+                Some(2) => *reply = Reply::Error(DriveError::UnknownCommand).to_bytes(),
+                Some(3) => reply.extend_from_slice(STRAY),
+                _ => {}
             }
-            queries
-        })
-    };
-    let mut driver = gaze_motor::driver::Driver::new(Box::new(pty.slave), &cfg);
+            if let Some(node) = c.node {
+                queries[node as usize].fetch_add(1, Ordering::Relaxed);
+            }
+        }
+    });
+    let mut driver = gaze_motor::driver::Driver::new(port, &cfg);
     driver.init().unwrap();
     faulty.store(true, Ordering::Relaxed);
     for _ in 0..30 {
@@ -815,7 +793,8 @@ fn wrong_kind_error_and_stray_replies_never_pass_for_a_position() {
         assert_eq!((r.command_bytes, r.write_start_ns), (0, 0), "no targets");
     }
     stop.store(true, Ordering::Relaxed);
-    let queries = line.join().unwrap();
+    line.join().unwrap();
+    let queries = queries.each_ref().map(|q| q.load(Ordering::Relaxed));
     assert!(
         queries[1..].iter().all(|q| *q > 0),
         "every drive was read: {queries:?}"
@@ -881,9 +860,7 @@ fn a_command_that_goes_stale_before_its_write_is_not_sent() {
 /// never lands on another joint.
 #[test]
 fn a_reply_that_comes_after_its_timeout_is_not_taken_for_another_drive() {
-    use gaze_motor::codec::{Cmd, CommandSplitter};
-    use serialport::SerialPort;
-    use std::io::{Read, Write};
+    use gaze_motor::codec::Cmd;
     use std::sync::Arc;
     use std::sync::atomic::AtomicBool;
     const HELD: &[u8] = b"999999\r\n";
@@ -896,49 +873,25 @@ fn a_reply_that_comes_after_its_timeout_is_not_taken_for_another_drive() {
         std::env::temp_dir().join(format!("gaze-motor-late-{}.toml", std::process::id()));
     std::fs::write(&cfg_path, text).unwrap();
     let cfg = gaze_common::config::load(&cfg_path).unwrap();
-    let mut pty = gaze_sim::pty::open(None).unwrap();
-    let (hold, stop) = (
-        Arc::new(AtomicBool::new(false)),
-        Arc::new(AtomicBool::new(false)),
-    );
-    let line = {
-        let (hold, stop) = (hold.clone(), stop.clone());
-        let mut drives =
-            gaze_sim::faulhaber_emu::DriveBus::new(&EmuConfig::from_motor_config(&cfg));
-        std::thread::spawn(move || {
-            let mut splitter = CommandSplitter::new();
-            let mut held_until = None;
-            let mut buf = [0u8; 256];
-            pty.master.set_timeout(Duration::from_millis(5)).unwrap();
-            while !stop.load(Ordering::Relaxed) {
-                let n = pty.master.read(&mut buf).unwrap_or(0);
-                let mut out = Vec::new();
-                for &b in &buf[..n] {
-                    let mut reply = Vec::new();
-                    drives.push(b, &mut reply);
-                    let first_held = splitter
-                        .push(b)
-                        .and_then(|l| gaze_motor::codec::Command::parse(&l).ok())
-                        .is_some_and(|c| {
-                            c.cmd == Cmd::Pos && c.node == Some(1) && hold.load(Ordering::Relaxed)
-                        });
-                    if first_held {
-                        // Only the first one: its reply goes out 60 ms late, past its timeout.
-                        hold.store(false, Ordering::Relaxed);
-                        held_until = Some(Instant::now() + Duration::from_millis(60));
-                        reply.clear();
-                    }
-                    out.extend(reply);
-                }
-                if held_until.is_some_and(|t| Instant::now() >= t) {
-                    held_until = None;
-                    out.extend_from_slice(HELD);
-                }
-                pty.master.write_all(&out).unwrap();
+    let hold = Arc::new(AtomicBool::new(false));
+    let (port, stop, line) = scripted_line(&cfg, {
+        let hold = hold.clone();
+        let mut held_until = None;
+        move |cmd, reply| match cmd {
+            Some(c) if c.cmd == Cmd::Pos && c.node == Some(1) && hold.load(Ordering::Relaxed) => {
+                // Only the first one: its reply goes out 60 ms late, past its timeout.
+                hold.store(false, Ordering::Relaxed);
+                held_until = Some(Instant::now() + Duration::from_millis(60));
+                reply.clear();
             }
-        })
-    };
-    let mut driver = gaze_motor::driver::Driver::new(Box::new(pty.slave), &cfg);
+            None if held_until.is_some_and(|t| Instant::now() >= t) => {
+                held_until = None;
+                reply.extend_from_slice(HELD);
+            }
+            _ => {}
+        }
+    });
+    let mut driver = gaze_motor::driver::Driver::new(port, &cfg);
     driver.init().unwrap();
     hold.store(true, Ordering::Relaxed);
     let start = Instant::now();
@@ -962,4 +915,47 @@ fn a_reply_that_comes_after_its_timeout_is_not_taken_for_another_drive() {
         s.no_reply >= 1 && s.late_bytes >= HELD.len() as u64,
         "{s:?}"
     );
+}
+
+/// The drives of `cfg` on a pty whose other end is a thread of this test, so that `script` can rewrite what
+/// they answer: it is called with each command the line completes and the drives' reply to it, and once
+/// after each read with `None` and everything that read will send. Returns the driver's end of the line, the
+/// flag that stops the thread, and the thread.
+fn scripted_line(
+    cfg: &gaze_motor::config::MotorConfig,
+    mut script: impl FnMut(Option<&gaze_motor::codec::Command>, &mut Vec<u8>) + Send + 'static,
+) -> (
+    Box<dyn serialport::SerialPort>,
+    std::sync::Arc<std::sync::atomic::AtomicBool>,
+    std::thread::JoinHandle<()>,
+) {
+    use gaze_motor::codec::{Command as DriveCommand, CommandSplitter};
+    use serialport::SerialPort;
+    use std::io::{Read, Write};
+    let mut pty = gaze_sim::pty::open(None).unwrap();
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let mut drives = gaze_sim::faulhaber_emu::DriveBus::new(&EmuConfig::from_motor_config(cfg));
+    let line = {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            let mut splitter = CommandSplitter::new();
+            let mut buf = [0u8; 256];
+            pty.master.set_timeout(Duration::from_millis(5)).unwrap();
+            while !stop.load(Ordering::Relaxed) {
+                let n = pty.master.read(&mut buf).unwrap_or(0);
+                let mut out = Vec::new();
+                for &b in &buf[..n] {
+                    let mut reply = Vec::new();
+                    drives.push(b, &mut reply);
+                    if let Some(c) = splitter.push(b).and_then(|l| DriveCommand::parse(&l).ok()) {
+                        script(Some(&c), &mut reply);
+                    }
+                    out.extend(reply);
+                }
+                script(None, &mut out);
+                pty.master.write_all(&out).unwrap();
+            }
+        })
+    };
+    (Box::new(pty.slave), stop, line)
 }
