@@ -1,8 +1,8 @@
 //! What the benchmarks share: gaze-motor's own bus figures, read from its heartbeats.
 
 use anyhow::Context;
+use gaze_common::bus::Sub;
 use gaze_common::msg::Health;
-use gaze_common::topics::Sub;
 use serde::Serialize;
 use std::time::{Duration, Instant};
 

@@ -1,6 +1,7 @@
 //! gaze-common: what every gaze process shares — message types, topics, geometry, configuration, the clock
-//! and real-time setup. Pure code except `topics` (iceoryx2), `clock` and `rt` (syscalls).
+//! and real-time setup. Pure code except `bus` (iceoryx2), `clock` and `rt` (syscalls).
 
+pub mod bus;
 pub mod clock;
 pub mod config;
 pub mod geometry;

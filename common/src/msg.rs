@@ -493,22 +493,6 @@ impl Default for ControlResponse {
     }
 }
 
-/// A 64-byte benchmark message, relayed hop by hop by `bench-pipeline`: the IPC floor under the pipeline.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("gaze.Probe.v1")]
-#[repr(C)]
-pub struct Probe {
-    pub seq: u64,
-    /// When the first hop sent it.
-    pub t_ns: u64,
-    /// Free for the benchmark: per-hop stamps, or a consumer's completion time.
-    pub stamps_ns: [u64; 5],
-    /// Which process sent it (a consumer index in acknowledgements).
-    pub sender: u32,
-    pub _pad: u32,
-}
-const _: () = assert!(std::mem::size_of::<Probe>() == 64);
-
 /// Writes `s` into a NUL-padded byte field, truncating at a character boundary.
 pub fn write_text(field: &mut [u8], s: &str) {
     field.fill(0);

@@ -1,8 +1,9 @@
 //! The bus within one process, on a scratch instance: what is sent arrives, and an instance whose ports are
 //! gone leaves nothing in shared memory.
 
+use gaze_common::bus::{Bus, Instance, leftover_resources};
 use gaze_common::msg::{Eye, FrameHeader, ImuSample};
-use gaze_common::topics::{Bus, IMU, Instance, leftover_resources};
+use gaze_common::topics::IMU;
 use gaze_test_support::ScratchInstance;
 use std::time::Duration;
 

@@ -5,8 +5,9 @@
 //! Bounds are wide on purpose: the machine is shared, and these tests check behaviour, not speed.
 //! The binaries must be built (`scripts/test` runs `cargo build --workspace --bins` first).
 
+use gaze_common::bus::{Bus, leftover_resources};
 use gaze_common::msg::{Mode, TargetObs};
-use gaze_common::topics::{Bus, EYE_COMMAND, HEALTH, TARGET, leftover_resources};
+use gaze_common::topics::{EYE_COMMAND, HEALTH, TARGET};
 use gaze_fusion::{FusionConfig, Scheme};
 use gaze_sim::live::{self, LiveOptions};
 use gaze_sim::metrics::{self, MetricsSpec};
@@ -292,8 +293,8 @@ fn wait_for(what: &str, limit: Duration, mut f: impl FnMut() -> bool) {
     }
 }
 
-type Commands = gaze_common::topics::Sub<gaze_common::msg::EyeCommand>;
-type Heartbeats = gaze_common::topics::Sub<gaze_common::msg::Health>;
+type Commands = gaze_common::bus::Sub<gaze_common::msg::EyeCommand>;
+type Heartbeats = gaze_common::bus::Sub<gaze_common::msg::Health>;
 
 /// Fusion's `vision_losses` and pid from a heartbeat sent after this call: counted by fusion itself, it
 /// misses no loss however late this test reads (a sampled command stream could).

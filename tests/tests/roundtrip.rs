@@ -51,6 +51,6 @@ fn every_message_type_crosses_processes_intact_and_in_order() {
         check_out.contains("roundtrip check ok: 50 rounds"),
         "{check_out}"
     );
-    let left = gaze_common::topics::leftover_resources(&inst);
+    let left = gaze_common::bus::leftover_resources(&inst);
     assert!(left.is_empty(), "iceoryx2 resources left behind: {left:?}");
 }

@@ -8,11 +8,12 @@
 use anyhow::{Context, bail};
 use clap::Parser;
 use gaze_bench::{MotorBus, next_health, round};
+use gaze_common::bus::{Bus, Instance, Sub};
 use gaze_common::clock::{now_ns, sleep_until_ns};
 use gaze_common::msg::{
     EyeAngles, EyeCommand, Health, MotorState, NeckCommand, joint_status, motor_outcome,
 };
-use gaze_common::topics::{Bus, EYE_COMMAND, HEALTH, Instance, MOTOR_STATE, NECK_COMMAND, Sub};
+use gaze_common::topics::{EYE_COMMAND, HEALTH, MOTOR_STATE, NECK_COMMAND};
 use gaze_motor::config::MotorConfig;
 use gaze_sim::faulhaber_emu::{EmuConfig, FaulhaberBus};
 use gaze_test_support::{ChildGuard, ScratchInstance, bin_dir};

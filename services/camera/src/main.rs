@@ -11,10 +11,11 @@ use gaze_camera::config::CamerasConfig;
 use gaze_camera::publish::{FramePublisher, PublishError};
 use gaze_camera::source::{Encoding, FileSource, FrameSource, SourceError, StreamFormat};
 use gaze_camera::v4l_source::V4lSource;
+use gaze_common::bus::{Bus, FramePub, Instance, Pub};
 use gaze_common::clock::now_ns;
 use gaze_common::health::{HEARTBEAT_PERIOD_NS, Heartbeat};
 use gaze_common::msg::{Eye, Health, ProcState};
-use gaze_common::topics::{Bus, FramePub, HEALTH, Instance, Pub};
+use gaze_common::topics::HEALTH;
 use std::path::PathBuf;
 use std::time::Duration;
 

@@ -4,8 +4,8 @@
 use crate::buffer::DropCounter;
 use crate::mjpg::{DecodeError, MjpgDecoder, pack_yuyv};
 use crate::source::{Captured, Encoding, StreamFormat};
+use gaze_common::bus::{BusError, FramePub};
 use gaze_common::msg::{Eye, FOURCC_YUYV, FrameHeader};
-use gaze_common::topics::{BusError, FramePub};
 
 #[derive(Debug, thiserror::Error)]
 pub enum PublishError {

@@ -1,8 +1,9 @@
 //! Across processes: the real gaze-camera binary replays a file of frames through its publishing path onto
 //! the real frame service; a subscriber here reads them in place and checks pixels and headers.
 
+use gaze_common::bus::{Bus, Instance};
 use gaze_common::msg::{Eye, FOURCC_YUYV, FrameHeader};
-use gaze_common::topics::{Bus, HEALTH, Instance};
+use gaze_common::topics::HEALTH;
 use gaze_test_support::{ChildGuard, ScratchInstance};
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -11,12 +11,11 @@
 
 use anyhow::{Context, Result};
 use clap::Parser;
+use gaze_common::bus::{Bus, Instance, Ipc, run_waitset};
 use gaze_common::clock::now_ns;
 use gaze_common::health::{HEARTBEAT_PERIOD_NS, Heartbeat};
 use gaze_common::msg::ProcState;
-use gaze_common::topics::{
-    Bus, EYE_COMMAND, HEALTH, IMU, Instance, Ipc, MOTOR_STATE, TARGET, run_waitset,
-};
+use gaze_common::topics::{EYE_COMMAND, HEALTH, IMU, MOTOR_STATE, TARGET, heartbeat};
 use gaze_fusion::{Fusion, FusionConfig, Scheme};
 use iceoryx2::prelude::*;
 use std::path::PathBuf;
@@ -167,8 +166,8 @@ fn main() -> Result<()> {
         }
         if id.has_event_from(&health_guard) {
             health_in.drain(|h| {
-                if h.name.as_str() == "supervisor"
-                    && let Some(a) = h.counter("active_tracker")
+                if h.name.as_str() == heartbeat::SUPERVISOR
+                    && let Some(a) = h.counter(heartbeat::ACTIVE_TRACKER)
                 {
                     svc.active_tracker = Some(a as u32);
                 }
@@ -204,7 +203,7 @@ fn main() -> Result<()> {
                         ("imu_losses", c.imu_losses),
                         ("vision_losses", c.vision_losses),
                         (
-                            "active_tracker",
+                            heartbeat::ACTIVE_TRACKER,
                             svc.active_tracker.map_or(u64::MAX, u64::from),
                         ),
                     ],

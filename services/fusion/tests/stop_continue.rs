@@ -1,9 +1,10 @@
 //! A stopped and continued service keeps running. iceoryx2 reports the EINTR that SIGSTOP/SIGCONT (or a
-//! debugger attaching) leaves in its wait as an interrupt; `topics::run_waitset` must wait again instead of
+//! debugger attaching) leaves in its wait as an interrupt; `gaze_common::bus::run_waitset` must wait again instead of
 //! returning as if asked to stop (fusion, tracker and motor all run that loop). SIGTERM still stops it.
 
+use gaze_common::bus::{Bus, Sub};
 use gaze_common::msg::Health;
-use gaze_common::topics::{Bus, HEALTH, Sub};
+use gaze_common::topics::HEALTH;
 use gaze_test_support::{ChildGuard, ScratchInstance};
 use std::process::Command;
 use std::time::{Duration, Instant};

@@ -5,8 +5,9 @@
 //! `cargo build -p gaze-imu --release && cargo run -p gaze-imu --release --example imu_hop -- --out DIR`
 
 use anyhow::{Context, Result};
+use gaze_common::bus::{Bus, Instance};
 use gaze_common::clock::now_ns;
-use gaze_common::topics::{Bus, IMU, Instance};
+use gaze_common::topics::IMU;
 use gaze_sim::xsens_emu::{EmuOptions, FaultPlan, ImuSource, Measurement, SineMotion, spawn};
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};

@@ -4,10 +4,11 @@
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
+use gaze_common::bus::{Bus, Instance, Pub};
 use gaze_common::clock::now_ns;
 use gaze_common::health::{HEARTBEAT_PERIOD_NS, Heartbeat};
 use gaze_common::msg::{Health, ImuSample, ProcState, imu_flags};
-use gaze_common::topics::{Bus, HEALTH, IMU, Instance, Pub};
+use gaze_common::topics::{HEALTH, IMU};
 use gaze_imu::config::XsensConfig;
 use gaze_imu::decoder::Decoder;
 use gaze_imu::frame::MAX_STD_LEN;

@@ -1,8 +1,9 @@
 //! The real gaze-imu process against the Xsens emulator on a real pseudo-terminal, observed on the bus.
 //! The emulator runs in this test process (gaze-sim's library), so its own counts are exact and at hand.
 
+use gaze_common::bus::{Bus, Instance, Sub};
 use gaze_common::msg::{Health, ImuSample, imu_flags};
-use gaze_common::topics::{Bus, HEALTH, IMU, Instance, Sub};
+use gaze_common::topics::{HEALTH, IMU};
 use gaze_sim::xsens_emu::{
     EmuHandle, EmuOptions, Fault, FaultPlan, ImuSource, Measurement, SineMotion, spawn,
 };
@@ -223,7 +224,7 @@ fn ten_seconds_of_streaming_lose_nothing() {
     assert_eq!(obs.counter("published"), 600);
     assert_eq!(obs.counter("setups"), 1);
     drop(obs);
-    let left = gaze_common::topics::leftover_resources(&instance);
+    let left = gaze_common::bus::leftover_resources(&instance);
     assert!(left.is_empty(), "shared memory left behind: {left:?}");
 }
 

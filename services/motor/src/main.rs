@@ -7,14 +7,13 @@
 
 use anyhow::Context;
 use clap::Parser;
+use gaze_common::bus::{Bus, Instance, Ipc, Pub, Sub, run_waitset};
 use gaze_common::clock::now_ns;
 use gaze_common::health::{HEARTBEAT_PERIOD_NS, Heartbeat};
 use gaze_common::msg::{
     EyeCommand, Health, JOINTS, MotorState, NeckCommand, ProcState, joint_status, motor_outcome,
 };
-use gaze_common::topics::{
-    Bus, EYE_COMMAND, HEALTH, Instance, Ipc, MOTOR_STATE, NECK_COMMAND, Pub, Sub, run_waitset,
-};
+use gaze_common::topics::{EYE_COMMAND, HEALTH, MOTOR_STATE, NECK_COMMAND};
 use gaze_motor::command::{Verdict, eye_targets, eye_verdict, neck_targets, neck_verdict};
 use gaze_motor::config::MotorConfig;
 use gaze_motor::driver::{Driver, DriverError, Refused};

@@ -2,13 +2,12 @@
 //! so the drives' state can be inspected), driven by a real iceoryx2 publisher in the test.
 //! Every wait is bounded and generous: nothing here depends on the machine's speed.
 
+use gaze_common::bus::{Bus, Instance, Pub, Sub};
 use gaze_common::clock::now_ns;
 use gaze_common::msg::{
     EyeAngles, EyeCommand, Health, MotorState, NeckCommand, ProcState, joint_status, motor_outcome,
 };
-use gaze_common::topics::{
-    Bus, EYE_COMMAND, HEALTH, Instance, MOTOR_STATE, NECK_COMMAND, Pub, Sub,
-};
+use gaze_common::topics::{EYE_COMMAND, HEALTH, MOTOR_STATE, NECK_COMMAND};
 use gaze_sim::faulhaber_emu::{EmuConfig, FaulhaberBus, Fault};
 use gaze_test_support::{ChildGuard, ScratchInstance};
 use std::path::PathBuf;

@@ -3,7 +3,7 @@
 
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
-use gaze_common::topics::Instance;
+use gaze_common::bus::Instance;
 use gaze_recorder::recorder::{RecordOptions, record};
 use gaze_recorder::report::{StabilizationSpec, write_report};
 use std::path::PathBuf;

@@ -13,13 +13,11 @@ use crate::channel::{Channel, Record};
 use crate::live::LiveStats;
 use crate::queue::{DropQueue, drop_queue};
 use crate::writer::{self, McapSink, WriteError};
+use gaze_common::bus::{Bus, BusError, Instance, Ipc, Pub, run_waitset};
 use gaze_common::clock::now_ns;
 use gaze_common::health::{HEARTBEAT_PERIOD_NS, Heartbeat};
 use gaze_common::msg::{Eye, Health, ProcState};
-use gaze_common::topics::{
-    Bus, BusError, EYE_COMMAND, HEALTH, IMU, Instance, Ipc, MOTOR_STATE, NECK_COMMAND, Pub, TARGET,
-    TRUTH, run_waitset,
-};
+use gaze_common::topics::{EYE_COMMAND, HEALTH, IMU, MOTOR_STATE, NECK_COMMAND, TARGET, TRUTH};
 use iceoryx2::prelude::*;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

@@ -1,6 +1,7 @@
 //! The real gaze-recorder process against known messages on a private instance: what is published is what
 //! the MCAP file holds, with viewer-readable schemas, and SIGTERM leaves a complete (indexed) file.
 
+use gaze_common::bus::*;
 use gaze_common::msg::*;
 use gaze_common::topics::*;
 use gaze_test_support::{ChildGuard, ScratchInstance};

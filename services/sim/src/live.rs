@@ -6,8 +6,9 @@
 //! The metrics come from the same `metrics::compute` as the offline runner's, so the two runners can be
 //! compared number for number.
 
+use gaze_common::bus::{Bus, Instance};
 use gaze_common::msg::{Mode, Truth};
-use gaze_common::topics::{Bus, EYE_COMMAND, Instance, MOTOR_STATE, TRUTH};
+use gaze_common::topics::{EYE_COMMAND, MOTOR_STATE, TRUTH};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -20,7 +21,7 @@ pub enum LiveError {
         source: std::io::Error,
     },
     #[error("bus: {0}")]
-    Bus(#[from] gaze_common::topics::BusError),
+    Bus(#[from] gaze_common::bus::BusError),
     #[error("the live set did not {what} within {secs} s (supervisor log: {log})")]
     Timeout {
         what: &'static str,

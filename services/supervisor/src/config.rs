@@ -272,13 +272,13 @@ impl Validate for ProcessSet {
         }
         for (i, p) in self.process.iter().enumerate() {
             let key = |k: &str| format!("process[{i}].{k}");
-            if !valid_name(&p.name) || p.name == crate::SUPERVISOR_NAME {
+            if !valid_name(&p.name) || p.name == gaze_common::topics::heartbeat::SUPERVISOR {
                 return Err(Invalid::new(
                     key("name"),
                     format!(
                         "{:?}: use 1-31 of [A-Za-z0-9_-], not `{}`",
                         p.name,
-                        crate::SUPERVISOR_NAME
+                        gaze_common::topics::heartbeat::SUPERVISOR
                     ),
                 ));
             }

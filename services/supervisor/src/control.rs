@@ -1,10 +1,10 @@
 //! The control protocol seen from a client: building requests, waiting for the answer, printing status.
 
+use gaze_common::bus::{Bus, BusError, Instance};
 use gaze_common::msg::{
     ControlKind, ControlRequest, ControlResponse, MAX_PROCESSES, Name32, ProcState, ProcessStatus,
     read_text, write_text,
 };
-use gaze_common::topics::{Bus, BusError, Instance};
 use serde::Serialize;
 use std::time::{Duration, Instant};
 

@@ -4,19 +4,25 @@
 //! One thread, one loop: it sleeps on the `health` listener for at most `TICK` and then does everything
 //! that is due, so no state is shared and every child is reaped by the same code path.
 
+use crate::TRACKER_ID_ENV;
 use crate::child::{Retiring, Running};
 use crate::config::{self, Output, ProcessConfig, ProcessSet};
 use crate::policy::{Decision, ExitKind, RestartBudget};
 use crate::proc_stats;
 use crate::spawn::{self, Launch};
-use crate::{ACTIVE_TRACKER_COUNTER, SUPERVISOR_NAME, TRACKER_ID_ENV};
+use gaze_common::bus::{
+    Bus, BusError, Instance, Ipc, Pub, Sub, leftover_resources, remove_domain_segment,
+};
 use gaze_common::clock::now_ns;
 use gaze_common::health::{HEARTBEAT_PERIOD_NS, Heartbeat};
 use gaze_common::msg::{
     ControlKind, ControlRequest, ControlResponse, Health, MAX_PROCESSES, Name32, ProcState,
     ProcessStatus, TargetObs, read_text, write_text,
 };
-use gaze_common::topics::{self, Bus, BusError, Instance, Ipc, Pub, Sub};
+use gaze_common::topics::heartbeat::{
+    ACTIVE_TRACKER as ACTIVE_TRACKER_COUNTER, SUPERVISOR as SUPERVISOR_NAME,
+};
+use gaze_common::topics::{self};
 use iceoryx2::active_request::ActiveRequest;
 use iceoryx2::node::NodeState;
 use iceoryx2::port::server::Server;
@@ -985,14 +991,14 @@ fn check_leftovers(instance: &Instance) {
     }
     // Clients (a `down` that just got its answer) close their nodes within moments.
     let deadline = now_ns() + 3_000 * MS;
-    let mut left = topics::leftover_resources(instance);
+    let mut left = leftover_resources(instance);
     while !left.is_empty() && now_ns() < deadline {
         std::thread::sleep(Duration::from_millis(50));
-        left = topics::leftover_resources(instance);
+        left = leftover_resources(instance);
     }
     if left.is_empty() {
         // SAFETY: every child has been reaped and our own node is dropped; no process of the instance is left.
-        match unsafe { topics::remove_domain_segment(instance) } {
+        match unsafe { remove_domain_segment(instance) } {
             Ok(_) => tracing::info!(instance = instance.name(), "no iceoryx2 resources left"),
             Err(e) => tracing::warn!("removing the domain segment: {e}"),
         }

@@ -12,8 +12,8 @@
 //! - **Signals.** Each child runs in its own process group (Ctrl-C reaches only the supervisor) and gets
 //!   SIGTERM if the supervisor dies (`PR_SET_PDEATHSIG`). Stopping signals the whole group.
 //! - **Active tracker (for gaze-fusion).** The supervisor heartbeats on `HEALTH` as
-//!   [`SUPERVISOR_NAME`] (`"supervisor"`) every 100 ms with the counter [`ACTIVE_TRACKER_COUNTER`]
-//!   (`"active_tracker"`): the tracker id whose `TargetObs` fusion must use. Every start of the swappable
+//!   `heartbeat::SUPERVISOR` every 100 ms with the counter `heartbeat::ACTIVE_TRACKER` (both in
+//!   `gaze_common::topics`): the tracker id whose `TargetObs` fusion must use. Every start of the swappable
 //!   process gets its id as `${TRACKER_ID}` in its command (pass it as `--id ${TRACKER_ID}`) and in the
 //!   environment as [`TRACKER_ID_ENV`]; the first tracker is id 1 and each swap takes the next id.
 //!   Fusion accepts observations only from the active id; until it has seen a supervisor heartbeat
@@ -25,7 +25,7 @@
 //!   and only then stops it. During the overlap both publish on `TARGET`; fusion follows the active id. If
 //!   the new one exits or does not publish within `swap.timeout_ms`, it is stopped and the old one stays.
 //! - **Shutdown.** After the last child is reaped, dead nodes' resources are removed, the instance is checked
-//!   for leftover iceoryx2 files (`gaze_common::topics::leftover_resources`), and the domain segment is
+//!   for leftover iceoryx2 files (`gaze_common::bus::leftover_resources`), and the domain segment is
 //!   removed when nothing is left; anything left is logged.
 
 mod child;
@@ -38,9 +38,5 @@ pub mod soak;
 pub mod spawn;
 pub mod wake;
 
-/// The supervisor's own heartbeat name.
-pub const SUPERVISOR_NAME: &str = "supervisor";
-/// Counter in the supervisor's heartbeat: the active tracker id.
-pub const ACTIVE_TRACKER_COUNTER: &str = "active_tracker";
 /// Environment variable with the tracker id of a swappable process.
 pub const TRACKER_ID_ENV: &str = "GAZE_TRACKER_ID";

@@ -3,8 +3,8 @@
 
 use anyhow::{Context as _, bail};
 use clap::{Parser, Subcommand};
+use gaze_common::bus::Instance;
 use gaze_common::msg::ControlKind;
-use gaze_common::topics::Instance;
 use gaze_supervisor::{config, control, engine};
 use std::path::PathBuf;
 use std::time::Duration;

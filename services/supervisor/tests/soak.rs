@@ -7,9 +7,9 @@
 //!
 //! The binaries come from the target directory this test runs in (`scripts/test` builds them all first).
 
+use gaze_common::bus::{Instance, leftover_resources};
 use gaze_common::clock::now_ns;
 use gaze_common::msg::ControlKind;
-use gaze_common::topics::{self, Instance};
 use gaze_supervisor::control::{self, StatusRow};
 use gaze_supervisor::soak::{self, Fault};
 use gaze_test_support::{ChildGuard, binary};
@@ -320,7 +320,7 @@ fn short_soak_keeps_every_invariant() {
         stalled == 0,
         "gaze-soak exited {status}: {text}"
     );
-    assert!(topics::leftover_resources(&instance).is_empty());
+    assert!(leftover_resources(&instance).is_empty());
     let _ = std::fs::remove_dir_all(&out);
     if let Some(run_dir) = r["run_dir"].as_str() {
         let _ = std::fs::remove_dir_all(run_dir);

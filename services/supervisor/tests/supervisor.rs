@@ -4,9 +4,13 @@
 //! Each test uses its own instance; bounds are wide (seconds) so a loaded 2-core machine passes, and every
 //! wait is on a condition: nothing here assumes how fast a process starts, exits or is reaped.
 
+use gaze_common::bus::{Bus, Instance, leftover_resources};
 use gaze_common::msg::{ControlKind, ControlResponse, ProcState, TargetObs};
-use gaze_common::topics::{self, Bus, Instance};
-use gaze_supervisor::{ACTIVE_TRACKER_COUNTER, SUPERVISOR_NAME, control, spawn};
+use gaze_common::topics::heartbeat::{
+    ACTIVE_TRACKER as ACTIVE_TRACKER_COUNTER, SUPERVISOR as SUPERVISOR_NAME,
+};
+use gaze_common::topics::{self};
+use gaze_supervisor::{control, spawn};
 use gaze_test_support::{ChildGuard, ScratchInstance, binary, unique_name};
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
@@ -211,7 +215,7 @@ fn set_comes_up_pinned_and_sigint_stops_it_leaving_nothing() {
     for pid in pids {
         assert!(!alive(pid), "pid {pid} survived");
     }
-    let left = topics::leftover_resources(&sup.instance);
+    let left = leftover_resources(&sup.instance);
     assert!(left.is_empty(), "{left:?}\n{}", sup.log());
     // Stopped in reverse start order.
     let log = sup.log();
@@ -345,7 +349,7 @@ restart = "never"
     for r in &rows {
         assert!(!alive(r.pid), "{} survived", r.name);
     }
-    let left = topics::leftover_resources(&sup.instance);
+    let left = leftover_resources(&sup.instance);
     assert!(left.is_empty(), "{left:?}\n{}", sup.log());
     // Not even the domain segment is left in shared memory.
     let prefix = sup.instance.file_prefix();
@@ -654,6 +658,6 @@ fn a_killed_supervisor_takes_its_children_down_and_the_next_one_starts_clean() {
     let resp = next.call(ControlKind::Shutdown, "", "");
     assert!(resp.ok, "{}", control::message(&resp));
     assert!(next.wait_exit(20).success(), "{}", next.log());
-    let left = topics::leftover_resources(&next.instance);
+    let left = leftover_resources(&next.instance);
     assert!(left.is_empty(), "{left:?}\n{}", next.log());
 }

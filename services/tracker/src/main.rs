@@ -5,10 +5,11 @@
 
 use anyhow::{Context, Result};
 use clap::Parser;
+use gaze_common::bus::{Bus, Instance, Ipc, run_waitset};
 use gaze_common::clock::now_ns;
 use gaze_common::health::{HEARTBEAT_PERIOD_NS, Heartbeat};
 use gaze_common::msg::{EYE_JOINT_BASE, Eye, ProcState};
-use gaze_common::topics::{Bus, HEALTH, Instance, Ipc, MOTOR_STATE, TARGET, run_waitset};
+use gaze_common::topics::{HEALTH, MOTOR_STATE, TARGET};
 use gaze_tracker::stereo::{DepthEstimator, StereoRig};
 use gaze_tracker::{Algo, FrameError, Tracker, TrackerConfig};
 use iceoryx2::prelude::*;

@@ -1,9 +1,10 @@
 //! Across processes: rendered camera frames published on the real frame services → the real gaze-tracker
 //! binary → `TargetObs` on `target`; wrong frames counted in its heartbeat; SIGTERM stops it cleanly.
 
+use gaze_common::bus::{Bus, Instance};
 use gaze_common::clock::now_ns;
 use gaze_common::msg::{Eye, FrameHeader, MotorState, TargetObs};
-use gaze_common::topics::{Bus, HEALTH, Instance, MOTOR_STATE, TARGET};
+use gaze_common::topics::{HEALTH, MOTOR_STATE, TARGET};
 use gaze_sim::render::{RenderConfig, Renderer, Scene};
 use gaze_test_support::{ChildGuard, ScratchInstance};
 use nalgebra::Isometry3;
@@ -147,6 +148,6 @@ fn rendered_frames_become_observations_with_roll_and_depth() {
     assert!(status.success(), "{status:?}");
     // Nothing of the instance is left behind once both sides are gone.
     drop((cams, motor, target, health, bus));
-    let left = gaze_common::topics::leftover_resources(&inst);
+    let left = gaze_common::bus::leftover_resources(&inst);
     assert!(left.is_empty(), "{left:?}");
 }

@@ -2,7 +2,7 @@
 //! [`bin_dir`] and [`binary`] for the workspace's binaries, [`ScratchInstance`] for an iceoryx2 instance of
 //! their own. For tests, benches and examples only: no service depends on this crate.
 
-use gaze_common::topics::{BusError, Instance, remove_domain_segment};
+use gaze_common::bus::{BusError, Instance, remove_domain_segment};
 use std::ops::{Deref, DerefMut};
 use std::path::PathBuf;
 use std::process::{Child, ExitStatus};

@@ -6,6 +6,7 @@
 //! so no subscriber buffer can overflow and any loss is a failure.
 
 use anyhow::{Context, Result, bail, ensure};
+use gaze_common::bus::*;
 use gaze_common::msg::*;
 use gaze_common::topics::*;
 use gaze_tests::*;

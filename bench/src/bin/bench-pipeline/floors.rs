@@ -5,15 +5,16 @@
 //! two hops over Unix stream sockets with blocking reads, as a user might build it. Latency = sink's
 //! receive time − source's send time; `hops_us` splits it at the relay's stamp.
 
+use crate::probe::PROBE;
+use crate::probe::Probe;
 use crate::roles::{
     RoleProcess, connect, cpu_arg, fresh_dir, fresh_instance, paced, pin_self, read_full, ready,
     u64_at,
 };
 use crate::stats::{HopCase, HopLatencies};
 use anyhow::{Context, bail};
+use gaze_common::bus::{Bus, Instance, Ipc, run_waitset};
 use gaze_common::clock::now_ns;
-use gaze_common::msg::Probe;
-use gaze_common::topics::{Bus, Instance, Ipc, PROBE, run_waitset};
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
 use serde::Serialize;

@@ -7,15 +7,17 @@
 //! and notify; or every write), which is what the producer pays per frame however many read it.
 
 use crate::floors::WARMUP;
+use crate::probe::PROBE;
+use crate::probe::Probe;
 use crate::roles::{
     RoleProcess, Transport, connect, cpu_arg, fresh_dir, fresh_instance, pin_self, read_full,
     ready, u64_at,
 };
 use crate::stats::{Latencies, Percentiles};
 use anyhow::{Context, ensure};
+use gaze_common::bus::{Bus, Instance, Ipc, run_waitset};
 use gaze_common::clock::{now_ns, sleep_until_ns};
-use gaze_common::msg::{Eye, FOURCC_YUYV, FrameHeader, Probe};
-use gaze_common::topics::{Bus, Instance, Ipc, PROBE, run_waitset};
+use gaze_common::msg::{Eye, FOURCC_YUYV, FrameHeader};
 use iceoryx2::prelude::*;
 use serde::Serialize;
 use std::io::Write;

@@ -18,15 +18,16 @@
 mod floors;
 mod frames;
 mod pipeline;
+mod probe;
 mod roles;
 mod stats;
 
+use crate::probe::Probe;
 use anyhow::{Context, ensure};
 use clap::{Parser, Subcommand};
 use floors::FloorResult;
 use frames::{FrameCase, FramePlacement};
 use gaze_bench::{MotorBus, round};
-use gaze_common::msg::Probe;
 use gaze_common::rt::allowed_cpus;
 use pipeline::{
     DeadlineMisses, LiveSpec, ProcPlacement, Rss, SetFile, SetPlacement, Stages, Window,

@@ -4,9 +4,9 @@
 use crate::{floors, frames};
 use anyhow::{Context, ensure};
 use clap::{Subcommand, ValueEnum};
+use gaze_common::bus::Instance;
 use gaze_common::clock::{now_ns, sleep_until_ns};
 use gaze_common::rt::pin_to_cpus;
-use gaze_common::topics::Instance;
 use gaze_test_support::{ChildGuard, ScratchInstance};
 use std::io::{BufRead, BufReader, Read, Write};
 use std::os::unix::net::UnixStream;

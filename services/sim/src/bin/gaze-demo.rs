@@ -11,9 +11,9 @@
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
+use gaze_common::bus::Instance;
 use gaze_common::config::load;
 use gaze_common::msg::Mode;
-use gaze_common::topics::Instance;
 use gaze_fusion::{FusionConfig, Scheme};
 use gaze_sim::live::{self, LiveOptions};
 use gaze_sim::metrics::{self, MetricsSpec};

@@ -3,9 +3,10 @@
 
 use anyhow::{Context, Result};
 use clap::Parser;
+use gaze_common::bus::{Bus, Instance};
 use gaze_common::health::{HEARTBEAT_PERIOD_NS, Heartbeat};
 use gaze_common::msg::ProcState;
-use gaze_common::topics::{Bus, HEALTH, Instance};
+use gaze_common::topics::HEALTH;
 use gaze_sim::xsens_emu::{EmuOptions, EmuStats, Fault, FaultPlan, SineMotion, spawn};
 use std::path::PathBuf;
 use std::time::Duration;

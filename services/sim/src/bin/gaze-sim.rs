@@ -15,12 +15,13 @@
 
 use anyhow::{Context, Result};
 use clap::Parser;
+use gaze_common::bus::{Bus, Instance};
 use gaze_common::clock::{now_ns, sleep_until_ns};
 use gaze_common::config::load;
 use gaze_common::geometry::to_wxyz;
 use gaze_common::health::{HEARTBEAT_PERIOD_NS, Heartbeat};
 use gaze_common::msg::{EYE_JOINT_BASE, Eye, FrameHeader, NeckCommand, ProcState};
-use gaze_common::topics::{Bus, EYE_COMMAND, HEALTH, Instance, NECK_COMMAND, TRUTH};
+use gaze_common::topics::{EYE_COMMAND, HEALTH, NECK_COMMAND, TRUTH};
 use gaze_motor::config::MotorConfig;
 use gaze_sim::faulhaber_emu::{EmuConfig, FaulhaberBus};
 use gaze_sim::plant::imu::ImuModel;

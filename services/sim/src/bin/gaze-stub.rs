@@ -5,10 +5,11 @@
 
 use anyhow::Context as _;
 use clap::Parser;
+use gaze_common::bus::{Bus, FramePub, Instance, Pub};
 use gaze_common::clock::{now_ns, sleep_until_ns};
 use gaze_common::health::{HEARTBEAT_PERIOD_NS, Heartbeat};
 use gaze_common::msg::{Eye, ProcState};
-use gaze_common::topics::{self, Bus, FramePub, Instance, Pub};
+use gaze_common::topics::{self};
 use gaze_sim::stubs::{self, Action, Context, Faults, FramePainter, Sample, Stream, StreamSpec};
 use std::time::Duration;
 

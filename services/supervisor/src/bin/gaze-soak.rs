@@ -18,10 +18,11 @@
 
 use anyhow::{Context as _, bail};
 use clap::Parser;
+use gaze_common::bus::{Bus, Instance, leftover_resources, remove_domain_segment};
 use gaze_common::clock::now_ns;
 use gaze_common::msg::{ControlKind, EyeCommand, Health, MotorState, motor_outcome};
 use gaze_common::rt;
-use gaze_common::topics::{self, Bus, EYE_COMMAND, HEALTH, Instance, MOTOR_STATE};
+use gaze_common::topics::{EYE_COMMAND, HEALTH, MOTOR_STATE};
 use gaze_supervisor::config::{self, substitute};
 use gaze_supervisor::control::{self, StatusRow};
 use gaze_supervisor::proc_stats::rss_kib;
@@ -500,7 +501,7 @@ fn main() -> anyhow::Result<()> {
     std::fs::create_dir_all(&args.out)?;
     std::fs::create_dir_all(&run_dir)?;
 
-    let resources_before = topics::leftover_resources(&instance).len();
+    let resources_before = leftover_resources(&instance).len();
     let mut bus = BusEmulator::new(
         bin_dir.join("gaze-emu-faulhaber"),
         motors.clone(),
@@ -843,10 +844,10 @@ fn main() -> anyhow::Result<()> {
     all_pids.extend(&bus_pids);
     all_pids.push(sup_pid);
     let left: Vec<u32> = all_pids.into_iter().filter(|&p| alive(p)).collect();
-    let resources_after = topics::leftover_resources(&instance);
+    let resources_after = leftover_resources(&instance);
     if resources_after.is_empty() {
         // SAFETY: every process of the instance has exited (checked just above).
-        let _ = unsafe { topics::remove_domain_segment(&instance) };
+        let _ = unsafe { remove_domain_segment(&instance) };
     }
 
     // Those of the soak: the supervisor's counters less what they were when the set was up.
