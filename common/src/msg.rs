@@ -7,6 +7,7 @@
 //! data it derives from, so latency can be traced end to end. Angles are radians, lengths metres.
 
 use iceoryx2::prelude::ZeroCopySend;
+use serde::ser::{Serialize, SerializeMap, SerializeStruct, Serializer};
 
 /// Number of joints on the head: neck (3) + left eye (3) + right eye (3).
 pub const JOINTS: usize = 9;
@@ -37,6 +38,12 @@ impl Name32 {
     pub fn as_str(&self) -> &str {
         let end = self.bytes.iter().position(|&b| b == 0).unwrap_or(32);
         std::str::from_utf8(&self.bytes[..end]).unwrap_or("<invalid utf-8>")
+    }
+}
+
+impl Serialize for Name32 {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.as_str())
     }
 }
 
@@ -84,7 +91,7 @@ pub mod imu_flags {
 }
 
 /// One inertial measurement (Xsens MTData), published on `imu`.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize)]
 #[type_name("gaze.ImuSample.v1")]
 #[repr(C)]
 pub struct ImuSample {
@@ -131,7 +138,7 @@ pub const FOURCC_YUYV: u32 = u32::from_le_bytes(*b"YUYV");
 pub const FOURCC_MJPG: u32 = u32::from_le_bytes(*b"MJPG");
 
 /// What a tracker saw in one frame, published on `target`.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize)]
 #[type_name("gaze.TargetObs.v1")]
 #[repr(C)]
 pub struct TargetObs {
@@ -147,6 +154,7 @@ pub struct TargetObs {
     pub found: bool,
     /// The roll entry of `direction` is measured (triangle tracker), not just zero.
     pub has_roll: bool,
+    #[serde(skip)]
     pub _pad: [u8; 6],
     /// Target centre in pixels (u right, v down).
     pub pixel: [f64; 2],
@@ -192,7 +200,7 @@ impl Mode {
 }
 
 /// Gimbal angles of one eye, in the configured joint order, with rates.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize)]
 #[type_name("gaze.EyeAngles.v1")]
 #[repr(C)]
 pub struct EyeAngles {
@@ -217,8 +225,26 @@ pub struct EyeCommand {
     pub eyes: [EyeAngles; 2],
 }
 
+// Recordings carry the mode's name beside its number.
+impl Serialize for EyeCommand {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        let mut m = s.serialize_struct("EyeCommand", 7)?;
+        m.serialize_field("seq", &self.seq)?;
+        m.serialize_field("t_ns", &self.t_ns)?;
+        m.serialize_field("origin_imu_seq", &self.origin_imu_seq)?;
+        m.serialize_field("published_ns", &self.published_ns)?;
+        m.serialize_field("mode", &self.mode)?;
+        m.serialize_field(
+            "mode_name",
+            Mode::from_u32(self.mode).map_or("unknown", Mode::name),
+        )?;
+        m.serialize_field("eyes", &self.eyes)?;
+        m.end()
+    }
+}
+
 /// Neck angles (the paper's stimulus goes over the motor bus), published on `neck_command`.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize)]
 #[type_name("gaze.NeckCommand.v1")]
 #[repr(C)]
 pub struct NeckCommand {
@@ -241,7 +267,7 @@ pub mod joint_status {
     pub const FRESH: u32 = 1 << 4;
 }
 
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize)]
 #[type_name("gaze.JointState.v1")]
 #[repr(C)]
 pub struct JointState {
@@ -253,6 +279,7 @@ pub struct JointState {
     /// as it parses it). A reply held up past its wire time is not used (gaze-motor counts `untimed_reads`).
     pub read_ns: u64,
     pub status: u32,
+    #[serde(skip)]
     pub _pad: u32,
 }
 
@@ -296,6 +323,28 @@ impl MotorState {
             && self.t_ns != 0
             && self.written_ns >= self.t_ns)
             .then(|| self.written_ns - self.t_ns)
+    }
+}
+
+// Recordings carry the wire-to-wire latency (null for a cycle that put no command on the wire).
+impl Serialize for MotorState {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        let mut m = s.serialize_struct("MotorState", 11)?;
+        m.serialize_field("seq", &self.seq)?;
+        m.serialize_field("t_ns", &self.t_ns)?;
+        m.serialize_field("origin_imu_seq", &self.origin_imu_seq)?;
+        m.serialize_field("command_seq", &self.command_seq)?;
+        m.serialize_field("written_ns", &self.written_ns)?;
+        m.serialize_field("write_start_ns", &self.write_start_ns)?;
+        m.serialize_field("bytes_written", &self.bytes_written)?;
+        m.serialize_field("command_bytes", &self.command_bytes)?;
+        m.serialize_field("outcome", &self.outcome)?;
+        m.serialize_field(
+            "wire_to_wire_us",
+            &self.wire_to_wire_ns().map(|ns| ns as f64 / 1e3),
+        )?;
+        m.serialize_field("joints", &self.joints)?;
+        m.end()
     }
 }
 
@@ -378,8 +427,38 @@ impl Health {
     }
 }
 
+// Recordings carry the state's name, and the counters in use as a map of name to value.
+impl Serialize for Health {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        struct Counters<'a>(&'a [Counter]);
+        impl Serialize for Counters<'_> {
+            fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                let mut m = s.serialize_map(Some(self.0.len()))?;
+                for c in self.0 {
+                    m.serialize_entry(c.name.as_str(), &c.value)?;
+                }
+                m.end()
+            }
+        }
+        let n = (self.n_counters as usize).min(HEALTH_COUNTERS);
+        let mut m = s.serialize_struct("Health", 8)?;
+        m.serialize_field("seq", &self.seq)?;
+        m.serialize_field("t_ns", &self.t_ns)?;
+        m.serialize_field("name", &self.name)?;
+        m.serialize_field("pid", &self.pid)?;
+        m.serialize_field("state", &self.state)?;
+        m.serialize_field(
+            "state_name",
+            ProcState::from_u32(self.state).map_or("unknown", ProcState::name),
+        )?;
+        m.serialize_field("mode", &self.mode)?;
+        m.serialize_field("counters", &Counters(&self.counters[..n]))?;
+        m.end()
+    }
+}
+
 /// Ground truth from the simulator, on `truth`. Metrics only: no controller may read it.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize)]
 #[type_name("gaze.Truth.v1")]
 #[repr(C)]
 pub struct Truth {

@@ -176,26 +176,151 @@ pub const CONTROL_QOS: ControlQos = ControlQos {
     max_response_buffer: 2,
 };
 
-/// Every pub/sub topic name, for listings and leak checks.
-pub const ALL_TOPICS: [&str; 9] = [
-    IMU.name,
-    TARGET.name,
-    EYE_COMMAND.name,
-    NECK_COMMAND.name,
-    MOTOR_STATE.name,
-    HEALTH.name,
-    TRUTH.name,
-    CAMERA[0].name,
-    CAMERA[1].name,
-];
+/// A message of a publish-subscribe topic: the topic it travels on, its publisher's `seq`, the time of the
+/// data it derives from, and its JSON form (serde) for recordings and tools. Adding a message means a payload
+/// type in `crate::msg`, its topic above, and one line in `for_each_message!`.
+pub trait Message:
+    std::fmt::Debug + Copy + Default + iceoryx2::prelude::ZeroCopySend + serde::Serialize + 'static
+{
+    const TOPIC: Topic<Self>;
+    /// The schema name viewers key on (the iceoryx2 type name without its version).
+    const SCHEMA: &'static str;
+    fn seq(&self) -> u64;
+    fn t_ns(&self) -> u64;
+}
 
-/// Names that one process reads in another's heartbeat (`Health`): the producer publishes them from here and
-/// the consumer looks them up from here, so a rename cannot silently read nothing.
+/// Calls `$then!` with every message topic of the catalogue, as `Variant: Type = TOPIC, "schema"`: the one
+/// list that the recorder's channels (and anything else that handles every message) are generated from.
+#[macro_export]
+macro_rules! for_each_message {
+    ($then:ident) => {
+        $then! {
+            Imu: ImuSample = IMU, "gaze.ImuSample";
+            Target: TargetObs = TARGET, "gaze.TargetObs";
+            EyeCommand: EyeCommand = EYE_COMMAND, "gaze.EyeCommand";
+            NeckCommand: NeckCommand = NECK_COMMAND, "gaze.NeckCommand";
+            MotorState: MotorState = MOTOR_STATE, "gaze.MotorState";
+            Health: Health = HEALTH, "gaze.Health";
+            Truth: Truth = TRUTH, "gaze.Truth";
+        }
+    };
+}
+
+macro_rules! impl_message {
+    ($($variant:ident: $ty:ident = $topic:ident, $schema:literal;)*) => {
+        $(impl Message for $ty {
+            const TOPIC: Topic<Self> = $topic;
+            const SCHEMA: &'static str = $schema;
+            fn seq(&self) -> u64 {
+                self.seq
+            }
+            fn t_ns(&self) -> u64 {
+                self.t_ns
+            }
+        })*
+
+        /// Every publish-subscribe service name.
+        pub const ALL_TOPICS: &[&str] = &[$($topic.name,)* CAMERA[0].name, CAMERA[1].name];
+    };
+}
+for_each_message!(impl_message);
+
+/// Names in the heartbeats (`Health`) that other processes, the benches and the tests read: the producer
+/// publishes them from here and the reader looks them up from here, so a rename cannot silently read nothing.
+/// A service's counters are all here, in the order of its heartbeat.
 pub mod heartbeat {
     /// The supervisor's heartbeat name. Fusion takes the active tracker from it.
     pub const SUPERVISOR: &str = "supervisor";
     /// Counter in the supervisor's heartbeat: the tracker id whose `TargetObs` fusion must use.
     pub const ACTIVE_TRACKER: &str = "active_tracker";
+
+    /// gaze-motor's counters (read by the benches, the soak and the tests).
+    pub mod motor {
+        /// Eye and neck commands received.
+        pub const COMMANDS: &str = "commands";
+        /// Commands held for their age: on arrival, waiting to ride along, or just before the write.
+        pub const STALE: &str = "stale";
+        /// Commands whose write started fresh but whose last byte went out past their deadline.
+        pub const LATE_WRITES: &str = "late_writes";
+        /// Commands held for a non-finite value.
+        pub const INVALID: &str = "invalid";
+        /// Targets clamped to a joint's limits.
+        pub const CLAMPED: &str = "clamped";
+        /// Eye-command deadlines that passed without a command.
+        pub const DEADLINE_MISS: &str = "deadline_miss";
+        pub const NO_REPLY: &str = "no_reply";
+        pub const FAULTS: &str = "faults";
+        /// Reply lines that did not parse, and replies of the wrong kind.
+        pub const GARBAGE: &str = "garbage";
+        pub const LATE_BYTES: &str = "late_bytes";
+        pub const UNTIMED_READS: &str = "untimed_reads";
+        /// Bus cycles run.
+        pub const CYCLES: &str = "cycles";
+        /// Bytes both ways on the line, over every cycle.
+        pub const BUS_BYTES: &str = "bus_bytes";
+        /// From each cycle's first byte to its last reply byte, summed, µs.
+        pub const BUS_US: &str = "bus_us";
+    }
+
+    /// gaze-imu's counters.
+    pub mod imu {
+        pub const PUBLISHED: &str = "published";
+        /// Jumps in the device's sample counter, and the samples they skipped.
+        pub const COUNTER_GAPS: &str = "counter_gaps";
+        pub const MISSED_SAMPLES: &str = "missed_samples";
+        pub const BAD_CHECKSUM: &str = "bad_checksum";
+        pub const TRUNCATED: &str = "truncated";
+        pub const BAD_LENGTH: &str = "bad_length";
+        pub const GARBAGE_BYTES: &str = "garbage_bytes";
+        pub const BAD_MTDATA: &str = "bad_mtdata";
+        /// Measurements outside the configured limits.
+        pub const REJECTED: &str = "rejected";
+        /// Messages that were not the one awaited.
+        pub const IGNORED: &str = "ignored";
+        /// Times the port was opened, and the device configured.
+        pub const OPENS: &str = "opens";
+        pub const SETUPS: &str = "setups";
+    }
+
+    /// gaze-fusion's counters; it also publishes the `ACTIVE_TRACKER` it follows (`u64::MAX`: any).
+    pub mod fusion {
+        pub const IMU_SAMPLES: &str = "imu_samples";
+        /// IMU samples whose `seq` did not follow the last one's.
+        pub const IMU_GAPS: &str = "imu_gaps";
+        pub const OBSERVATIONS: &str = "observations";
+        /// Observations of a tracker other than the active one, ignored.
+        pub const FOREIGN_OBS: &str = "foreign_obs";
+        pub const COMMANDS: &str = "commands";
+        /// Times the IMU, or vision, missed its deadline after being up.
+        pub const IMU_LOSSES: &str = "imu_losses";
+        pub const VISION_LOSSES: &str = "vision_losses";
+    }
+
+    /// gaze-tracker's counters.
+    pub mod tracker {
+        pub const TRACKER_ID: &str = "tracker_id";
+        pub const FRAMES: &str = "frames";
+        pub const FOUND: &str = "found";
+        pub const LOST: &str = "lost";
+        /// Frames rejected: the sum of the three kinds that follow.
+        pub const REJECTED: &str = "rejected";
+        pub const BAD_FORMAT: &str = "bad_format";
+        pub const BAD_SIZE: &str = "bad_size";
+        /// A stride or length that does not fit the frame's size.
+        pub const BAD_LAYOUT: &str = "bad_layout";
+        pub const WITH_DEPTH: &str = "with_depth";
+    }
+
+    /// gaze-camera's counters.
+    pub mod camera {
+        pub const FRAMES: &str = "frames";
+        /// Frames the driver dropped (gaps in its sequence).
+        pub const DROPPED: &str = "dropped";
+        pub const BAD_FRAMES: &str = "bad_frames";
+        pub const DECODE_ERRORS: &str = "decode_errors";
+        pub const TIMEOUTS: &str = "timeouts";
+        pub const REOPENS: &str = "reopens";
+    }
 }
 
 #[cfg(test)]

@@ -11,55 +11,110 @@
 
 use base64::Engine;
 use gaze_common::msg::*;
-use gaze_common::topics::{
-    CAMERA, EYE_COMMAND, HEALTH, IMU, MOTOR_STATE, NECK_COMMAND, TARGET, TRUTH,
-};
+use gaze_common::topics::{CAMERA, Message};
 use serde_json::{Map, Value, json};
 
-/// The recorded channels, in MCAP channel-registration order.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum Channel {
-    Imu,
-    Target,
-    EyeCommand,
-    NeckCommand,
-    MotorState,
-    Health,
-    Truth,
-    CameraLeft,
-    CameraRight,
+/// Generates `Channel` (one per message topic of the catalogue, then the two cameras) and `Record` (one
+/// message on its way to the writer) from `gaze_common::for_each_message!`.
+macro_rules! channels {
+    ($($variant:ident: $ty:ident = $topic:ident, $schema:literal;)*) => {
+        /// The recorded channels, in MCAP channel-registration order.
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+        pub enum Channel {
+            $($variant,)*
+            CameraLeft,
+            CameraRight,
+        }
+
+        impl Channel {
+            pub const ALL: [Channel; [$(stringify!($variant)),*].len() + 2] =
+                [$(Channel::$variant,)* Channel::CameraLeft, Channel::CameraRight];
+
+            /// The bus service this channel records (without the instance prefix).
+            pub fn service(self) -> &'static str {
+                match self {
+                    $(Channel::$variant => <$ty as Message>::TOPIC.name,)*
+                    Channel::CameraLeft => CAMERA[0].name,
+                    Channel::CameraRight => CAMERA[1].name,
+                }
+            }
+
+            /// The schema name viewers key on.
+            pub fn schema_name(self) -> &'static str {
+                match self {
+                    $(Channel::$variant => <$ty as Message>::SCHEMA,)*
+                    Channel::CameraLeft | Channel::CameraRight => "foxglove.RawImage",
+                }
+            }
+
+            /// The JSON of a default message (`None` for the cameras), from which the schema is derived.
+            fn example(self) -> Option<Value> {
+                match self {
+                    $(Channel::$variant => Some(Record::$variant($ty::default()).to_json()),)*
+                    Channel::CameraLeft | Channel::CameraRight => None,
+                }
+            }
+        }
+
+        /// One message taken off the bus, on its way to the writer thread.
+        // By value on purpose: records travel through a queue allocated up front, and boxing the large
+        // variants would allocate per message on the receiving thread.
+        #[allow(clippy::large_enum_variant)]
+        #[derive(Debug, Clone, PartialEq)]
+        pub enum Record {
+            $($variant($ty),)*
+            Frame {
+                eye: Eye,
+                header: FrameHeader,
+                pixels: Vec<u8>,
+            },
+        }
+
+        $(impl From<$ty> for Record {
+            fn from(m: $ty) -> Self {
+                Record::$variant(m)
+            }
+        })*
+
+        impl Record {
+            pub fn channel(&self) -> Channel {
+                match self {
+                    $(Record::$variant(_) => Channel::$variant,)*
+                    Record::Frame { eye, .. } => Channel::camera(*eye),
+                }
+            }
+
+            /// The message's own time (acquisition time of its data): the MCAP log time.
+            pub fn t_ns(&self) -> u64 {
+                match self {
+                    $(Record::$variant(m) => m.t_ns(),)*
+                    Record::Frame { header, .. } => header.t_ns,
+                }
+            }
+
+            pub fn seq(&self) -> u64 {
+                match self {
+                    $(Record::$variant(m) => m.seq(),)*
+                    Record::Frame { header, .. } => header.seq,
+                }
+            }
+
+            /// The message's JSON (its serde form; a non-finite float becomes `null`), or a frame's
+            /// `foxglove.RawImage`.
+            pub fn to_json(&self) -> Value {
+                match self {
+                    $(Record::$variant(m) => serde_json::to_value(m).expect("messages serialize to JSON"),)*
+                    Record::Frame { eye, header, pixels } => raw_image_json(*eye, header, pixels),
+                }
+            }
+        }
+    };
 }
+gaze_common::for_each_message!(channels);
 
 impl Channel {
-    pub const ALL: [Channel; 9] = [
-        Channel::Imu,
-        Channel::Target,
-        Channel::EyeCommand,
-        Channel::NeckCommand,
-        Channel::MotorState,
-        Channel::Health,
-        Channel::Truth,
-        Channel::CameraLeft,
-        Channel::CameraRight,
-    ];
-
     pub fn index(self) -> usize {
         self as usize
-    }
-
-    /// The bus service this channel records (without the instance prefix).
-    pub fn service(self) -> &'static str {
-        match self {
-            Channel::Imu => IMU.name,
-            Channel::Target => TARGET.name,
-            Channel::EyeCommand => EYE_COMMAND.name,
-            Channel::NeckCommand => NECK_COMMAND.name,
-            Channel::MotorState => MOTOR_STATE.name,
-            Channel::Health => HEALTH.name,
-            Channel::Truth => TRUTH.name,
-            Channel::CameraLeft => CAMERA[0].name,
-            Channel::CameraRight => CAMERA[1].name,
-        }
     }
 
     /// The MCAP topic: the service name with a leading slash, as ROS-style viewers expect.
@@ -82,33 +137,12 @@ impl Channel {
         matches!(self, Channel::CameraLeft | Channel::CameraRight)
     }
 
-    /// The schema name viewers key on.
-    pub fn schema_name(self) -> &'static str {
-        match self {
-            Channel::Imu => "gaze.ImuSample",
-            Channel::Target => "gaze.TargetObs",
-            Channel::EyeCommand => "gaze.EyeCommand",
-            Channel::NeckCommand => "gaze.NeckCommand",
-            Channel::MotorState => "gaze.MotorState",
-            Channel::Health => "gaze.Health",
-            Channel::Truth => "gaze.Truth",
-            Channel::CameraLeft | Channel::CameraRight => "foxglove.RawImage",
-        }
-    }
-
     /// The JSON schema of this channel's messages.
     pub fn schema(self) -> Value {
-        let example = match self {
-            Channel::Imu => Record::Imu(ImuSample::default()),
-            Channel::Target => Record::Target(TargetObs::default()),
-            Channel::EyeCommand => Record::EyeCommand(EyeCommand::default()),
-            Channel::NeckCommand => Record::NeckCommand(NeckCommand::default()),
-            Channel::MotorState => Record::MotorState(MotorState::default()),
-            Channel::Health => Record::Health(Health::default()),
-            Channel::Truth => Record::Truth(Truth::default()),
-            Channel::CameraLeft | Channel::CameraRight => return raw_image_schema(),
+        let Some(example) = self.example() else {
+            return raw_image_schema();
         };
-        let mut schema = schema_of(&example.to_json());
+        let mut schema = schema_of(&example);
         if self == Channel::MotorState {
             // Null for a cycle that put no command on the wire (`MotorState::wire_to_wire_ns`).
             schema["properties"]["wire_to_wire_us"] = json!({"type": ["number", "null"]});
@@ -121,127 +155,6 @@ impl Channel {
         schema["title"] = json!(self.schema_name());
         schema
     }
-}
-
-/// One message taken off the bus, on its way to the writer thread.
-// By value on purpose: records travel through a queue allocated up front, and boxing the large variants
-// would allocate per message on the receiving thread.
-#[allow(clippy::large_enum_variant)]
-#[derive(Debug, Clone, PartialEq)]
-pub enum Record {
-    Imu(ImuSample),
-    Target(TargetObs),
-    EyeCommand(EyeCommand),
-    NeckCommand(NeckCommand),
-    MotorState(MotorState),
-    Health(Health),
-    Truth(Truth),
-    Frame {
-        eye: Eye,
-        header: FrameHeader,
-        pixels: Vec<u8>,
-    },
-}
-
-impl Record {
-    pub fn channel(&self) -> Channel {
-        match self {
-            Record::Imu(_) => Channel::Imu,
-            Record::Target(_) => Channel::Target,
-            Record::EyeCommand(_) => Channel::EyeCommand,
-            Record::NeckCommand(_) => Channel::NeckCommand,
-            Record::MotorState(_) => Channel::MotorState,
-            Record::Health(_) => Channel::Health,
-            Record::Truth(_) => Channel::Truth,
-            Record::Frame { eye, .. } => Channel::camera(*eye),
-        }
-    }
-
-    /// The message's own time (acquisition time of its data): the MCAP log time.
-    pub fn t_ns(&self) -> u64 {
-        match self {
-            Record::Imu(m) => m.t_ns,
-            Record::Target(m) => m.t_ns,
-            Record::EyeCommand(m) => m.t_ns,
-            Record::NeckCommand(m) => m.t_ns,
-            Record::MotorState(m) => m.t_ns,
-            Record::Health(m) => m.t_ns,
-            Record::Truth(m) => m.t_ns,
-            Record::Frame { header, .. } => header.t_ns,
-        }
-    }
-
-    pub fn seq(&self) -> u64 {
-        match self {
-            Record::Imu(m) => m.seq,
-            Record::Target(m) => m.seq,
-            Record::EyeCommand(m) => m.seq,
-            Record::NeckCommand(m) => m.seq,
-            Record::MotorState(m) => m.seq,
-            Record::Health(m) => m.seq,
-            Record::Truth(m) => m.seq,
-            Record::Frame { header, .. } => header.seq,
-        }
-    }
-
-    pub fn to_json(&self) -> Value {
-        match self {
-            Record::Imu(m) => json!({
-                "seq": m.seq, "t_ns": m.t_ns, "sensor_counter": m.sensor_counter, "flags": m.flags,
-                "acc": m.acc, "gyr": m.gyr, "mag": m.mag, "quat": m.quat,
-            }),
-            Record::Target(m) => json!({
-                "seq": m.seq, "t_ns": m.t_ns, "frame_seq": m.frame_seq, "processing_ns": m.processing_ns,
-                "camera": m.camera, "tracker_id": m.tracker_id, "found": m.found, "has_roll": m.has_roll,
-                "pixel": m.pixel, "direction": m.direction, "confidence": m.confidence, "depth_m": m.depth_m,
-            }),
-            Record::EyeCommand(m) => json!({
-                "seq": m.seq, "t_ns": m.t_ns, "origin_imu_seq": m.origin_imu_seq,
-                "published_ns": m.published_ns, "mode": m.mode, "mode_name": mode_name(m.mode),
-                "eyes": m.eyes.map(|e| json!({"angles": e.angles, "rates": e.rates})),
-            }),
-            Record::NeckCommand(m) => json!({"seq": m.seq, "t_ns": m.t_ns, "angles": m.angles}),
-            Record::MotorState(m) => json!({
-                "seq": m.seq, "t_ns": m.t_ns, "origin_imu_seq": m.origin_imu_seq,
-                "command_seq": m.command_seq, "written_ns": m.written_ns,
-                "write_start_ns": m.write_start_ns, "bytes_written": m.bytes_written,
-                "command_bytes": m.command_bytes, "outcome": m.outcome,
-                "wire_to_wire_us": m.wire_to_wire_ns().map(|ns| ns as f64 / 1e3),
-                "joints": m.joints.map(|j| json!({
-                    "angle": j.angle, "target": j.target, "read_ns": j.read_ns, "status": j.status,
-                })),
-            }),
-            Record::Health(m) => {
-                let n = (m.n_counters as usize).min(HEALTH_COUNTERS);
-                let counters: Map<String, Value> = m.counters[..n]
-                    .iter()
-                    .map(|c| (c.name.as_str().to_string(), json!(c.value)))
-                    .collect();
-                json!({
-                    "seq": m.seq, "t_ns": m.t_ns, "name": m.name.as_str(), "pid": m.pid,
-                    "state": m.state,
-                    "state_name": ProcState::from_u32(m.state).map_or("unknown", ProcState::name),
-                    "mode": m.mode, "counters": counters,
-                })
-            }
-            Record::Truth(m) => json!({
-                "seq": m.seq, "t_ns": m.t_ns, "sim_time_s": m.sim_time_s,
-                "head_quat": m.head_quat, "head_pos": m.head_pos, "head_rpy": m.head_rpy,
-                "eye_quat": m.eye_quat, "eye_in_head": m.eye_in_head, "target_pos": m.target_pos,
-                "gaze_error": m.gaze_error, "gaze_error_ypr": m.gaze_error_ypr,
-                "retinal_slip_px_s": m.retinal_slip_px_s,
-            }),
-            Record::Frame {
-                eye,
-                header,
-                pixels,
-            } => raw_image_json(*eye, header, pixels),
-        }
-    }
-}
-
-fn mode_name(mode: u32) -> &'static str {
-    Mode::from_u32(mode).map_or("unknown", Mode::name)
 }
 
 /// The `foxglove.RawImage` encoding of a V4L2 fourcc, if the viewer can show it.

@@ -9,25 +9,28 @@ use crate::channel::Channel;
 use gaze_common::msg::{HEALTH_COUNTERS, MotorState};
 use hdrhistogram::Histogram;
 
+/// The channels that have a counter of their own, named after their service: every message channel. The two
+/// cameras share the counter `frames`.
+const COUNTED: [Channel; Channel::ALL.len() - 2] = {
+    let mut out = [Channel::Imu; Channel::ALL.len() - 2];
+    let mut i = 0;
+    while i < out.len() {
+        out[i] = Channel::ALL[i];
+        i += 1;
+    }
+    out
+};
+
 /// How many counters the recorder's heartbeat carries.
-pub const LIVE_COUNTERS: usize = 12;
+pub const LIVE_COUNTERS: usize = COUNTED.len() + 5;
 const _: () = assert!(LIVE_COUNTERS <= HEALTH_COUNTERS);
 
-/// Counter names, in heartbeat order. The two cameras share one counter.
-pub const COUNTER_NAMES: [&str; LIVE_COUNTERS] = [
-    "imu",
-    "target",
-    "eye_command",
-    "neck_command",
-    "motor_state",
-    "health",
-    "truth",
-    "frames",
-    "dropped",
-    "imu_mhz",
-    "w2w_p50_ns",
-    "w2w_p99_ns",
-];
+/// The counters after the per-service counts, in heartbeat order.
+pub const FRAMES: &str = "frames";
+pub const DROPPED: &str = "dropped";
+pub const IMU_MHZ: &str = "imu_mhz";
+pub const W2W_P50_NS: &str = "w2w_p50_ns";
+pub const W2W_P99_NS: &str = "w2w_p99_ns";
 
 /// Latencies above this are clamped (a stalled pipeline, not a latency).
 const MAX_LATENCY_NS: u64 = 10_000_000_000;
@@ -92,21 +95,17 @@ impl LiveStats {
         self.imu_at_last_beat = imu;
         self.last_beat_ns = Some(now_ns);
         let c = |ch: Channel| self.counts[ch.index()];
-        let values = [
-            c(Channel::Imu),
-            c(Channel::Target),
-            c(Channel::EyeCommand),
-            c(Channel::NeckCommand),
-            c(Channel::MotorState),
-            c(Channel::Health),
-            c(Channel::Truth),
-            c(Channel::CameraLeft) + c(Channel::CameraRight),
-            dropped,
-            self.imu_mhz,
-            self.latency_percentile(0.5),
-            self.latency_percentile(0.99),
+        let rest = [
+            (FRAMES, c(Channel::CameraLeft) + c(Channel::CameraRight)),
+            (DROPPED, dropped),
+            (IMU_MHZ, self.imu_mhz),
+            (W2W_P50_NS, self.latency_percentile(0.5)),
+            (W2W_P99_NS, self.latency_percentile(0.99)),
         ];
-        std::array::from_fn(|i| (COUNTER_NAMES[i], values[i]))
+        std::array::from_fn(|i| match COUNTED.get(i) {
+            Some(&ch) => (ch.service(), c(ch)),
+            None => rest[i - COUNTED.len()],
+        })
     }
 }
 

@@ -13,11 +13,11 @@ use crate::channel::{Channel, Record};
 use crate::live::LiveStats;
 use crate::queue::{DropQueue, drop_queue};
 use crate::writer::{self, McapSink, WriteError};
-use gaze_common::bus::{Bus, BusError, Instance, Ipc, Pub, run_waitset};
+use gaze_common::bus::{Bus, BusError, Instance, Ipc, PolledSub, Pub, run_waitset};
 use gaze_common::clock::now_ns;
 use gaze_common::health::{HEARTBEAT_PERIOD_NS, Heartbeat};
-use gaze_common::msg::{Eye, Health, ProcState};
-use gaze_common::topics::{EYE_COMMAND, HEALTH, IMU, MOTOR_STATE, NECK_COMMAND, TARGET, TRUTH};
+use gaze_common::msg::*;
+use gaze_common::topics::{HEALTH, Message};
 use iceoryx2::prelude::*;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -124,6 +124,31 @@ impl Receiver {
     }
 }
 
+/// A polled subscriber of one message topic.
+trait Source {
+    /// Hands every queued message to the receiver, oldest first.
+    fn drain_into(&self, receiver: &mut Receiver) -> Result<usize, BusError>;
+}
+
+impl<T: Message> Source for PolledSub<T>
+where
+    Record: From<T>,
+{
+    fn drain_into(&self, receiver: &mut Receiver) -> Result<usize, BusError> {
+        self.drain(|m| receiver.take(Record::from(m)))
+    }
+}
+
+/// One subscriber per message topic of the catalogue (`gaze_common::for_each_message!`).
+macro_rules! message_sources {
+    ($($variant:ident: $ty:ident = $topic:ident, $schema:literal;)*) => {
+        fn message_sources(bus: &Bus) -> Result<Vec<Box<dyn Source>>, BusError> {
+            Ok(vec![$(Box::new(bus.polled_subscriber(&<$ty as Message>::TOPIC)?),)*])
+        }
+    };
+}
+gaze_common::for_each_message!(message_sources);
+
 /// `path`, or if that exists (a recorder restarted by the supervisor), the first free `<stem>-N.<ext>`:
 /// a restart must not overwrite the recording of the run so far.
 pub fn free_path(path: &Path) -> PathBuf {
@@ -157,13 +182,7 @@ pub fn record(instance: &Instance, opts: &RecordOptions) -> Result<RecordSummary
         .spawn(move || writer::run(sink, rx))
         .map_err(|e| RecordError::WaitSet(format!("spawn writer: {e}")))?;
 
-    let imu = bus.polled_subscriber(&IMU)?;
-    let target = bus.polled_subscriber(&TARGET)?;
-    let eye_command = bus.polled_subscriber(&EYE_COMMAND)?;
-    let neck_command = bus.polled_subscriber(&NECK_COMMAND)?;
-    let motor_state = bus.polled_subscriber(&MOTOR_STATE)?;
-    let health = bus.polled_subscriber(&HEALTH)?;
-    let truth = bus.polled_subscriber(&TRUTH)?;
+    let sources = message_sources(&bus)?;
     let cameras = [
         bus.polled_frame_subscriber(Eye::Left)?,
         bus.polled_frame_subscriber(Eye::Right)?,
@@ -191,13 +210,9 @@ pub fn record(instance: &Instance, opts: &RecordOptions) -> Result<RecordSummary
             rx_state.beat();
         }
         let r = &mut rx_state;
-        imu.drain(|m| r.take(Record::Imu(m)))?;
-        target.drain(|m| r.take(Record::Target(m)))?;
-        eye_command.drain(|m| r.take(Record::EyeCommand(m)))?;
-        neck_command.drain(|m| r.take(Record::NeckCommand(m)))?;
-        motor_state.drain(|m| r.take(Record::MotorState(m)))?;
-        health.drain(|m| r.take(Record::Health(m)))?;
-        truth.drain(|m| r.take(Record::Truth(m)))?;
+        for source in &sources {
+            source.drain_into(r)?;
+        }
         for (eye, cam) in Eye::BOTH.into_iter().zip(&cameras) {
             cam.drain(|header, pixels| {
                 r.stats.count(Channel::camera(eye));
