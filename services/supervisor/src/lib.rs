@@ -28,13 +28,12 @@
 //!   for leftover iceoryx2 files (`gaze_common::bus::leftover_resources`), and the domain segment is
 //!   removed when nothing is left; anything left is logged.
 
-mod child;
 pub mod config;
 pub mod control;
+pub mod driver;
 pub mod engine;
 pub mod policy;
 pub mod proc_stats;
-pub mod soak;
 pub mod spawn;
 pub mod wake;
 

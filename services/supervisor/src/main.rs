@@ -5,7 +5,7 @@ use anyhow::{Context as _, bail};
 use clap::{Parser, Subcommand};
 use gaze_common::bus::Instance;
 use gaze_common::msg::ControlKind;
-use gaze_supervisor::{config, control, engine};
+use gaze_supervisor::{config, control, driver};
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -74,8 +74,8 @@ fn main() -> anyhow::Result<()> {
     match cli.cmd {
         Cmd::Run { config } => {
             let set = config::load(&config)?;
-            let ctx = engine::context_for(&config, instance);
-            engine::run(set, ctx)?;
+            let ctx = driver::context_for(&config, instance);
+            driver::run(set, ctx)?;
         }
         Cmd::Check { config } => {
             let set = config::load(&config)?;

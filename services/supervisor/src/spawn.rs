@@ -7,19 +7,19 @@ use gaze_common::rt;
 use std::io::Read;
 use std::os::fd::AsRawFd;
 use std::os::unix::process::CommandExt;
-use std::path::Path;
+use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 
 /// What to start and how.
-#[derive(Debug, Clone)]
-pub struct Launch<'a> {
-    pub name: &'a str,
-    pub argv: &'a [String],
-    pub env: &'a [(String, String)],
-    pub cpus: Option<&'a [usize]>,
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Launch {
+    pub name: String,
+    pub argv: Vec<String>,
+    pub env: Vec<(String, String)>,
+    pub cpus: Option<Vec<usize>>,
     pub fifo_priority: Option<i32>,
     /// Append stdout and stderr to this file; inherit when None.
-    pub log: Option<&'a Path>,
+    pub log: Option<PathBuf>,
 }
 
 /// Starts the child in its own process group (a terminal's Ctrl-C reaches only the supervisor, which then
@@ -27,17 +27,17 @@ pub struct Launch<'a> {
 pub fn spawn(l: &Launch) -> std::io::Result<Child> {
     let mut cmd = Command::new(&l.argv[0]);
     cmd.args(&l.argv[1..]).stdin(Stdio::null()).process_group(0);
-    for (k, v) in l.env {
+    for (k, v) in &l.env {
         cmd.env(k, v);
     }
-    if let Some(path) = l.log {
+    if let Some(path) = &l.log {
         let f = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
             .open(path)?;
         cmd.stdout(f.try_clone()?).stderr(f);
     }
-    let cpus: Option<Vec<usize>> = l.cpus.map(|want| rt::usable_cpus(l.name, want));
+    let cpus: Option<Vec<usize>> = l.cpus.as_deref().map(|want| rt::usable_cpus(&l.name, want));
     let fifo = l.fifo_priority;
     let (mut reader, writer) = std::io::pipe()?;
     let wfd = writer.as_raw_fd();
@@ -70,11 +70,11 @@ pub fn spawn(l: &Launch) -> std::io::Result<Child> {
         let fifo_err = i32::from_ne_bytes(buf[4..].try_into().unwrap_or_default());
         if pin != 0 {
             let e = std::io::Error::from_raw_os_error(pin);
-            tracing::warn!(process = l.name, cpus = ?l.cpus, errno = pin, "pinning failed: {e}; running unpinned");
+            tracing::warn!(process = %l.name, cpus = ?l.cpus, errno = pin, "pinning failed: {e}; running unpinned");
         }
         if fifo_err != 0 {
             let e = std::io::Error::from_raw_os_error(fifo_err);
-            tracing::warn!(process = l.name, priority = ?l.fifo_priority, errno = fifo_err,
+            tracing::warn!(process = %l.name, priority = ?l.fifo_priority, errno = fifo_err,
                 "SCHED_FIFO refused: {e}; running SCHED_OTHER");
         }
     }
@@ -108,12 +108,11 @@ mod tests {
             .join()
             .unwrap();
         let cpu = rt::allowed_cpus().unwrap()[0];
-        let argv = vec!["sleep".to_string(), "5".to_string()];
         let mut child = spawn(&Launch {
-            name: "t",
-            argv: &argv,
-            env: &[],
-            cpus: Some(&[cpu]),
+            name: "t".into(),
+            argv: vec!["sleep".into(), "5".into()],
+            env: Vec::new(),
+            cpus: Some(vec![cpu]),
             fifo_priority: Some(10),
             log: None,
         })
@@ -143,11 +142,10 @@ mod tests {
 
     #[test]
     fn missing_program_is_an_error() {
-        let argv = vec!["/nonexistent/gaze-nothing".to_string()];
         let r = spawn(&Launch {
-            name: "t",
-            argv: &argv,
-            env: &[],
+            name: "t".into(),
+            argv: vec!["/nonexistent/gaze-nothing".into()],
+            env: Vec::new(),
             cpus: None,
             fifo_priority: None,
             log: None,

@@ -1,29 +1,24 @@
-//! A running child: its pid, readiness, heartbeats, CPU meter and the SIGTERM → SIGKILL escalation.
+//! A live child as the engine sees it: its pid, readiness, heartbeats, CPU meter and the SIGTERM → SIGKILL
+//! escalation. The signals go out as actions; the driver sends them and reaps the child.
 
+use super::{Action, MS, Sig};
 use crate::proc_stats::CpuMeter;
-use crate::spawn;
-use std::process::{Child, ExitStatus};
 
-const MS: u64 = 1_000_000;
-
-/// A live child with its signalling state.
 #[derive(Debug)]
-pub struct Running {
-    pub child: Child,
+pub(super) struct Child {
     pub pid: u32,
     pub started_ns: u64,
     pub ready_ns: Option<u64>,
     pub last_beat_ns: Option<u64>,
     pub cpu: CpuMeter,
     /// When SIGKILL follows the SIGTERM already sent.
-    pub kill_at_ns: Option<u64>,
+    kill_at_ns: Option<u64>,
 }
 
-impl Running {
-    pub fn new(child: Child, now: u64) -> Self {
+impl Child {
+    pub fn new(pid: u32, now: u64) -> Self {
         Self {
-            pid: child.id(),
-            child,
+            pid,
             started_ns: now,
             ready_ns: None,
             last_beat_ns: None,
@@ -32,33 +27,30 @@ impl Running {
         }
     }
 
-    pub fn terminate(&mut self, now: u64, stop_timeout_ns: u64) {
+    /// SIGTERM, once; `escalate` sends SIGKILL `stop_timeout_ns` later.
+    pub fn terminate(&mut self, now: u64, stop_timeout_ns: u64, out: &mut Vec<Action>) {
         if self.kill_at_ns.is_none() {
-            spawn::signal_group(self.pid, libc::SIGTERM);
+            out.push(Action::Signal {
+                pid: self.pid,
+                sig: Sig::Term,
+            });
             self.kill_at_ns = Some(now + stop_timeout_ns);
         }
     }
 
     /// SIGKILL once the stop timeout has passed.
-    pub fn escalate(&mut self, name: &str, now: u64) {
+    pub fn escalate(&mut self, name: &str, now: u64, out: &mut Vec<Action>) {
         if self.kill_at_ns.is_some_and(|t| now >= t) {
             tracing::warn!(
                 process = name,
                 pid = self.pid,
                 "did not stop on SIGTERM; SIGKILL"
             );
-            spawn::signal_group(self.pid, libc::SIGKILL);
+            out.push(Action::Signal {
+                pid: self.pid,
+                sig: Sig::Kill,
+            });
             self.kill_at_ns = Some(u64::MAX);
-        }
-    }
-
-    pub fn try_exit(&mut self, name: &str) -> Option<ExitStatus> {
-        match self.child.try_wait() {
-            Ok(s) => s,
-            Err(e) => {
-                tracing::error!(process = name, pid = self.pid, "waitpid: {e}");
-                None
-            }
         }
     }
 
@@ -68,9 +60,11 @@ impl Running {
     }
 }
 
-/// A child on its way out: SIGTERM at `term_at_ns`, then the usual escalation.
-pub struct Retiring {
+/// A child on its way out (an old tracker after a swap, an abandoned candidate): SIGTERM at `term_at_ns`,
+/// then the usual escalation, until it is reaped.
+#[derive(Debug)]
+pub(super) struct Retiring {
     pub name: String,
-    pub run: Running,
+    pub child: Child,
     pub term_at_ns: u64,
 }

@@ -1,0 +1,59 @@
+//! What the supervisor reports besides answers: its heartbeat and the children's CPU use.
+
+use super::rig::*;
+use crate::engine::{Action, Event};
+use gaze_common::msg::ProcState;
+
+const ONE: &str = r#"
+[[process]]
+name = "imu"
+cmd = ["imu"]
+"#;
+
+fn sampled(actions: &[Action]) -> usize {
+    actions
+        .iter()
+        .filter(|a| matches!(a, Action::SampleCpu))
+        .count()
+}
+
+#[test]
+fn heartbeat_every_period_with_the_set_counters() {
+    let mut r = Rig::new(ONE);
+    let first = beats(&r.tick());
+    assert_eq!(first.len(), 1, "at once");
+    assert_eq!(
+        (first[0].state, first[0].running, first[0].active_tracker),
+        (ProcState::Running, 0, 1)
+    );
+    assert!(beats(&r.at(99)).is_empty());
+    r.beat("imu");
+    let b = beats(&r.at(100));
+    assert_eq!((b.len(), b[0].running), (1, 1));
+}
+
+#[test]
+fn cpu_is_sampled_every_second_and_shown_in_status() {
+    let mut r = Rig::new(ONE);
+    assert_eq!(sampled(&r.tick()), 1);
+    let pid = r.pid("imu");
+    r.feed(Event::CpuTicks { pid, ticks: 0 });
+    r.beat("imu");
+    assert_eq!(sampled(&r.run(980, &["imu"])), 0);
+    assert_eq!(sampled(&r.at(1000)), 1);
+    // 50 ticks at 100 ticks/s in one second: half a CPU.
+    r.feed(Event::CpuTicks { pid, ticks: 50 });
+    assert_eq!(r.row("imu").cpu_percent, 50.0);
+}
+
+#[test]
+fn a_reply_becomes_the_control_response_the_client_reads() {
+    let mut r = Rig::new(ONE);
+    r.tick();
+    let reply = r.ask(gaze_common::msg::ControlKind::Status, "", "");
+    let resp = reply.to_response();
+    assert!(resp.ok);
+    assert_eq!(resp.n_processes, 1);
+    assert_eq!(crate::control::rows(&resp)[0].name, "imu");
+    assert_eq!(crate::control::message(&resp), "");
+}
