@@ -5,13 +5,15 @@
 //! restarted and go on. Asserts what must hold however slow the machine is; timing figures are only
 //! reported (scripts/soak).
 //!
-//! The binaries come from the target directory this test runs in (`scripts/test` builds them all first).
+//! gaze-soak is this package's own binary; the set's come from the target directory this test runs in
+//! (`scripts/test` builds them all first).
 
 use gaze_common::bus::{Instance, leftover_resources};
 use gaze_common::clock::now_ns;
 use gaze_common::msg::ControlKind;
+use gaze_soak::deaths::BUS_CLIENT;
+use gaze_soak::schedule::{self, BUS, Fault};
 use gaze_supervisor::control::{self, StatusRow};
-use gaze_supervisor::soak::{self, Fault};
 use gaze_test_support::{ChildGuard, binary};
 use serde_json::Value;
 use std::path::Path;
@@ -21,8 +23,6 @@ use std::time::{Duration, Instant};
 /// The soak's schedule: 90 s of faults, one every 8 s (the IMU stub is killed first, the bus 80 s later).
 const MINUTES: f64 = 1.5;
 const KILL_EVERY_S: f64 = 8.0;
-/// The soak's name for the emulated bus among its victims.
-const BUS: &str = "bus";
 /// Between two outside kills, so that they fall at different points of the schedule.
 const SPACING: Duration = Duration::from_secs(4);
 /// For one condition to come true (a process up or back); generous for a loaded machine.
@@ -109,7 +109,7 @@ fn kill_from_outside(soak: &mut Soak, instance: &Instance) -> OutsideKills {
     });
     let mut victims: Vec<String> = rows.iter().map(|r| r.name.clone()).collect();
     victims.push(BUS.into());
-    assert_eq!(soak::fault(0, &victims, &[]), Fault::Kill("imu".into()));
+    assert_eq!(schedule::fault(0, &victims, &[]), Fault::Kill("imu".into()));
     let imu0 = rows.iter().find(|r| r.name == "imu").expect("an imu").pid;
     let mut imu = soak.wait_for("the soak's first kill of imu", LIMIT, || {
         running_pid(instance, "imu", imu0)
@@ -197,7 +197,7 @@ fn short_soak_keeps_every_invariant() {
     let set = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/soak.toml");
     let start = Instant::now();
     let mut soak = Soak(ChildGuard::with_grace(
-        Command::new(binary("gaze-soak"))
+        Command::new(env!("CARGO_BIN_EXE_gaze-soak"))
             .arg("--minutes")
             .arg(MINUTES.to_string())
             .arg("--kill-every")
@@ -274,7 +274,7 @@ fn short_soak_keeps_every_invariant() {
         let outside_schedule = deaths.iter().filter(|d| d["process"] == p.as_str()).count() as u64;
         let caused =
             r["kills_by_process"][p].as_u64().unwrap_or(0) + requested(p) + outside_schedule;
-        if p == soak::BUS_CLIENT {
+        if p == BUS_CLIENT {
             assert!(restarts >= caused, "{p}: {restarts} restarts: {text}");
         } else {
             assert_eq!(restarts, caused, "{p}: {text}");
