@@ -1,9 +1,11 @@
 //! Across processes: the real gaze-camera binary replays a file of frames through its publishing path onto
 //! the real frame service; a subscriber here reads them in place and checks pixels and headers.
 
+use gaze_camera::service::process_name;
 use gaze_common::bus::{Bus, Instance};
 use gaze_common::msg::{Eye, FOURCC_YUYV, FrameHeader};
 use gaze_common::topics::HEALTH;
+use gaze_common::topics::heartbeat::camera;
 use gaze_test_support::{ChildGuard, ScratchInstance};
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -105,8 +107,8 @@ fn raw_yuyv_frames_arrive_intact_in_order_with_their_headers() {
     loop {
         assert!(Instant::now() < deadline, "no heartbeat from camera-left");
         if let Some(b) = health.receive_timeout(Duration::from_millis(200)).unwrap()
-            && b.name.as_str() == "camera-left"
-            && b.counter("frames").is_some_and(|f| f > 0)
+            && b.name.as_str() == process_name(Eye::Left)
+            && b.counter(camera::FRAMES).is_some_and(|f| f > 0)
         {
             break;
         }
@@ -202,10 +204,10 @@ fn a_corrupt_jpeg_in_the_stream_is_counted_and_never_published() {
             "no heartbeat counting the bad JPEG"
         );
         if let Some(b) = health.receive_timeout(Duration::from_millis(200)).unwrap()
-            && b.name.as_str() == "camera-left"
-            && b.counter("decode_errors").is_some_and(|n| n > 0)
+            && b.name.as_str() == process_name(Eye::Left)
+            && b.counter(camera::DECODE_ERRORS).is_some_and(|n| n > 0)
         {
-            assert!(b.counter("frames").is_some_and(|n| n >= 2), "{b:?}");
+            assert!(b.counter(camera::FRAMES).is_some_and(|n| n >= 2), "{b:?}");
             break;
         }
     }

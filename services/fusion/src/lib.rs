@@ -1,5 +1,6 @@
 //! gaze-fusion: the reflexes that hold the eyes on the target. This library is the control law, pure: no IO,
-//! no clock. The live service and the offline runner feed it the same messages and publish what it returns.
+//! no clock. The live service (`service`: inputs, modes, counters) and the offline runner feed it the same
+//! messages and publish what it returns.
 //!
 //! Schemes (`Scheme`): `off` (eyes fixed in the head), `okr` (vision alone), `vor` (aVOR + lVOR, no vision),
 //! `paper` (Labutov et al. 2008 as written, `paper.rs`) and `best` (our estimator, `best.rs`). The service decides
@@ -11,6 +12,7 @@ pub mod config;
 pub mod encoders;
 pub mod paper;
 pub mod sample_clock;
+pub mod service;
 
 pub use config::FusionConfig;
 

@@ -5,6 +5,7 @@
 use gaze_common::bus::{Bus, Sub};
 use gaze_common::msg::Health;
 use gaze_common::topics::HEALTH;
+use gaze_fusion::service::PROCESS;
 use gaze_test_support::{ChildGuard, ScratchInstance};
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -14,7 +15,7 @@ fn next_beat(health: &Sub<Health>, after: u64) -> Option<u64> {
     let deadline = Instant::now() + Duration::from_secs(20);
     while Instant::now() < deadline {
         while let Some(h) = health.receive_timeout(Duration::from_millis(200)).unwrap() {
-            if h.name.as_str() == "fusion" && h.seq > after {
+            if h.name.as_str() == PROCESS && h.seq > after {
                 return Some(h.seq);
             }
         }
@@ -27,7 +28,7 @@ fn last_beat(health: &Sub<Health>, after: u64) -> u64 {
     let mut last = after;
     health
         .drain(|h| {
-            if h.name.as_str() == "fusion" {
+            if h.name.as_str() == PROCESS {
                 last = last.max(h.seq);
             }
         })

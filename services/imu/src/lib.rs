@@ -1,10 +1,11 @@
 //! gaze-imu: the Xsens MT (MTx, legacy Xbus) binary protocol and the driver service built on it.
 //!
-//! The library is the codec and is pure (no IO, no clock): framing and checksum ([`frame`]), the streaming
+//! The codec is pure (no IO, no clock): framing and checksum ([`frame`]), the streaming
 //! decoder that resynchronises on garbage ([`decoder`]), host commands and device replies ([`message`]),
 //! the MTData layout ([`mtdata`]) and the device configuration sequence as a state machine ([`setup`]).
-//! The driver binary (`gaze-imu`) and the emulator in gaze-sim both use it. Protocol facts and their
-//! sources: `docs/protocols.md` (Xsens MTx).
+//! The driver service on it (`service`: the session and the reopen loop, generic over the device, ports and
+//! clock) is what the binary (`gaze-imu`) wires to the serial port and the bus; the emulator in gaze-emu
+//! speaks the same codec. Protocol facts and their sources: `docs/protocols.md` (Xsens MTx).
 
 pub mod config;
 pub mod decoder;
@@ -12,6 +13,7 @@ pub mod frame;
 pub mod message;
 pub mod mtdata;
 pub mod sample;
+pub mod service;
 pub mod setup;
 
 pub use decoder::{DecodeStats, Decoder};

@@ -1,7 +1,8 @@
 //! gaze-motor: the Faulhaber MCDC 3003 bus. Pure parts: the ASCII protocol (`codec`), the configuration and
 //! its bus budget (`config`, `budget`), the per-cycle bus plan with its safety rules (`plan`), the command
-//! checks (`command`) and rate-limited logging (`log_limit`). `driver` is the IO on the serial line; the
-//! binary wires it to the iceoryx2 services. The emulator in gaze-sim speaks the same `codec`.
+//! checks (`command`) and rate-limited logging (`log_limit`). `driver` is the IO on the serial line;
+//! `service` the rules between commands and cycles (hold, neck on eye cycles, stale and late writes); the
+//! binary wires the two to the iceoryx2 services. The emulator in gaze-emu speaks the same `codec`.
 
 pub mod budget;
 pub mod codec;
@@ -10,3 +11,4 @@ pub mod config;
 pub mod driver;
 pub mod log_limit;
 pub mod plan;
+pub mod service;

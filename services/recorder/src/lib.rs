@@ -3,8 +3,8 @@
 
 pub mod channel;
 pub mod live;
-pub mod plot;
 pub mod queue;
 pub mod recorder;
 pub mod report;
+pub mod summary;
 pub mod writer;

@@ -6,6 +6,7 @@ use clap::{Args, Parser, Subcommand};
 use gaze_common::bus::Instance;
 use gaze_recorder::recorder::{RecordOptions, record};
 use gaze_recorder::report::{StabilizationSpec, write_report};
+use gaze_recorder::summary;
 use std::path::PathBuf;
 
 #[derive(Parser)]
@@ -100,7 +101,7 @@ fn main() -> anyhow::Result<()> {
                 baseline_rms_deg,
             };
             let m = write_report(&recording, &out, &spec)?;
-            print_report(&m, &out);
+            summary::print(&m, &out);
             Ok(())
         }
     }
@@ -127,37 +128,4 @@ fn run_record(args: RecordArgs) -> anyhow::Result<()> {
     let s = record(&instance, &opts).with_context(|| format!("recording to {}", out.display()))?;
     tracing::info!(received = s.received, written = s.written, dropped = s.dropped, out = %s.path.display(), "recording finished");
     Ok(())
-}
-
-fn print_report(m: &gaze_recorder::report::Metrics, out: &std::path::Path) {
-    println!("recording {} ({:.1} s)", m.recording, m.duration_s);
-    for (topic, c) in &m.channels {
-        println!("  {topic:16} {:8} messages {:8.2} Hz", c.count, c.rate_hz);
-    }
-    if let Some(l) = &m.wire_to_wire_us {
-        println!(
-            "  wire-to-wire µs: p50 {:.1}  p99 {:.1}  p99.9 {:.1}  max {:.1}  ({} commands)",
-            l.p50, l.p99, l.p999, l.max, l.count
-        );
-    }
-    if let Some(g) = &m.gaze_error_deg {
-        for (eye, e) in g {
-            println!(
-                "  gaze error {eye:5} deg: rms {:.3}  max {:.3}",
-                e.rms, e.max
-            );
-        }
-    }
-    if let Some(s) = &m.stabilization {
-        println!("  stabilization: {s}");
-    }
-    println!(
-        "  mode changes {}, restarts {}",
-        m.mode_changes.len(),
-        m.restarts.len()
-    );
-    println!("report: {}", out.join("metrics.json").display());
-    for p in &m.plots {
-        println!("plot:   {}", out.join(p).display());
-    }
 }

@@ -13,10 +13,11 @@ use crate::channel::{Channel, Record};
 use crate::live::LiveStats;
 use crate::queue::{DropQueue, drop_queue};
 use crate::writer::{self, McapSink, WriteError};
-use gaze_common::bus::{Bus, BusError, Instance, Ipc, PolledSub, Pub, run_waitset};
+use gaze_common::bus::{Bus, BusError, Instance, Ipc, PolledSub, Pub};
 use gaze_common::clock::now_ns;
-use gaze_common::health::{HEARTBEAT_PERIOD_NS, Heartbeat};
+use gaze_common::health::Heartbeat;
 use gaze_common::msg::*;
+use gaze_common::service_loop;
 use gaze_common::topics::{HEALTH, Message};
 use iceoryx2::prelude::*;
 use std::collections::BTreeMap;
@@ -195,18 +196,14 @@ pub fn record(instance: &Instance, opts: &RecordOptions) -> Result<RecordSummary
         health: bus.publisher(&HEALTH)?,
     };
 
-    let ws_err = |e: &dyn std::fmt::Debug| RecordError::WaitSet(format!("{e:?}"));
     let ws = WaitSetBuilder::new()
         .create::<Ipc>()
-        .map_err(|e| ws_err(&e))?;
-    let _tick = ws.attach_interval(POLL_PERIOD).map_err(|e| ws_err(&e))?;
-    rx_state.beat();
+        .map_err(|e| RecordError::WaitSet(format!("{e:?}")))?;
     tracing::info!(out = %out.display(), instance = instance.name(), "recording");
 
-    let mut last_beat = now_ns();
-    let result = run_waitset(&ws, |_| -> Result<(), BusError> {
-        if now_ns().saturating_sub(last_beat) >= HEARTBEAT_PERIOD_NS {
-            last_beat = now_ns();
+    // Every wake-up is the tick: the subscribers have no listeners.
+    let result = service_loop::run(&ws, POLL_PERIOD, &[], |wake| -> Result<(), BusError> {
+        if wake.tick().is_some_and(|t| t.heartbeat) {
             rx_state.beat();
         }
         let r = &mut rx_state;

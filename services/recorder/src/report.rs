@@ -1,17 +1,19 @@
 //! `gaze-recorder report RUN.mcap`: reads a recording back into time series and writes `metrics.json` and
-//! the plots (see `plot`).
+//! the plots (`gaze_eval::plots::recording`).
 //!
 //! What is computed here is what the recording alone says: rates, wire-to-wire latency, mode changes,
 //! restarts, the gaze error series. The stabilization figures (residual RMS, gain and phase, residual
-//! ratio) are defined once, in `gaze_sim::metrics`, and computed by it on the recorded `truth` (the same
+//! ratio) are defined once, in `gaze_eval::metrics`, and computed by it on the recorded `truth` (the same
 //! code the offline experiments use). A residual ratio needs the eyes-fixed run of the same stimulus: pass
 //! its residual RMS (`StabilizationSpec::baseline_rms_deg`), else the ratio is `null`.
 
 use crate::channel::Channel;
-use gaze_common::geometry::{JointOrder, from_wxyz};
 use gaze_common::msg::{Truth, motor_outcome};
-use gaze_sim::metrics::{MetricsSpec, compute};
-use hdrhistogram::Histogram;
+use gaze_eval::metrics::{MetricsSpec, compute};
+use gaze_eval::percentiles::Percentiles;
+use gaze_eval::plots::{
+    self, PlotError, recording::Mark, recording::Timeline, recording::TruthRow,
+};
 use serde::Serialize;
 use serde_json::Value;
 use std::collections::BTreeMap;
@@ -31,24 +33,10 @@ pub enum ReportError {
     },
     #[error("{path}: the recording has no messages")]
     Empty { path: String },
-    #[error("plot {file}: {detail}")]
-    Plot { file: String, detail: String },
+    #[error(transparent)]
+    Plot(#[from] PlotError),
     #[error("json: {0}")]
     Json(#[from] serde_json::Error),
-}
-
-/// Per-axis angles, degrees, in plot order: roll (x), pitch (y), yaw (z).
-pub type Rpy = [f64; 3];
-
-/// One `truth` message, as the plots need it. Times are seconds since the first message of the recording.
-#[derive(Debug, Clone, PartialEq)]
-pub struct TruthRow {
-    pub t_s: f64,
-    pub head: Rpy,
-    pub eye_in_head: [Rpy; 2],
-    pub eye_in_space: [Rpy; 2],
-    /// Geodesic gaze error per eye, degrees.
-    pub gaze_error_deg: [f64; 2],
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -79,8 +67,9 @@ pub struct Recording {
     pub t0_ns: u64,
     pub end_ns: u64,
     pub channels: BTreeMap<String, ChannelStats>,
+    /// Each `truth` message as the plots read it, timed from the first message of the recording.
     pub truth: Vec<TruthRow>,
-    /// The same samples as on the bus, for `gaze_sim::metrics`.
+    /// The same samples as on the bus, for `gaze_eval::metrics`.
     pub truth_msgs: Vec<Truth>,
     /// Wire-to-wire latency of each executed command, µs, with its time.
     pub latency_us: Vec<(f64, f64)>,
@@ -141,7 +130,7 @@ impl Recording {
             match channel {
                 Channel::Truth => {
                     let m = truth_from_json(v);
-                    rec.truth.push(truth_row(t_s, &m));
+                    rec.truth.push(TruthRow::of(t_s, &m));
                     rec.truth_msgs.push(m);
                 }
                 Channel::MotorState => {
@@ -189,6 +178,36 @@ impl Recording {
     pub fn duration_s(&self) -> f64 {
         (self.end_ns - self.t0_ns) as f64 / 1e9
     }
+
+    /// What the plots draw of this recording.
+    pub fn timeline(&self) -> Timeline<'_> {
+        Timeline {
+            duration_s: self.duration_s(),
+            truth: &self.truth,
+            mode_changes: self
+                .mode_changes
+                .iter()
+                .map(|c| Mark {
+                    t_s: c.t_s,
+                    label: c.to.clone(),
+                })
+                .collect(),
+            restarts: self
+                .restarts
+                .iter()
+                .map(|r| Mark {
+                    t_s: r.t_s,
+                    label: r.name.clone(),
+                })
+                .collect(),
+            latency_us: self.latencies_us(),
+        }
+    }
+
+    /// The wire-to-wire latencies alone, µs.
+    pub fn latencies_us(&self) -> Vec<f64> {
+        self.latency_us.iter().map(|&(_, us)| us).collect()
+    }
 }
 
 fn outcome_name(outcome: u64) -> &'static str {
@@ -209,26 +228,6 @@ fn floats<const N: usize>(v: &Value) -> [f64; N] {
 /// A per-eye pair of number arrays.
 fn pair<const N: usize>(v: &Value) -> [[f64; N]; 2] {
     [floats(&v[0]), floats(&v[1])]
-}
-
-/// Roll, pitch, yaw (degrees) of a rotation, read off as a yaw-pitch-roll (Fick) sequence.
-fn rpy_deg(r: &gaze_common::geometry::Rot) -> Rpy {
-    let [yaw, pitch, roll] = JointOrder::Zyx.decompose(r).angles;
-    [roll.to_degrees(), pitch.to_degrees(), yaw.to_degrees()]
-}
-
-/// Head, eye-in-head and eye-in-space angles all read the same way off the true orientations, so the
-/// three series are comparable whatever joint order the gimbals are configured with.
-fn truth_row(t_s: f64, m: &Truth) -> TruthRow {
-    let head = from_wxyz(m.head_quat);
-    let eyes = m.eye_quat.map(from_wxyz);
-    TruthRow {
-        t_s,
-        head: rpy_deg(&head),
-        eye_in_head: eyes.map(|e| rpy_deg(&(head.inverse() * e))),
-        eye_in_space: eyes.map(|e| rpy_deg(&e)),
-        gaze_error_deg: m.gaze_error.map(f64::to_degrees),
-    }
 }
 
 /// The inverse of `Record::Truth(..).to_json()`.
@@ -275,16 +274,6 @@ impl Default for StabilizationSpec {
 }
 
 #[derive(Debug, Clone, Serialize)]
-pub struct LatencyMetrics {
-    pub p50: f64,
-    pub p90: f64,
-    pub p99: f64,
-    pub p999: f64,
-    pub max: f64,
-    pub count: u64,
-}
-
-#[derive(Debug, Clone, Serialize)]
 pub struct ErrorMetrics {
     pub rms: f64,
     pub mean: f64,
@@ -304,7 +293,7 @@ pub struct Metrics {
     pub recording: String,
     pub duration_s: f64,
     pub channels: BTreeMap<String, ChannelMetrics>,
-    pub wire_to_wire_us: Option<LatencyMetrics>,
+    pub wire_to_wire_us: Option<Percentiles>,
     pub motor_outcomes: BTreeMap<&'static str, u64>,
     pub mode_changes: Vec<ModeChange>,
     pub time_in_mode_s: BTreeMap<String, f64>,
@@ -313,7 +302,7 @@ pub struct Metrics {
     pub recorder_dropped: Option<u64>,
     /// Set when the recording was cut short (see `Recording::truncated`).
     pub truncated: Option<String>,
-    /// `gaze_sim::metrics` on the recorded truth; null without truth (a run on the robot).
+    /// `gaze_eval::metrics` on the recorded truth; null without truth (a run on the robot).
     pub stabilization: Option<Value>,
     pub plots: Vec<String>,
 }
@@ -344,7 +333,7 @@ impl Metrics {
             recording: source.display().to_string(),
             duration_s: rec.duration_s(),
             channels,
-            wire_to_wire_us: latency_metrics(&rec.latency_us),
+            wire_to_wire_us: Percentiles::of(&rec.latencies_us()),
             motor_outcomes: rec.motor_outcomes.clone(),
             mode_changes: rec.mode_changes.clone(),
             time_in_mode_s: time_in_mode(rec),
@@ -364,12 +353,7 @@ fn stabilization(rec: &Recording, spec: &StabilizationSpec) -> Option<Value> {
     }
     let m = compute(
         &rec.truth_msgs,
-        &MetricsSpec {
-            steady_from_s: spec.steady_from_s,
-            freq_hz: spec.freq_hz,
-            axis: spec.axis,
-            order: JointOrder::Zyx,
-        },
+        &MetricsSpec::new(spec.steady_from_s, spec.freq_hz, spec.axis),
     );
     let mut v = match spec.baseline_rms_deg {
         Some(off) => serde_json::to_value(m.with_baseline(off)),
@@ -381,26 +365,6 @@ fn stabilization(rec: &Recording, spec: &StabilizationSpec) -> Option<Value> {
         v["residual_ratio"] = Value::Null;
     }
     Some(v)
-}
-
-fn latency_metrics(samples: &[(f64, f64)]) -> Option<LatencyMetrics> {
-    if samples.is_empty() {
-        return None;
-    }
-    // Tenths of a microsecond, up to 10 s.
-    let mut h = Histogram::<u64>::new_with_bounds(1, 100_000_000, 3).expect("static bounds");
-    for &(_, us) in samples {
-        h.saturating_record(((us * 10.0).round() as u64).clamp(1, 100_000_000));
-    }
-    let q = |x: f64| h.value_at_quantile(x) as f64 / 10.0;
-    Some(LatencyMetrics {
-        p50: q(0.5),
-        p90: q(0.9),
-        p99: q(0.99),
-        p999: q(0.999),
-        max: h.max() as f64 / 10.0,
-        count: h.len(),
-    })
 }
 
 fn gaze_error_metrics(truth: &[TruthRow]) -> Option<BTreeMap<&'static str, ErrorMetrics>> {
@@ -450,7 +414,7 @@ pub fn write_report(
         source,
     })?;
     let mut metrics = Metrics::of(&rec, mcap, spec);
-    metrics.plots = crate::plot::all(&rec, out)?;
+    metrics.plots = plots::recording::all(&rec.timeline(), out)?;
     let path = out.join("metrics.json");
     std::fs::write(&path, serde_json::to_string_pretty(&metrics)? + "\n").map_err(|source| {
         ReportError::Io {
@@ -473,7 +437,7 @@ mod tests {
         let r = 10f64.to_radians();
         let v = json!({"head_quat": q(r), "eye_quat": [q(0.0), q(r)], "gaze_error": [0.01, null]});
         let m = truth_from_json(&v);
-        let row = truth_row(1.0, &m);
+        let row = TruthRow::of(1.0, &m);
         assert!((row.head[0] - 10.0).abs() < 1e-9);
         assert!((row.eye_in_head[0][0] + 10.0).abs() < 1e-9);
         assert!(row.eye_in_space[0][0].abs() < 1e-9);

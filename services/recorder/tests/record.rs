@@ -4,6 +4,7 @@
 use gaze_common::bus::*;
 use gaze_common::msg::*;
 use gaze_common::topics::*;
+use gaze_recorder::live::{DROPPED, FRAMES, W2W_P50_NS};
 use gaze_test_support::{ChildGuard, ScratchInstance};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -121,19 +122,19 @@ fn records_what_is_published_and_finishes_on_sigterm() {
             .unwrap();
         // Frames have a 2-deep subscriber queue: the recorder takes each one before the next is sent.
         recorder_beat(&health, Duration::from_secs(20), |h| {
-            h.counter("frames").is_some_and(|n| n >= seq)
+            h.counter(FRAMES).is_some_and(|n| n >= seq)
         });
     }
 
     // The live metrics see everything before we stop it.
     let beat = recorder_beat(&health, Duration::from_secs(20), |h| {
-        h.counter("imu") == Some(20)
-            && h.counter("motor_state") == Some(5)
-            && h.counter("frames") == Some(3)
+        h.counter(IMU.name) == Some(20)
+            && h.counter(MOTOR_STATE.name) == Some(5)
+            && h.counter(FRAMES) == Some(3)
     });
-    assert_eq!(beat.counter("eye_command"), Some(5));
-    assert_eq!(beat.counter("dropped"), Some(0));
-    let p50 = beat.counter("w2w_p50_ns").unwrap();
+    assert_eq!(beat.counter(EYE_COMMAND.name), Some(5));
+    assert_eq!(beat.counter(DROPPED), Some(0));
+    let p50 = beat.counter(W2W_P50_NS).unwrap();
     assert!((149_000..=151_000).contains(&p50), "p50 {p50}");
 
     let status = recorder

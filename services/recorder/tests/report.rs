@@ -141,7 +141,7 @@ fn report_writes_metrics_and_plots() {
     let rms_r = m["gaze_error_deg"]["right"]["rms"].as_f64().unwrap();
     assert!((rms_l - 1.0 / 2f64.sqrt()).abs() < 0.02, "{rms_l}");
     assert!((rms_r / rms_l - 2.0).abs() < 1e-6);
-    // gaze_sim::metrics on the recorded truth: the worse (right) eye's RMS, over the 10° RMS/√2 baseline.
+    // gaze_eval::metrics on the recorded truth: the worse (right) eye's RMS, over the 10° RMS/√2 baseline.
     let s = &m["stabilization"];
     let residual = s["residual_rms_deg"].as_f64().unwrap();
     assert!((residual - 2f64.sqrt()).abs() < 0.03, "{s}");

@@ -3,10 +3,12 @@
 //! Two algorithms, chosen per process: `centroid` (the dot's sub-pixel centroid → yaw, pitch) and `triangle`
 //! (also the triangle's corners → roll). Both are pure functions of one frame: no state carries over, so a
 //! freshly started tracker can take over at any frame, and the offline runner calls the same code.
-//! Depth from the two eyes is in `stereo`; the service in `main.rs` does the IO.
+//! Depth from the two eyes is in `stereo`; `service` turns frames into observations and counts; the binary
+//! wires it to the bus.
 
 pub mod dot;
 pub mod frame;
+pub mod service;
 pub mod stereo;
 pub mod tangent;
 pub mod triangle;

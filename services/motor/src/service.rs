@@ -1,0 +1,851 @@
+//! The motor service's rules, between the bus and the drives: which command moves the motors, when they
+//! hold, how neck commands ride on eye cycles, and what is counted.
+//!
+//! Each eye command is one bus cycle. A neck command rides along with the next eye command while those flow,
+//! and gets a cycle of its own when they do not. A command is executed only while fresh: one that is stale
+//! on arrival, waited too long to ride along, or went stale before its bytes could be written is held and
+//! counted `stale`; one that was fresh when its write started but whose last byte went out past its
+//! deadline counts as a late write. With no eye command within the deadline the motors hold.
+//!
+//! Generic over the drives (`Drives`), the ports and the clock, so that the rules are tested without a
+//! serial line or a bus; the binary wires `Driver` and the bus to it.
+
+use crate::command::{Verdict, eye_targets, eye_verdict, neck_targets, neck_verdict};
+use crate::driver::{CycleReport, Driver, DriverError, DriverStats, Refused};
+use crate::log_limit::LogLimit;
+use gaze_common::bus::{BusError, Sub};
+use gaze_common::health::{HEARTBEAT_PERIOD_NS, Heartbeat};
+use gaze_common::msg::{
+    EyeCommand, Health, JOINTS, JointState, MotorState, NeckCommand, ProcState, joint_status,
+    motor_outcome,
+};
+use gaze_common::service_loop::Publish;
+use gaze_common::topics::heartbeat::motor as counter;
+use iceoryx2::prelude::ZeroCopySend;
+use std::fmt::Debug;
+
+/// The process name on the bus and in heartbeats.
+pub const PROCESS: &str = "motor";
+
+/// What the service needs of the drives: `Driver` on the serial line, a script in the tests.
+pub trait Drives {
+    /// One bus cycle (see `Driver::cycle`).
+    fn cycle(
+        &mut self,
+        targets: &[Option<f64>; JOINTS],
+        fresh_until_ns: u64,
+        newer_command: impl FnMut() -> bool,
+    ) -> Result<Result<CycleReport, Refused>, DriverError>;
+    fn joint_states(&self) -> [JointState; JOINTS];
+    fn stats(&self) -> DriverStats;
+    fn garbage_lines(&self) -> u64;
+}
+
+impl Drives for Driver {
+    fn cycle(
+        &mut self,
+        targets: &[Option<f64>; JOINTS],
+        fresh_until_ns: u64,
+        newer_command: impl FnMut() -> bool,
+    ) -> Result<Result<CycleReport, Refused>, DriverError> {
+        Driver::cycle(self, targets, fresh_until_ns, newer_command)
+    }
+    fn joint_states(&self) -> [JointState; JOINTS] {
+        Driver::joint_states(self)
+    }
+    fn stats(&self) -> DriverStats {
+        Driver::stats(self)
+    }
+    fn garbage_lines(&self) -> u64 {
+        Driver::garbage_lines(self)
+    }
+}
+
+/// Commands waiting for the service: the eye commands are looked at again while a cycle reads positions.
+pub trait Inbox<T> {
+    /// The next waiting command.
+    fn next(&mut self) -> Result<Option<T>, BusError>;
+    /// The newest waiting command; the older ones (and their wake-ups) are dropped.
+    fn newest(&mut self) -> Result<Option<T>, BusError>;
+}
+
+impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> for &Sub<T> {
+    fn next(&mut self) -> Result<Option<T>, BusError> {
+        self.receive()
+    }
+    fn newest(&mut self) -> Result<Option<T>, BusError> {
+        let mut latest = None;
+        self.drain(|c| latest = Some(c))?;
+        Ok(latest)
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    #[error(transparent)]
+    Driver(#[from] DriverError),
+    #[error(transparent)]
+    Bus(#[from] BusError),
+}
+
+/// Counters published in `health`.
+#[derive(Debug, Default)]
+struct Counters {
+    commands: u64,
+    stale: u64,
+    late_writes: u64,
+    invalid: u64,
+    clamped: u64,
+    deadline_miss: u64,
+    cycles: u64,
+    bus_bytes: u64,
+    bus_ns: u64,
+}
+
+/// Why the motors are holding rather than following commands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Hold {
+    Stale,
+    Invalid,
+    NoCommands,
+}
+
+/// At most one log line per second for events that can repeat every cycle.
+const LOG_PERIOD_NS: u64 = 1_000_000_000;
+
+/// What a cycle is published as.
+struct Origin {
+    t_ns: u64,
+    imu_seq: u64,
+    command_seq: u64,
+    outcome: u32,
+}
+
+/// The motor service: `D` the drives, `S` where `MotorState` goes, `H` where heartbeats go, `C` the clock
+/// (CLOCK_MONOTONIC ns).
+pub struct MotorService<D, S, H, C> {
+    driver: D,
+    deadline_ns: u64,
+    state_out: S,
+    health_out: H,
+    clock: C,
+    heartbeat: Heartbeat,
+    counters: Counters,
+    seq: u64,
+    /// The latest fresh neck command, waiting for the next eye cycle.
+    pending_neck: Option<NeckCommand>,
+    last_eye_ns: Option<u64>,
+    hold: Option<Hold>,
+    last_beat_ns: u64,
+    stale_before_write_log: LogLimit,
+    late_write_log: LogLimit,
+}
+
+impl<D, S, H, C> MotorService<D, S, H, C>
+where
+    D: Drives,
+    S: Publish<MotorState>,
+    H: Publish<Health>,
+    C: Fn() -> u64,
+{
+    /// A service whose commands go stale `deadline_ns` after their origin time.
+    pub fn new(driver: D, deadline_ns: u64, state_out: S, health_out: H, clock: C) -> Self {
+        Self {
+            driver,
+            deadline_ns,
+            state_out,
+            health_out,
+            clock,
+            heartbeat: Heartbeat::new(PROCESS),
+            counters: Counters::default(),
+            seq: 0,
+            pending_neck: None,
+            last_eye_ns: None,
+            hold: None,
+            last_beat_ns: 0,
+            stale_before_write_log: LogLimit::new(LOG_PERIOD_NS),
+            late_write_log: LogLimit::new(LOG_PERIOD_NS),
+        }
+    }
+
+    /// Runs the cycle for `c`, then for any newer command that arrived during its reads.
+    pub fn eye_commands(
+        &mut self,
+        c: EyeCommand,
+        eye: &mut impl Inbox<EyeCommand>,
+    ) -> Result<(), ServiceError> {
+        let mut next = Some(c);
+        while let Some(c) = next.take() {
+            next = self.eye_command(c, eye)?;
+            // Commands faster than a bus cycle keep this loop busy: the heartbeat must not wait for it.
+            if (self.clock)().saturating_sub(self.last_beat_ns) >= HEARTBEAT_PERIOD_NS {
+                self.beat();
+            }
+            if next.is_some()
+                && let Some(newer) = eye.newest()?
+            {
+                next = Some(newer);
+            }
+        }
+        Ok(())
+    }
+
+    fn eye_command(
+        &mut self,
+        c: EyeCommand,
+        eye: &mut impl Inbox<EyeCommand>,
+    ) -> Result<Option<EyeCommand>, DriverError> {
+        self.counters.commands += 1;
+        let now = (self.clock)();
+        self.last_eye_ns = Some(now);
+        let mut targets = [None; JOINTS];
+        let mut fresh_until = self.take_neck(now, &mut targets);
+        let outcome = match eye_verdict(&c, now, self.deadline_ns) {
+            Verdict::Execute => {
+                eye_targets(&c, &mut targets);
+                fresh_until = fresh_until.min(c.t_ns.saturating_add(self.deadline_ns));
+                self.set_hold(None);
+                motor_outcome::EXECUTED
+            }
+            Verdict::Stale(age) => {
+                self.counters.stale += 1;
+                if self.hold != Some(Hold::Stale) {
+                    tracing::warn!(
+                        seq = c.seq,
+                        age_ms = age as f64 / 1e6,
+                        "stale eye command: holding"
+                    );
+                }
+                self.set_hold(Some(Hold::Stale));
+                motor_outcome::STALE_HELD
+            }
+            Verdict::Invalid => {
+                self.counters.invalid += 1;
+                if self.hold != Some(Hold::Invalid) {
+                    tracing::warn!(seq = c.seq, "non-finite eye command: holding");
+                }
+                self.set_hold(Some(Hold::Invalid));
+                motor_outcome::INVALID_HELD
+            }
+        };
+        let origin = Origin {
+            t_ns: c.t_ns,
+            imu_seq: c.origin_imu_seq,
+            command_seq: c.seq,
+            outcome,
+        };
+        self.run_cycle(&targets, origin, fresh_until, Some(eye))
+    }
+
+    /// Moves the pending neck command's targets into `targets` if it is still fresh at `now`, and returns
+    /// when it goes stale (`u64::MAX` if there is none): the cycle that carries it must write before then.
+    fn take_neck(&mut self, now: u64, targets: &mut [Option<f64>; JOINTS]) -> u64 {
+        let Some(n) = self.pending_neck.take() else {
+            return u64::MAX;
+        };
+        match neck_verdict(&n, now, self.deadline_ns) {
+            Verdict::Execute => {
+                neck_targets(&n, targets);
+                n.t_ns.saturating_add(self.deadline_ns)
+            }
+            // It was checked on arrival, so only its age can have changed: it waited too long.
+            Verdict::Stale(_) | Verdict::Invalid => {
+                self.counters.stale += 1;
+                u64::MAX
+            }
+        }
+    }
+
+    pub fn neck_command(&mut self, c: NeckCommand) -> Result<(), DriverError> {
+        self.counters.commands += 1;
+        let now = (self.clock)();
+        let verdict = neck_verdict(&c, now, self.deadline_ns);
+        let outcome = match verdict {
+            Verdict::Execute => {
+                // A neck command sets every neck joint: the latest replaces the one waiting.
+                self.pending_neck = Some(c);
+                motor_outcome::NECK
+            }
+            Verdict::Stale(_) => {
+                self.counters.stale += 1;
+                motor_outcome::STALE_HELD
+            }
+            Verdict::Invalid => {
+                self.counters.invalid += 1;
+                motor_outcome::INVALID_HELD
+            }
+        };
+        let eyes_flowing = self
+            .last_eye_ns
+            .is_some_and(|t| now.saturating_sub(t) < self.deadline_ns);
+        if eyes_flowing {
+            return Ok(());
+        }
+        let mut targets = [None; JOINTS];
+        let fresh_until = self.take_neck(now, &mut targets);
+        let origin = Origin {
+            t_ns: c.t_ns,
+            imu_seq: 0,
+            command_seq: c.seq,
+            outcome,
+        };
+        self.run_cycle::<NoInbox>(&targets, origin, fresh_until, None)
+            .map(|_| ())
+    }
+
+    /// No eye command came within the deadline: hold, and run the neck command waiting for an eye cycle.
+    pub fn missed_deadline(&mut self) -> Result<(), DriverError> {
+        self.counters.deadline_miss += 1;
+        if self.hold.is_none() {
+            tracing::warn!(
+                deadline_ms = self.deadline_ns as f64 / 1e6,
+                "no eye command within the deadline: holding"
+            );
+            self.set_hold(Some(Hold::NoCommands));
+        }
+        if let Some(n) = self.pending_neck {
+            let mut targets = [None; JOINTS];
+            let fresh_until = self.take_neck((self.clock)(), &mut targets);
+            let origin = Origin {
+                t_ns: n.t_ns,
+                imu_seq: 0,
+                command_seq: n.seq,
+                outcome: motor_outcome::NECK,
+            };
+            self.run_cycle::<NoInbox>(&targets, origin, fresh_until, None)?;
+        }
+        Ok(())
+    }
+
+    fn set_hold(&mut self, hold: Option<Hold>) {
+        if self.hold.is_some() && hold.is_none() {
+            tracing::info!("following commands again");
+        }
+        self.hold = hold;
+    }
+
+    /// One bus cycle, published as `o`. Its bytes are not written after `fresh_until` (the moment the
+    /// oldest command it carries goes stale). With `eye`, the position reads stop as soon as a newer eye
+    /// command is waiting; that command is returned for the next cycle.
+    fn run_cycle<E: Inbox<EyeCommand>>(
+        &mut self,
+        targets: &[Option<f64>; JOINTS],
+        o: Origin,
+        fresh_until: u64,
+        mut eye: Option<&mut E>,
+    ) -> Result<Option<EyeCommand>, DriverError> {
+        let mut newer = None;
+        let newer_command = || {
+            if newer.is_none() {
+                newer = eye.as_mut().and_then(|e| e.next().ok().flatten());
+            }
+            newer.is_some()
+        };
+        let report = match self.driver.cycle(targets, fresh_until, newer_command)? {
+            Ok(r) => r,
+            Err(Refused::Stale) => {
+                if let Some(n) = self.stale_before_write_log.hit((self.clock)()) {
+                    tracing::warn!(
+                        seq = o.command_seq,
+                        since_last_log = n,
+                        "command went stale before the write: held"
+                    );
+                }
+                self.counters.stale += 1;
+                return Ok(newer);
+            }
+            Err(e @ Refused::NonFinite(_)) => {
+                // The verdict checks every value first, so this is a second line of defence.
+                tracing::error!("{e}: command refused");
+                self.counters.invalid += 1;
+                return Ok(newer);
+            }
+        };
+        if report.command_bytes > 0 && report.written_ns > fresh_until {
+            // It was fresh when the write started: the kernel (or the machine) held the write.
+            self.counters.late_writes += 1;
+            if let Some(n) = self.late_write_log.hit(report.written_ns) {
+                tracing::error!(
+                    seq = o.command_seq,
+                    late_ms = (report.written_ns - fresh_until) as f64 / 1e6,
+                    write_ms = (report.written_ns - report.write_start_ns) as f64 / 1e6,
+                    since_last_log = n,
+                    "command written past its deadline: the write started fresh and was held"
+                );
+            }
+        }
+        self.counters.cycles += 1;
+        self.counters.clamped += report.clamped as u64;
+        self.counters.bus_bytes += (report.tx_bytes + report.rx_bytes) as u64;
+        self.counters.bus_ns += report.end_ns - report.start_ns;
+        self.seq += 1;
+        let state = MotorState {
+            seq: self.seq,
+            t_ns: o.t_ns,
+            origin_imu_seq: o.imu_seq,
+            command_seq: o.command_seq,
+            written_ns: report.written_ns,
+            write_start_ns: report.write_start_ns,
+            bytes_written: report.tx_bytes as u32,
+            command_bytes: report.command_bytes as u32,
+            outcome: o.outcome,
+            _pad: 0,
+            joints: self.driver.joint_states(),
+        };
+        if let Err(e) = self.state_out.publish(state) {
+            tracing::warn!("motor_state: {e}");
+        }
+        Ok(newer)
+    }
+
+    /// Sends the heartbeat: degraded while holding or while a drive is faulty or silent.
+    pub fn beat(&mut self) {
+        self.last_beat_ns = (self.clock)();
+        let faulty = self
+            .driver
+            .joint_states()
+            .iter()
+            .any(|j| j.status & (joint_status::FAULT | joint_status::NO_REPLY) != 0);
+        let state = if self.hold.is_some() || faulty {
+            ProcState::Degraded
+        } else {
+            ProcState::Running
+        };
+        let d = self.driver.stats();
+        let c = &self.counters;
+        let h = self.heartbeat.beat(
+            state,
+            0,
+            &[
+                (counter::COMMANDS, c.commands),
+                (counter::STALE, c.stale),
+                (counter::LATE_WRITES, c.late_writes),
+                (counter::INVALID, c.invalid),
+                (counter::CLAMPED, c.clamped),
+                (counter::DEADLINE_MISS, c.deadline_miss),
+                (counter::NO_REPLY, d.no_reply),
+                (counter::FAULTS, d.faults),
+                (counter::GARBAGE, self.driver.garbage_lines() + d.unexpected),
+                (counter::LATE_BYTES, d.late_bytes),
+                (counter::UNTIMED_READS, d.untimed_reads),
+                (counter::CYCLES, c.cycles),
+                (counter::BUS_BYTES, c.bus_bytes),
+                (counter::BUS_US, c.bus_ns / 1000),
+            ],
+        );
+        if let Err(e) = self.health_out.publish(h) {
+            tracing::warn!("health: {e}");
+        }
+    }
+}
+
+/// The inbox of a cycle that no eye command may cut short (a neck command's own cycle).
+enum NoInbox {}
+
+impl Inbox<EyeCommand> for NoInbox {
+    fn next(&mut self) -> Result<Option<EyeCommand>, BusError> {
+        match *self {}
+    }
+    fn newest(&mut self) -> Result<Option<EyeCommand>, BusError> {
+        match *self {}
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use gaze_common::msg::EyeAngles;
+    use std::cell::{Cell, RefCell};
+    use std::collections::VecDeque;
+    use std::rc::Rc;
+
+    const DEADLINE: u64 = 40_000_000;
+    const MS: u64 = 1_000_000;
+
+    /// Eye commands waiting, shared with the script so that it can deliver one during a cycle's reads.
+    #[derive(Clone, Default)]
+    struct Queue(Rc<RefCell<VecDeque<EyeCommand>>>);
+
+    impl Inbox<EyeCommand> for Queue {
+        fn next(&mut self) -> Result<Option<EyeCommand>, BusError> {
+            Ok(self.0.borrow_mut().pop_front())
+        }
+        fn newest(&mut self) -> Result<Option<EyeCommand>, BusError> {
+            Ok(self.0.borrow_mut().drain(..).next_back())
+        }
+    }
+
+    /// What one cycle was asked to do.
+    #[derive(Debug, Clone, Copy)]
+    struct Asked {
+        targets: [Option<f64>; JOINTS],
+        fresh_until: u64,
+    }
+
+    /// How the next cycle goes.
+    #[derive(Debug, Clone, Copy, Default, PartialEq)]
+    enum Outcome {
+        #[default]
+        Written,
+        /// The last command byte went out this long after `fresh_until`.
+        WrittenLate(u64),
+        /// The clock was past `fresh_until` just before the write.
+        Stale,
+    }
+
+    /// The drives as a script: each cycle takes `now` from the shared clock and goes as `next` says.
+    struct ScriptedDrives {
+        now: Rc<Cell<u64>>,
+        asked: Vec<Asked>,
+        next: Outcome,
+        /// Delivered to `inbox` during the reads of the next cycles, one batch a cycle.
+        arriving: VecDeque<Vec<EyeCommand>>,
+        inbox: Queue,
+        /// How long each cycle takes on the clock.
+        cycle_ns: u64,
+        status: u32,
+    }
+
+    impl Drives for ScriptedDrives {
+        fn cycle(
+            &mut self,
+            targets: &[Option<f64>; JOINTS],
+            fresh_until_ns: u64,
+            mut newer_command: impl FnMut() -> bool,
+        ) -> Result<Result<CycleReport, Refused>, DriverError> {
+            self.asked.push(Asked {
+                targets: *targets,
+                fresh_until: fresh_until_ns,
+            });
+            let start = self.now.get();
+            let bytes = targets.iter().flatten().count() * 10;
+            let written = match std::mem::take(&mut self.next) {
+                Outcome::Stale => return Ok(Err(Refused::Stale)),
+                Outcome::WrittenLate(by) => fresh_until_ns + by,
+                Outcome::Written => start,
+            };
+            if let Some(batch) = self.arriving.pop_front() {
+                self.inbox.0.borrow_mut().extend(batch);
+            }
+            let cut_short = newer_command();
+            self.now.set(start + self.cycle_ns);
+            Ok(Ok(CycleReport {
+                start_ns: start,
+                write_start_ns: start,
+                written_ns: written,
+                command_bytes: bytes,
+                end_ns: start + self.cycle_ns,
+                tx_bytes: bytes + 8,
+                rx_bytes: if cut_short { 0 } else { 12 },
+                targets_sent: bytes / 10,
+                ..CycleReport::default()
+            }))
+        }
+        fn joint_states(&self) -> [JointState; JOINTS] {
+            [JointState {
+                status: self.status,
+                ..JointState::default()
+            }; JOINTS]
+        }
+        fn stats(&self) -> DriverStats {
+            DriverStats::default()
+        }
+        fn garbage_lines(&self) -> u64 {
+            0
+        }
+    }
+
+    type Service = MotorService<ScriptedDrives, Vec<MotorState>, Vec<Health>, Box<dyn Fn() -> u64>>;
+
+    struct Rig {
+        svc: Service,
+        now: Rc<Cell<u64>>,
+        inbox: Queue,
+    }
+
+    impl Rig {
+        fn new() -> Self {
+            let now = Rc::new(Cell::new(1_000 * MS));
+            let inbox = Queue::default();
+            let drives = ScriptedDrives {
+                now: now.clone(),
+                asked: Vec::new(),
+                next: Outcome::Written,
+                arriving: VecDeque::new(),
+                inbox: inbox.clone(),
+                cycle_ns: 2 * MS,
+                status: joint_status::ENABLED,
+            };
+            let clock = now.clone();
+            let clock: Box<dyn Fn() -> u64> = Box::new(move || clock.get());
+            Self {
+                svc: MotorService::new(drives, DEADLINE, Vec::new(), Vec::new(), clock),
+                now,
+                inbox,
+            }
+        }
+
+        fn now(&self) -> u64 {
+            self.now.get()
+        }
+
+        fn advance(&self, ns: u64) {
+            self.now.set(self.now.get() + ns);
+        }
+
+        fn eye(&mut self, c: EyeCommand) {
+            let mut inbox = self.inbox.clone();
+            self.svc.eye_commands(c, &mut inbox).unwrap();
+        }
+
+        fn asked(&self) -> &[Asked] {
+            &self.svc.driver.asked
+        }
+
+        fn states(&self) -> &[MotorState] {
+            &self.svc.state_out
+        }
+
+        /// The heartbeat it sends now.
+        fn beat(&mut self) -> Health {
+            self.svc.beat();
+            *self.svc.health_out.last().unwrap()
+        }
+    }
+
+    fn eye(seq: u64, t_ns: u64, a: f64) -> EyeCommand {
+        EyeCommand {
+            seq,
+            t_ns,
+            origin_imu_seq: seq + 100,
+            eyes: [EyeAngles {
+                angles: [a; 3],
+                rates: [0.0; 3],
+            }; 2],
+            ..Default::default()
+        }
+    }
+
+    fn neck(seq: u64, t_ns: u64, a: f64) -> NeckCommand {
+        NeckCommand {
+            seq,
+            t_ns,
+            angles: [a; 3],
+        }
+    }
+
+    fn count(h: &Health, name: &str) -> u64 {
+        h.counter(name).unwrap()
+    }
+
+    const NECK: std::ops::Range<usize> = 0..3;
+    const EYES: std::ops::Range<usize> = 3..JOINTS;
+
+    #[test]
+    fn a_fresh_eye_command_moves_the_eyes_and_is_published_with_its_origin() {
+        let mut r = Rig::new();
+        let t = r.now() - 5 * MS;
+        r.eye(eye(7, t, 0.1));
+        let a = r.asked()[0];
+        assert!(a.targets[EYES].iter().all(|&x| x == Some(0.1)));
+        assert!(a.targets[NECK].iter().all(Option::is_none));
+        assert_eq!(a.fresh_until, t + DEADLINE);
+        let s = r.states()[0];
+        assert_eq!(
+            (s.seq, s.t_ns, s.command_seq, s.origin_imu_seq),
+            (1, t, 7, 107)
+        );
+        assert_eq!(s.outcome, motor_outcome::EXECUTED);
+        let h = r.beat();
+        assert_eq!(h.state, ProcState::Running as u32);
+        assert_eq!(
+            (count(&h, counter::COMMANDS), count(&h, counter::CYCLES)),
+            (1, 1)
+        );
+        assert_eq!(count(&h, counter::BUS_BYTES), 60 + 8 + 12);
+        assert_eq!(count(&h, counter::BUS_US), 2_000);
+    }
+
+    #[test]
+    fn a_stale_command_is_not_written_and_is_counted_and_the_motors_hold() {
+        let mut r = Rig::new();
+        r.eye(eye(1, r.now() - DEADLINE - 1, 0.1));
+        assert!(
+            r.asked()[0].targets.iter().all(Option::is_none),
+            "nothing to write"
+        );
+        assert_eq!(r.states()[0].outcome, motor_outcome::STALE_HELD);
+        let h = r.beat();
+        assert_eq!(count(&h, counter::STALE), 1);
+        assert_eq!(h.state, ProcState::Degraded as u32);
+        // A fresh command ends the hold.
+        r.eye(eye(2, r.now(), 0.2));
+        assert_eq!(r.asked()[1].targets[3], Some(0.2));
+        assert_eq!(r.beat().state, ProcState::Running as u32);
+    }
+
+    #[test]
+    fn a_command_that_goes_stale_before_its_write_is_held_counted_and_not_published() {
+        let mut r = Rig::new();
+        r.svc.driver.next = Outcome::Stale;
+        r.eye(eye(1, r.now(), 0.1));
+        assert!(r.states().is_empty());
+        let h = r.beat();
+        assert_eq!(
+            (count(&h, counter::STALE), count(&h, counter::CYCLES)),
+            (1, 0)
+        );
+    }
+
+    #[test]
+    fn a_write_that_ends_past_the_deadline_is_a_late_write_not_a_stale_command() {
+        let mut r = Rig::new();
+        r.svc.driver.next = Outcome::WrittenLate(3 * MS);
+        let t = r.now();
+        r.eye(eye(1, t, 0.1));
+        assert_eq!(r.states()[0].written_ns, t + DEADLINE + 3 * MS);
+        assert_eq!(r.states()[0].outcome, motor_outcome::EXECUTED);
+        let h = r.beat();
+        assert_eq!(
+            (count(&h, counter::LATE_WRITES), count(&h, counter::STALE)),
+            (1, 0)
+        );
+        // Written on time, it is not late.
+        r.eye(eye(2, r.now(), 0.2));
+        assert_eq!(count(&r.beat(), counter::LATE_WRITES), 1);
+    }
+
+    #[test]
+    fn the_motors_hold_when_the_command_stream_stops_and_follow_when_it_returns() {
+        let mut r = Rig::new();
+        r.eye(eye(1, r.now(), 0.1));
+        r.advance(DEADLINE);
+        r.svc.missed_deadline().unwrap();
+        r.svc.missed_deadline().unwrap();
+        assert_eq!(r.asked().len(), 1, "holding runs no cycle");
+        let h = r.beat();
+        assert_eq!(h.state, ProcState::Degraded as u32);
+        assert_eq!(count(&h, counter::DEADLINE_MISS), 2);
+        r.eye(eye(2, r.now(), 0.2));
+        assert_eq!(r.beat().state, ProcState::Running as u32);
+    }
+
+    #[test]
+    fn a_neck_command_rides_on_the_next_eye_cycle_while_eye_commands_flow() {
+        let mut r = Rig::new();
+        r.eye(eye(1, r.now(), 0.1));
+        r.advance(5 * MS);
+        let tn = r.now();
+        r.svc.neck_command(neck(9, tn, 0.3)).unwrap();
+        assert_eq!(r.asked().len(), 1, "no cycle of its own");
+        r.advance(5 * MS);
+        let te = r.now() - MS;
+        r.eye(eye(2, te, 0.2));
+        let a = r.asked()[1];
+        assert!(a.targets[NECK].iter().all(|&x| x == Some(0.3)));
+        assert!(a.targets[EYES].iter().all(|&x| x == Some(0.2)));
+        assert_eq!(a.fresh_until, tn + DEADLINE, "the older command's deadline");
+        assert_eq!(r.states()[1].command_seq, 2);
+        // It went out once.
+        r.eye(eye(3, r.now(), 0.2));
+        assert!(r.asked()[2].targets[NECK].iter().all(Option::is_none));
+    }
+
+    #[test]
+    fn a_neck_command_gets_its_own_cycle_when_no_eye_commands_flow() {
+        let mut r = Rig::new();
+        r.svc.neck_command(neck(9, r.now(), 0.3)).unwrap();
+        let a = r.asked()[0];
+        assert!(a.targets[NECK].iter().all(|&x| x == Some(0.3)));
+        assert!(a.targets[EYES].iter().all(Option::is_none));
+        let s = r.states()[0];
+        assert_eq!(
+            (s.outcome, s.command_seq, s.origin_imu_seq),
+            (motor_outcome::NECK, 9, 0)
+        );
+        // Nor after the eye commands stopped.
+        r.eye(eye(1, r.now(), 0.1));
+        r.advance(DEADLINE);
+        r.svc.neck_command(neck(10, r.now(), 0.4)).unwrap();
+        assert_eq!(r.asked()[2].targets[0], Some(0.4));
+    }
+
+    #[test]
+    fn a_neck_command_that_waits_past_its_deadline_is_dropped_and_counted() {
+        let mut r = Rig::new();
+        r.eye(eye(1, r.now(), 0.1));
+        r.svc
+            .neck_command(neck(9, r.now() - DEADLINE + MS, 0.3))
+            .unwrap();
+        r.advance(2 * MS);
+        r.eye(eye(2, r.now(), 0.2));
+        assert!(r.asked()[1].targets[NECK].iter().all(Option::is_none));
+        assert_eq!(count(&r.beat(), counter::STALE), 1);
+    }
+
+    #[test]
+    fn a_neck_command_stale_or_invalid_on_arrival_is_counted_and_never_written() {
+        let mut r = Rig::new();
+        r.svc
+            .neck_command(neck(1, r.now() - DEADLINE - 1, 0.3))
+            .unwrap();
+        r.svc.neck_command(neck(2, r.now(), f64::NAN)).unwrap();
+        assert!(
+            r.asked()
+                .iter()
+                .all(|a| a.targets.iter().all(Option::is_none))
+        );
+        let h = r.beat();
+        assert_eq!(
+            (count(&h, counter::STALE), count(&h, counter::INVALID)),
+            (1, 1)
+        );
+    }
+
+    #[test]
+    fn a_missed_eye_deadline_runs_the_waiting_neck_command() {
+        let mut r = Rig::new();
+        r.eye(eye(1, r.now(), 0.1));
+        r.svc.neck_command(neck(9, r.now(), 0.3)).unwrap();
+        r.advance(DEADLINE / 2);
+        r.svc.missed_deadline().unwrap();
+        assert_eq!(r.asked()[1].targets[0], Some(0.3));
+        assert_eq!(r.states()[1].outcome, motor_outcome::NECK);
+    }
+
+    #[test]
+    fn a_newer_command_cuts_the_reads_short_and_only_the_newest_waiting_runs_next() {
+        let mut r = Rig::new();
+        let t = r.now();
+        r.svc.driver.arriving = [vec![eye(2, t, 0.2), eye(3, t, 0.3)]].into();
+        r.eye(eye(1, t, 0.1));
+        let seqs: Vec<u64> = r.states().iter().map(|s| s.command_seq).collect();
+        assert_eq!(seqs, [1, 3], "2 was superseded by 3 before its cycle");
+        assert_eq!(r.states()[0].bytes_written, 68);
+        assert_eq!(count(&r.beat(), counter::COMMANDS), 2);
+    }
+
+    #[test]
+    fn a_busy_command_stream_still_sends_heartbeats() {
+        let mut r = Rig::new();
+        r.svc.driver.cycle_ns = 30 * MS;
+        r.svc.beat();
+        let t = r.now();
+        // Each cycle's reads bring the next command: the loop never gets back to the WaitSet's tick.
+        r.svc.driver.arriving = (2..=8)
+            .map(|k| vec![eye(k, t + (k - 1) * 30 * MS, 0.1)])
+            .collect();
+        r.eye(eye(1, t, 0.1));
+        assert_eq!(r.states().len(), 8);
+        // 240 ms of cycles: a heartbeat after 120 ms and after 240 ms, besides the one before.
+        assert_eq!(r.svc.health_out.len(), 3);
+        assert_eq!(count(&r.svc.health_out[2], counter::CYCLES), 8);
+    }
+
+    #[test]
+    fn a_faulty_drive_degrades_the_heartbeat() {
+        let mut r = Rig::new();
+        r.svc.driver.status = joint_status::NO_REPLY;
+        assert_eq!(r.beat().state, ProcState::Degraded as u32);
+    }
+}
