@@ -2,13 +2,14 @@
 //! the pty), gaze-imu stamps the frame's arrival (`t_ns`) and publishes, this program receives.
 //! Prints the figures and writes `DIR/imu_hop.json`. A figure, not a test: it depends on the machine.
 //!
-//! `cargo build -p gaze-imu --release && cargo run -p gaze-imu --release --example imu_hop -- --out DIR`
+//! `cargo build -p gaze-imu --release && cargo run -p gaze-bench --release --example imu_hop -- --out DIR`
 
 use anyhow::{Context, Result};
 use gaze_common::bus::{Bus, Instance};
 use gaze_common::clock::now_ns;
 use gaze_common::topics::IMU;
-use gaze_sim::xsens_emu::{EmuOptions, FaultPlan, ImuSource, Measurement, SineMotion, spawn};
+use gaze_emu::xsens::{EmuOptions, FaultPlan, ImuSource, Measurement, SineMotion, spawn};
+use gaze_eval::percentiles::Percentiles;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -24,10 +25,6 @@ impl ImuSource for Timed {
         self.times.lock().unwrap().push(now_ns());
         self.inner.measure(t_s)
     }
-}
-
-fn percentile(sorted: &[f64], p: f64) -> f64 {
-    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
 }
 
 fn main() -> Result<()> {
@@ -64,7 +61,7 @@ fn main() -> Result<()> {
     )?;
     // The driver binary of this example's profile.
     let driver_path = gaze_test_support::binary("gaze-imu");
-    let config = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../config/devices/xsens.toml");
+    let config = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../config/devices/xsens.toml");
     let mut driver = std::process::Command::new(&driver_path)
         .arg("--config")
         .arg(config)
@@ -94,11 +91,10 @@ fn main() -> Result<()> {
         wire_in.push((s.t_ns - written) as f64 * 1e-3);
         total.push((rx - written) as f64 * 1e-3);
     }
-    wire_in.sort_by(f64::total_cmp);
-    total.sort_by(f64::total_cmp);
     let summary = |v: &[f64]| {
+        let p = Percentiles::of(v);
         serde_json::json!({
-            "p50_us": percentile(v, 0.5), "p99_us": percentile(v, 0.99), "max_us": v[v.len() - 1],
+            "p50_us": p.map(|p| p.p50), "p99_us": p.map(|p| p.p99), "max_us": p.map(|p| p.max),
         })
     };
     let json = serde_json::json!({

@@ -3,6 +3,7 @@
 use anyhow::Context;
 use gaze_common::bus::Sub;
 use gaze_common::msg::Health;
+use gaze_common::topics::heartbeat::motor;
 use serde::Serialize;
 use std::time::{Duration, Instant};
 
@@ -44,12 +45,12 @@ pub struct MotorBus {
 
 impl MotorBus {
     pub fn between(before: &Health, after: &Health, period_ms: f64) -> anyhow::Result<Self> {
-        let cycles = counter_growth(before, after, "cycles");
+        let cycles = counter_growth(before, after, motor::CYCLES);
         anyhow::ensure!(cycles > 0, "gaze-motor ran no cycles");
         let per = |name| counter_growth(before, after, name) as f64 / cycles as f64;
-        let wire_ms_per_cycle = per("bus_us") / 1e3;
+        let wire_ms_per_cycle = per(motor::BUS_US) / 1e3;
         Ok(Self {
-            bytes_per_cycle: round(per("bus_bytes"), 1),
+            bytes_per_cycle: round(per(motor::BUS_BYTES), 1),
             wire_ms_per_cycle: round(wire_ms_per_cycle, 3),
             utilization: round(wire_ms_per_cycle / period_ms, 3),
             cycles,
@@ -71,8 +72,13 @@ mod tests {
     #[test]
     fn bus_figures_are_per_cycle_growth() {
         let mut hb = Heartbeat::new("motor");
-        let counters =
-            |cycles, bytes, us| [("cycles", cycles), ("bus_bytes", bytes), ("bus_us", us)];
+        let counters = |cycles, bytes, us| {
+            [
+                (motor::CYCLES, cycles),
+                (motor::BUS_BYTES, bytes),
+                (motor::BUS_US, us),
+            ]
+        };
         let a = hb.beat(ProcState::Running, 0, &counters(100, 10_000, 1_000_000));
         let b = hb.beat(ProcState::Running, 0, &counters(160, 17_200, 1_600_000));
         let m = MotorBus::between(&a, &b, 16.667).unwrap();

@@ -1,5 +1,5 @@
 //! Stabilization metrics (docs/design.md, "What is measured") from sampled truth, independent of who produced
-//! it (the offline runner here, the recorder on a live run).
+//! it (the lab's offline and live runs, the recorder's report of a recording).
 //!
 //! Gaze error: the rotation between each camera's true orientation and the one that holds the target centred
 //! and upright (`Truth::gaze_error`, parts in `gaze_error_ypr`); the worse eye counts. Steady state: samples
@@ -14,12 +14,38 @@ use serde::Serialize;
 /// What to evaluate.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MetricsSpec {
+    /// Samples before this time (`Truth::sim_time_s`) are the transient and not counted.
     pub steady_from_s: f64,
     /// Stimulus frequency for gain and phase; `None` skips them (e.g. sums of sines).
     pub freq_hz: Option<f64>,
     /// Stimulated joint index in `order` (for Zyx: 0 yaw, 1 pitch, 2 roll).
     pub axis: usize,
     pub order: JointOrder,
+}
+
+impl MetricsSpec {
+    /// Counts from `steady_from_s`, fits gain and phase at `freq_hz` (if any) on joint `axis` of the default
+    /// (Zyx) gimbal order.
+    pub fn new(steady_from_s: f64, freq_hz: Option<f64>, axis: usize) -> Self {
+        Self {
+            steady_from_s,
+            freq_hz,
+            axis,
+            order: JointOrder::Zyx,
+        }
+    }
+
+    /// The same, for eyes whose gimbals turn in `order`.
+    pub fn with_order(self, order: JointOrder) -> Self {
+        Self { order, ..self }
+    }
+}
+
+impl Default for MetricsSpec {
+    /// Every sample, no gain or phase, roll (the axis most experiments stimulate) in Zyx order.
+    fn default() -> Self {
+        Self::new(0.0, None, 2)
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -165,12 +191,7 @@ mod tests {
                 sample(t, -0.1 * (w * t).sin(), 0.1 * (w * t).sin())
             })
             .collect();
-        let spec = MetricsSpec {
-            steady_from_s: 2.0,
-            freq_hz: Some(f),
-            axis: 2,
-            order: JointOrder::Zyx,
-        };
+        let spec = MetricsSpec::new(2.0, Some(f), 2);
         let m = compute(&truth, &spec).with_baseline(0.2f64.to_degrees() / 2f64.sqrt());
         assert!((m.gain.unwrap() - 0.5).abs() < 1e-3, "{m:?}");
         assert!(m.phase_deg.unwrap().abs() < 0.5, "{m:?}");

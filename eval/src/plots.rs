@@ -1,286 +1,63 @@
-//! PNG plots of a run (like the paper's Fig. 6 and 7) and of a sweep (Bode), with plotters and an embedded
-//! font (DejaVu Sans, `assets/`), so no system font is needed.
+//! PNG plots, with plotters and an embedded font (DejaVu Sans, `eval/assets/`, licence beside it): plotters'
+//! `ab_glyph` backend has no system font lookup, so the font ships with the code.
+//!
+//! - `runs`: one experiment's schemes overlaid (the paper's Fig. 6 and 7) and a frequency sweep (Bode);
+//! - `recording`: a recording's report (angles and gaze error with mode changes and restarts marked, the
+//!   wire-to-wire latency histogram).
 
-use gaze_common::geometry::{JointOrder, from_wxyz};
-use gaze_common::msg::Truth;
+pub mod recording;
+pub mod runs;
+
 use plotters::prelude::*;
 use std::path::Path;
-use std::sync::Once;
 
 static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+const FAMILY: &str = "sans-serif";
 
 #[derive(Debug, thiserror::Error)]
 #[error("plot {file}: {message}")]
 pub struct PlotError {
-    file: String,
-    message: String,
+    pub file: String,
+    pub message: String,
 }
 
-fn err(file: &Path, e: impl std::fmt::Display) -> PlotError {
-    PlotError {
+/// Turns a drawing error into a `PlotError` naming `file`.
+fn err(file: &Path) -> impl Fn(&dyn std::fmt::Display) -> PlotError + '_ {
+    move |e| PlotError {
         file: file.display().to_string(),
         message: e.to_string(),
     }
 }
 
+/// Registers the embedded font once per process. The font is known good; if it were rejected the plots
+/// would lose their text, not their curves, so that is a warning and not a failure.
 fn register_font() {
-    static ONCE: Once = Once::new();
+    static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
-        plotters::style::register_font("sans-serif", FontStyle::Normal, FONT)
-            .unwrap_or_else(|_| panic!("embedded DejaVuSans.ttf is a valid font"));
+        if plotters::style::register_font(FAMILY, FontStyle::Normal, FONT).is_err() {
+            tracing::warn!("embedded font rejected; plots will have no text");
+        }
     });
 }
 
-const COLORS: [RGBColor; 10] = [
-    RGBColor(120, 120, 120),
-    RGBColor(230, 120, 20),
-    RGBColor(30, 120, 200),
-    RGBColor(200, 40, 40),
-    RGBColor(20, 160, 60),
-    RGBColor(140, 60, 180),
-    RGBColor(240, 190, 40),
-    RGBColor(20, 190, 200),
-    RGBColor(240, 110, 170),
-    RGBColor(0, 0, 0),
-];
-
-/// At most this many points per curve.
-const MAX_POINTS: usize = 3000;
-
-type Series<'a> = (&'a str, &'a [Truth]);
-
-fn decimate(tr: &[Truth]) -> impl Iterator<Item = &Truth> {
-    let step = tr.len().div_ceil(MAX_POINTS).max(1);
-    tr.iter().step_by(step)
+/// A short line of `color`, for a legend entry.
+fn legend_mark(color: RGBColor, width: u32) -> impl Fn((i32, i32)) -> PathElement<(i32, i32)> {
+    move |(x, y)| PathElement::new([(x, y), (x + 18, y)], color.stroke_width(width))
 }
 
-/// Head, eye-in-head and eye-in-space angles (left eye) per axis against time, every mode overlaid.
-pub fn time_series(
+/// The legend box every plot draws.
+fn draw_legend<'a, DB: DrawingBackend + 'a, CT: plotters::coord::CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    position: SeriesLabelPosition,
+    font_size: u32,
     file: &Path,
-    title: &str,
-    runs: &[Series],
-    order: JointOrder,
 ) -> Result<(), PlotError> {
-    register_font();
-    let root = BitMapBackend::new(file, (1800, 1150)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| err(file, e))?;
-    let root = root
-        .titled(title, ("sans-serif", 26))
-        .map_err(|e| err(file, e))?;
-    let cells = root.split_evenly((3, 3));
-    let axes = ["yaw", "pitch", "roll"];
-    let kinds = ["head", "eye in head", "eye in space"];
-    let value = |t: &Truth, kind: usize, axis: usize| -> f64 {
-        match kind {
-            0 => [t.head_rpy[2], t.head_rpy[1], t.head_rpy[0]][axis],
-            1 => t.eye_in_head[0][axis],
-            _ => order.decompose(&from_wxyz(t.eye_quat[0])).angles[axis],
-        }
-        .to_degrees()
-    };
-    let (t0, t1) = runs
-        .first()
-        .and_then(|(_, tr)| Some((tr.first()?.sim_time_s, tr.last()?.sim_time_s)))
-        .unwrap_or((0.0, 1.0));
-    for (i, cell) in cells.iter().enumerate() {
-        let (axis, kind) = (i / 3, i % 3);
-        let mut lo = f64::INFINITY;
-        let mut hi = f64::NEG_INFINITY;
-        for (_, tr) in runs {
-            for t in decimate(tr) {
-                let v = value(t, kind, axis);
-                lo = lo.min(v);
-                hi = hi.max(v);
-            }
-        }
-        let pad = ((hi - lo) * 0.1).max(0.05);
-        let mut chart = ChartBuilder::on(cell)
-            .caption(
-                format!("{} {} (deg)", kinds[kind], axes[axis]),
-                ("sans-serif", 18),
-            )
-            .margin(8)
-            .x_label_area_size(28)
-            .y_label_area_size(50)
-            .build_cartesian_2d(t0..t1, (lo - pad)..(hi + pad))
-            .map_err(|e| err(file, e))?;
-        chart
-            .configure_mesh()
-            .x_desc("t (s)")
-            .label_style(("sans-serif", 13))
-            .draw()
-            .map_err(|e| err(file, e))?;
-        for (m, (name, tr)) in runs.iter().enumerate() {
-            let color = COLORS[m % COLORS.len()];
-            let s = chart
-                .draw_series(LineSeries::new(
-                    decimate(tr).map(|t| (t.sim_time_s, value(t, kind, axis))),
-                    color.stroke_width(2),
-                ))
-                .map_err(|e| err(file, e))?;
-            if i == 0 {
-                s.label(*name).legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(3))
-                });
-            }
-        }
-        if i == 0 {
-            chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.8))
-                .border_style(BLACK)
-                .label_font(("sans-serif", 14))
-                .draw()
-                .map_err(|e| err(file, e))?;
-        }
-    }
-    root.present().map_err(|e| err(file, e))
-}
-
-/// Gaze error (worse of the two eyes, degrees, log scale) against time, every mode overlaid.
-pub fn gaze_error(file: &Path, title: &str, runs: &[Series]) -> Result<(), PlotError> {
-    register_font();
-    let root = BitMapBackend::new(file, (1400, 700)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| err(file, e))?;
-    let (t0, t1) = runs
-        .first()
-        .and_then(|(_, tr)| Some((tr.first()?.sim_time_s, tr.last()?.sim_time_s)))
-        .unwrap_or((0.0, 1.0));
-    let y = |t: &Truth| t.gaze_error[0].max(t.gaze_error[1]).to_degrees().max(1e-4);
-    let hi = runs
-        .iter()
-        .flat_map(|(_, tr)| decimate(tr).map(y))
-        .fold(0.01f64, f64::max);
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 24))
-        .margin(12)
-        .x_label_area_size(36)
-        .y_label_area_size(60)
-        .build_cartesian_2d(t0..t1, (1e-3..hi * 1.5).log_scale())
-        .map_err(|e| err(file, e))?;
-    chart
-        .configure_mesh()
-        .x_desc("t (s)")
-        .y_desc("gaze error, worse eye (deg)")
-        .label_style(("sans-serif", 14))
-        .draw()
-        .map_err(|e| err(file, e))?;
-    for (m, (name, tr)) in runs.iter().enumerate() {
-        let color = COLORS[m % COLORS.len()];
-        chart
-            .draw_series(LineSeries::new(
-                decimate(tr).map(|t| (t.sim_time_s, y(t))),
-                color.stroke_width(2),
-            ))
-            .map_err(|e| err(file, e))?
-            .label(*name)
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(3))
-            });
-    }
     chart
         .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
+        .position(position)
+        .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
-        .label_font(("sans-serif", 15))
+        .label_font((FAMILY, font_size))
         .draw()
-        .map_err(|e| err(file, e))?;
-    root.present().map_err(|e| err(file, e))
-}
-
-/// One curve of a Bode plot: (frequency, value) points.
-pub struct Curve {
-    pub name: String,
-    pub points: Vec<(f64, f64)>,
-}
-
-/// Residual ratio, gain and phase against frequency (log axes), one curve per mode and rate.
-pub fn bode(
-    file: &Path,
-    title: &str,
-    panels: &[(&str, bool, Vec<Curve>)],
-) -> Result<(), PlotError> {
-    register_font();
-    let root = BitMapBackend::new(file, (1400, 400 * panels.len() as u32)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| err(file, e))?;
-    let root = root
-        .titled(title, ("sans-serif", 24))
-        .map_err(|e| err(file, e))?;
-    let cells = root.split_evenly((panels.len(), 1));
-    for (cell, (label, log_y, curves)) in cells.iter().zip(panels) {
-        let pts = || {
-            curves
-                .iter()
-                .flat_map(|c| c.points.iter())
-                .filter(|p| p.1.is_finite())
-        };
-        let (f0, f1) = pts().fold((f64::INFINITY, 0.0f64), |(a, b), p| {
-            (a.min(p.0), b.max(p.0))
-        });
-        let (lo, hi) = pts().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
-            (a.min(p.1), b.max(p.1))
-        });
-        if !f0.is_finite() || !lo.is_finite() {
-            continue;
-        }
-        let mut chart = ChartBuilder::on(cell);
-        chart.margin(10).x_label_area_size(32).y_label_area_size(60);
-        let x = (f0 * 0.9..f1 * 1.1).log_scale();
-        macro_rules! draw {
-            ($chart:expr) => {{
-                let mut chart = $chart;
-                chart
-                    .configure_mesh()
-                    .x_desc("frequency (Hz)")
-                    .y_desc(*label)
-                    .x_label_formatter(&|v: &f64| format!("{v:.3}"))
-                    .y_label_formatter(&|v: &f64| format!("{v:.3}"))
-                    .label_style(("sans-serif", 14))
-                    .draw()
-                    .map_err(|e| err(file, e))?;
-                for (m, c) in curves.iter().enumerate() {
-                    let color = COLORS[m % COLORS.len()];
-                    let p: Vec<(f64, f64)> = c
-                        .points
-                        .iter()
-                        .copied()
-                        .filter(|p| p.1.is_finite())
-                        .collect();
-                    chart
-                        .draw_series(LineSeries::new(p.clone(), color.stroke_width(2)))
-                        .map_err(|e| err(file, e))?
-                        .label(c.name.clone())
-                        .legend(move |(x, y)| {
-                            PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(3))
-                        });
-                    chart
-                        .draw_series(p.into_iter().map(|q| Circle::new(q, 3, color.filled())))
-                        .map_err(|e| err(file, e))?;
-                }
-                chart
-                    .configure_series_labels()
-                    .background_style(WHITE.mix(0.8))
-                    .border_style(BLACK)
-                    .label_font(("sans-serif", 13))
-                    .draw()
-                    .map_err(|e| err(file, e))?;
-            }};
-        }
-        if *log_y {
-            let lo = lo.max(1e-4);
-            draw!(
-                chart
-                    .build_cartesian_2d(x, (lo * 0.7..hi * 1.4).log_scale())
-                    .map_err(|e| err(file, e))?
-            );
-        } else {
-            let pad = ((hi - lo) * 0.1).max(1.0);
-            draw!(
-                chart
-                    .build_cartesian_2d(x, (lo - pad)..(hi + pad))
-                    .map_err(|e| err(file, e))?
-            );
-        }
-    }
-    root.present().map_err(|e| err(file, e))
+        .map_err(|e| err(file)(&e))
 }

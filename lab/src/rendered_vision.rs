@@ -1,42 +1,15 @@
 //! The cameras through pixels: each view is rendered and the real tracker finds the target in it. The live
-//! simulator publishes these frames to a gaze-tracker process; the offline runner (`gaze-experiment
-//! --render`) calls the same renderer and tracker in process instead of the observation model.
+//! simulator publishes the same frames (`gaze_plant::camera_render`) to a gaze-tracker process; the offline
+//! runner (`gaze-experiment --render`) calls the renderer and the tracker in process instead of the
+//! observation model.
 
-use crate::plant::PlantConfig;
-use crate::plant::camera::{View, Vision};
-use crate::render::{RenderConfig, Renderer, Scene};
 use gaze_common::geometry::Vec3;
 use gaze_common::msg::TargetObs;
+use gaze_plant::PlantConfig;
+use gaze_plant::camera::{View, Vision};
+use gaze_plant::camera_render::{camera_pose, renderer, scene};
+use gaze_plant::render::{Renderer, Scene};
 use gaze_tracker::{Algo, Tracker};
-use nalgebra::{Isometry3, Translation3, UnitQuaternion};
-
-/// The renderer of one camera of the plant, seeing the screen the target is on.
-pub fn renderer(plant: &PlantConfig, target: &Vec3, seed: u64) -> Renderer {
-    let mut rc = RenderConfig {
-        intrinsics: plant.camera.intrinsics(),
-        exposure_s: plant.camera.exposure_s,
-        seed,
-        ..RenderConfig::default()
-    };
-    rc.screen.distance_m = target.x;
-    Renderer::new(rc)
-}
-
-/// The paper's target (a triangle with a red dot at its centroid) at the plant's target position.
-pub fn scene(target: &Vec3) -> Scene {
-    Scene {
-        centre_m: [target.y, target.z],
-        ..Scene::default()
-    }
-}
-
-/// A camera pose as the renderer takes it.
-pub fn camera_pose(view: &View) -> Isometry3<f64> {
-    Isometry3::from_parts(
-        Translation3::from(view.position),
-        UnitQuaternion::from_rotation_matrix(&view.camera),
-    )
-}
 
 /// Renderer + tracker as a `Vision` for the offline runner.
 pub struct RenderedVision {
@@ -77,13 +50,13 @@ impl Vision for RenderedVision {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::plant::{Plant, stimulus::Stimulus};
     use gaze_common::msg::Eye;
+    use gaze_plant::{Plant, stimulus::Stimulus};
 
     fn plant() -> Plant {
         let cfg: PlantConfig = gaze_common::config::load(std::path::Path::new(concat!(
             env!("CARGO_MANIFEST_DIR"),
-            "/../../config/plant.toml"
+            "/../config/plant.toml"
         )))
         .unwrap();
         Plant::new(cfg, Stimulus::new(&[], 0.5, 1.0, 0.0, 0.0, 10.0), 1.0)

@@ -6,102 +6,36 @@
 //! bytes arrive; the encoders are read back after them. Each camera exposes at `fps`, and its observation
 //! reaches the fusion half an exposure plus `processing_delay_s` after the exposure's middle.
 
-use crate::plant::camera::{View, Vision};
-use crate::plant::imu::ImuModel;
-use crate::plant::stimulus::{Component, Stimulus};
-use crate::plant::{Plant, PlantConfig, from_ns, to_ns};
-use gaze_common::config::{Invalid, Validate, in_range};
 use gaze_common::geometry::to_wxyz;
 use gaze_common::msg::{
     EYE_JOINT_BASE, Eye, ImuSample, MotorState, TargetObs, Truth, imu_flags, joint_status,
 };
+use gaze_eval::metrics::MetricsSpec;
 use gaze_fusion::{Fusion, FusionConfig, Scheme};
+use gaze_plant::camera::{ObservationModel, View, Vision};
+use gaze_plant::experiment::Experiment;
+use gaze_plant::imu::ImuModel;
+use gaze_plant::stimulus::Stimulus;
+use gaze_plant::{Plant, PlantConfig, from_ns, to_ns};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use serde::Deserialize;
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
-/// `config/experiments/NAME.toml`.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Experiment {
-    pub description: String,
-    pub duration_s: f64,
-    /// Head still at the start (sensor start-up), s.
-    pub settle_s: f64,
-    /// Fade-in of the motion, s.
-    pub ramp_s: f64,
-    /// Metrics count from here, s.
-    pub steady_after_s: f64,
-    /// Stimulated eye axis for gain and phase: "yaw", "pitch" or "roll".
-    pub axis: String,
-    pub target_distance_m: f64,
-    /// Default stimulus frequency (`--freq` overrides it).
-    pub freq_hz: f64,
-    pub stimulus: Vec<Component>,
-    pub sweep: Sweep,
+/// What the metrics of a run of `exp` on `plant` count: from the experiment's steady time, on its axis in the
+/// plant's gimbal order, with gain and phase fitted at `freq_hz` (`None`: not fitted).
+pub fn metrics_spec(exp: &Experiment, plant: &PlantConfig, freq_hz: Option<f64>) -> MetricsSpec {
+    MetricsSpec::new(exp.steady_after_s, freq_hz, exp.axis_index().unwrap_or(2))
+        .with_order(plant.joint_order)
 }
 
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Sweep {
-    pub freqs_hz: Vec<f64>,
-    /// Periods simulated per frequency after the settle time (bounded below and above).
-    pub periods: f64,
-    pub min_duration_s: f64,
-    pub max_duration_s: f64,
-    /// Above this frequency the amplitude scales as 1/f, keeping peak velocity constant, Hz.
-    pub constant_velocity_above_hz: f64,
-}
-
-impl Validate for Experiment {
-    fn validate(&self) -> Result<(), Invalid> {
-        in_range("duration_s", self.duration_s, 1.0, 36_000.0)?;
-        in_range("settle_s", self.settle_s, 0.0, 60.0)?;
-        in_range("ramp_s", self.ramp_s, 0.0, 60.0)?;
-        in_range("steady_after_s", self.steady_after_s, 0.0, self.duration_s)?;
-        in_range("target_distance_m", self.target_distance_m, 0.1, 100.0)?;
-        in_range("freq_hz", self.freq_hz, 0.001, 50.0)?;
-        if self.axis_index().is_none() {
-            return Err(Invalid::new("axis", "expected yaw, pitch or roll"));
-        }
-        for (i, c) in self.stimulus.iter().enumerate() {
-            c.validate()
-                .map_err(|e| e.within(&format!("stimulus[{i}]")))?;
-        }
-        for (i, f) in self.sweep.freqs_hz.iter().enumerate() {
-            in_range(&format!("sweep.freqs_hz[{i}]"), *f, 0.001, 50.0)?;
-        }
-        in_range("sweep.periods", self.sweep.periods, 1.0, 1000.0)?;
-        in_range(
-            "sweep.min_duration_s",
-            self.sweep.min_duration_s,
-            1.0,
-            3600.0,
-        )?;
-        in_range(
-            "sweep.max_duration_s",
-            self.sweep.max_duration_s,
-            self.sweep.min_duration_s,
-            36_000.0,
-        )?;
-        in_range(
-            "sweep.constant_velocity_above_hz",
-            self.sweep.constant_velocity_above_hz,
-            0.01,
-            50.0,
-        )
-    }
-}
-
-impl Experiment {
-    /// Index of the stimulated axis in the (default Zyx) joint order.
-    pub fn axis_index(&self) -> Option<usize> {
-        ["yaw", "pitch", "roll"]
-            .iter()
-            .position(|a| *a == self.axis)
-    }
+/// The cameras' observation model of an offline run (`gaze_plant::camera::ObservationModel`), its noise
+/// stream a function of `seed` alone, so every scheme of a comparison sees the same noise.
+pub fn observation_model(plant: &PlantConfig, seed: u64) -> ObservationModel {
+    ObservationModel::new(
+        plant.camera.clone(),
+        ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_ca3e),
+    )
 }
 
 /// One run's settings beyond the experiment file.

@@ -2,17 +2,18 @@
 //! themselves are measured by `scripts/gaze experiment` and reported in the issue note).
 
 use gaze_common::config::load;
+use gaze_eval::metrics::{self, MetricsSpec, ModeMetrics};
 use gaze_fusion::{FusionConfig, Scheme};
-use gaze_sim::metrics::{self, MetricsSpec, ModeMetrics};
-use gaze_sim::plant::PlantConfig;
-use gaze_sim::plant::camera::ObservationModel;
-use gaze_sim::runner::{Experiment, RunOptions, run};
+use gaze_lab::runner::{RunOptions, run};
+use gaze_plant::PlantConfig;
+use gaze_plant::camera::ObservationModel;
+use gaze_plant::experiment::Experiment;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::path::{Path, PathBuf};
 
 fn config_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../config")
 }
 
 fn configs(name: &str) -> (PlantConfig, FusionConfig, Experiment) {
@@ -71,9 +72,7 @@ fn measure(
     };
     let spec = MetricsSpec {
         steady_from_s: exp.steady_after_s.min(duration / 2.0),
-        freq_hz: Some(freq),
-        axis: exp.axis_index().unwrap(),
-        order: plant.joint_order,
+        ..gaze_lab::runner::metrics_spec(exp, plant, Some(freq))
     };
     let mut out = Vec::new();
     let mut off = None;

@@ -1,13 +1,14 @@
 //! The real gaze-imu process against the Xsens emulator on a real pseudo-terminal, observed on the bus.
-//! The emulator runs in this test process (gaze-sim's library), so its own counts are exact and at hand.
+//! The emulator runs in this test process (gaze-emu's library), so its own counts are exact and at hand.
 
 use gaze_common::bus::{Bus, Instance, Sub};
 use gaze_common::msg::{Health, ImuSample, imu_flags};
+use gaze_common::topics::heartbeat::imu;
 use gaze_common::topics::{HEALTH, IMU};
-use gaze_sim::xsens_emu::{
+use gaze_emu::xsens::{
     EmuHandle, EmuOptions, Fault, FaultPlan, ImuSource, Measurement, SineMotion, spawn,
 };
-use gaze_test_support::{ChildGuard, ScratchInstance};
+use gaze_test_support::{ChildGuard, ScratchInstance, binary};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::atomic::Ordering;
@@ -47,7 +48,7 @@ fn start_driver(instance: &Instance, link: &Path) -> ChildGuard {
 }
 
 fn start_driver_with(instance: &Instance, link: &Path, config: &Path) -> ChildGuard {
-    let child = Command::new(env!("CARGO_BIN_EXE_gaze-imu"))
+    let child = Command::new(binary("gaze-imu"))
         .arg("--config")
         .arg(config)
         .arg("--port")
@@ -60,7 +61,7 @@ fn start_driver_with(instance: &Instance, link: &Path, config: &Path) -> ChildGu
 }
 
 fn shipped_config() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/devices/xsens.toml")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/devices/xsens.toml")
 }
 
 /// Everything the driver publishes, as this test saw it.
@@ -92,7 +93,7 @@ impl Observer {
         let mut last = None;
         self.health
             .drain(|h| {
-                if h.name.as_str() == "imu" {
+                if h.name.as_str() == gaze_imu::service::PROCESS {
                     last = Some(h);
                 }
             })
@@ -130,7 +131,7 @@ impl Observer {
             o.samples.len() >= n
                 && o.last_health
                     .as_ref()
-                    .and_then(|h| h.counter("published"))
+                    .and_then(|h| h.counter(imu::PUBLISHED))
                     .is_some_and(|p| p as usize >= n)
         });
         assert!(
@@ -210,19 +211,19 @@ fn ten_seconds_of_streaming_lose_nothing() {
         "600 samples at 60 Hz took {span_s} s"
     );
     for c in [
-        "bad_checksum",
-        "truncated",
-        "bad_length",
-        "garbage_bytes",
-        "bad_mtdata",
-        "rejected",
-        "counter_gaps",
-        "missed_samples",
+        imu::BAD_CHECKSUM,
+        imu::TRUNCATED,
+        imu::BAD_LENGTH,
+        imu::GARBAGE_BYTES,
+        imu::BAD_MTDATA,
+        imu::REJECTED,
+        imu::COUNTER_GAPS,
+        imu::MISSED_SAMPLES,
     ] {
         assert_eq!(obs.counter(c), 0, "{c}");
     }
-    assert_eq!(obs.counter("published"), 600);
-    assert_eq!(obs.counter("setups"), 1);
+    assert_eq!(obs.counter(imu::PUBLISHED), 600);
+    assert_eq!(obs.counter(imu::SETUPS), 1);
     drop(obs);
     let left = gaze_common::bus::leftover_resources(&instance);
     assert!(left.is_empty(), "shared memory left behind: {left:?}");
@@ -263,20 +264,23 @@ fn faulty_frames_are_counted_and_never_published() {
     assert_eq!(stats.good as usize, delivered.len());
     // Every good frame arrived, and nothing else.
     assert_eq!(counters(&obs.samples), delivered);
-    assert_eq!(obs.counter("published"), stats.good);
+    assert_eq!(obs.counter(imu::PUBLISHED), stats.good);
     // Every bad one is counted as what it was.
-    assert_eq!(obs.counter("bad_checksum"), stats.bad_checksum);
-    assert_eq!(obs.counter("truncated"), stats.truncated);
-    assert!(obs.counter("garbage_bytes") >= stats.garbage_bytes);
-    assert_eq!(obs.counter("counter_gaps"), gaps);
-    assert_eq!(obs.counter("missed_samples"), lost as u64);
+    assert_eq!(obs.counter(imu::BAD_CHECKSUM), stats.bad_checksum);
+    assert_eq!(obs.counter(imu::TRUNCATED), stats.truncated);
+    assert!(obs.counter(imu::GARBAGE_BYTES) >= stats.garbage_bytes);
+    assert_eq!(obs.counter(imu::COUNTER_GAPS), gaps);
+    assert_eq!(obs.counter(imu::MISSED_SAMPLES), lost as u64);
     let flagged = obs
         .samples
         .iter()
         .filter(|s| s.flags & imu_flags::COUNTER_GAP != 0)
         .count() as u64;
     assert_eq!(flagged, gaps);
-    assert_eq!(obs.counter("bad_length") + obs.counter("bad_mtdata"), 0);
+    assert_eq!(
+        obs.counter(imu::BAD_LENGTH) + obs.counter(imu::BAD_MTDATA),
+        0
+    );
 }
 
 /// Every 7th measurement has a NaN rate, every 11th an impossible acceleration.
@@ -318,14 +322,14 @@ fn non_finite_and_impossible_values_never_reach_the_bus() {
     let _driver = start_driver(&instance, &dir.link());
     let ok = obs.until(Duration::from_secs(30), |o| {
         o.last_health.as_ref().is_some_and(|h| {
-            h.counter("published").unwrap_or(0) + h.counter("rejected").unwrap_or(0) >= 120
+            h.counter(imu::PUBLISHED).unwrap_or(0) + h.counter(imu::REJECTED).unwrap_or(0) >= 120
         })
     });
     assert!(ok, "heartbeat {:?}", obs.last_health);
     obs.until(Duration::from_millis(300), |_| false);
     let stats = emu.stop().unwrap();
     assert_eq!(stats.good, 120);
-    let rejected = obs.counter("rejected");
+    let rejected = obs.counter(imu::REJECTED);
     assert!(
         rejected >= 120 / 7,
         "at least every 7th measurement (power-on frames come first): {rejected}"
@@ -358,9 +362,13 @@ fn the_stream_resumes_after_the_pty_closes_and_reopens() {
     // Two sessions, each counted from 0 by the device after GoToMeasurement.
     let want: Vec<u32> = (0..120).chain(0..120).collect();
     assert_eq!(counters(&obs.samples), want);
-    assert_eq!(obs.counter("opens"), 2);
-    assert_eq!(obs.counter("setups"), 2);
-    assert_eq!(obs.counter("counter_gaps"), 0, "a new session is not a gap");
+    assert_eq!(obs.counter(imu::OPENS), 2);
+    assert_eq!(obs.counter(imu::SETUPS), 2);
+    assert_eq!(
+        obs.counter(imu::COUNTER_GAPS),
+        0,
+        "a new session is not a gap"
+    );
     // seq runs on across the reopen: consumers see one stream.
     assert!(obs.samples.windows(2).all(|w| w[1].seq == w[0].seq + 1));
 }
@@ -379,13 +387,13 @@ fn a_device_that_falls_silent_is_reopened_and_configured_again() {
     // again (wide margin: the machine may be loaded).
     let again = obs.until(Duration::from_secs(20), |o| {
         o.last_health.as_ref().is_some_and(|h| {
-            h.counter("opens").unwrap_or(0) >= 2 && h.counter("setups").unwrap_or(0) >= 2
+            h.counter(imu::OPENS).unwrap_or(0) >= 2 && h.counter(imu::SETUPS).unwrap_or(0) >= 2
         })
     });
     assert!(again, "never reconfigured: {:?}", obs.last_health);
     emu.stop().unwrap();
     assert_eq!(obs.samples.len(), 60, "nothing published from silence");
-    assert_eq!(obs.counter("counter_gaps"), 0);
+    assert_eq!(obs.counter(imu::COUNTER_GAPS), 0);
 }
 
 /// With Euler angles or a matrix on the wire, the published quaternion still carries the measured gravity
@@ -441,11 +449,11 @@ struct ScriptedDevice {
 
 impl ScriptedDevice {
     fn start(link: &Path, samples: u64) -> Self {
+        use gaze_emu::xsens::{Device, State};
         use gaze_imu::message::{Command as XCommand, ErrorCode, mid};
-        use gaze_sim::xsens_emu::{Device, State};
         use serialport::SerialPort;
         use std::io::{Read, Write};
-        let mut pty = gaze_sim::pty::open(Some(link)).unwrap();
+        let mut pty = gaze_emu::pty::open(Some(link)).unwrap();
         let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
         let flag = stop.clone();
         let thread = std::thread::spawn(move || {
@@ -509,22 +517,22 @@ fn a_refused_configuration_is_retried_and_stray_messages_while_measuring_are_ski
     let injected = device.stop();
     assert_eq!(injected, 60);
     // The Error to SetPeriod ended the first session; the port was opened again and configured.
-    assert_eq!(obs.counter("opens"), 2);
-    assert_eq!(obs.counter("setups"), 1);
+    assert_eq!(obs.counter(imu::OPENS), 2);
+    assert_eq!(obs.counter(imu::SETUPS), 1);
     // Unknown and Error messages while measuring are counted and skipped: the stream goes on.
     assert!(
-        obs.counter("ignored") >= injected,
+        obs.counter(imu::IGNORED) >= injected,
         "{}",
-        obs.counter("ignored")
+        obs.counter(imu::IGNORED)
     );
     assert_eq!(counters(&obs.samples), (0..90).collect::<Vec<u32>>());
-    assert_eq!(obs.counter("published"), 90);
+    assert_eq!(obs.counter(imu::PUBLISHED), 90);
     for c in [
-        "bad_checksum",
-        "truncated",
-        "bad_length",
-        "bad_mtdata",
-        "counter_gaps",
+        imu::BAD_CHECKSUM,
+        imu::TRUNCATED,
+        imu::BAD_LENGTH,
+        imu::BAD_MTDATA,
+        imu::COUNTER_GAPS,
     ] {
         assert_eq!(obs.counter(c), 0, "{c}");
     }

@@ -7,13 +7,15 @@
 
 use gaze_common::bus::{Bus, leftover_resources};
 use gaze_common::msg::{Mode, TargetObs};
-use gaze_common::topics::{EYE_COMMAND, HEALTH, TARGET};
+use gaze_common::topics::{EYE_COMMAND, HEALTH, TARGET, heartbeat};
+use gaze_eval::metrics::{self, MetricsSpec};
+use gaze_eval::percentiles::Percentiles;
 use gaze_fusion::{FusionConfig, Scheme};
-use gaze_sim::live::{self, LiveOptions};
-use gaze_sim::metrics::{self, MetricsSpec};
-use gaze_sim::plant::PlantConfig;
-use gaze_sim::plant::camera::ObservationModel;
-use gaze_sim::runner::{self, Experiment, RunOptions};
+use gaze_lab::live::{self, LiveOptions};
+use gaze_lab::runner::{self, RunOptions};
+use gaze_plant::PlantConfig;
+use gaze_plant::camera::ObservationModel;
+use gaze_plant::experiment::Experiment;
 use gaze_test_support::{ChildGuard, ScratchInstance, bin_dir, binary};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -59,12 +61,7 @@ fn load_configs(exp: &str) -> (PlantConfig, FusionConfig, Experiment) {
 }
 
 fn spec(plant: &PlantConfig, exp: &Experiment, freq: f64) -> MetricsSpec {
-    MetricsSpec {
-        steady_from_s: exp.steady_after_s,
-        freq_hz: Some(freq),
-        axis: exp.axis_index().unwrap(),
-        order: plant.joint_order,
-    }
+    runner::metrics_spec(exp, plant, Some(freq))
 }
 
 /// Residual RMS (deg) of a live run and of the offline runner on the same experiment and seed.
@@ -99,13 +96,12 @@ fn live_and_offline(scheme: Scheme, exp_name: &str, freq: f64, duration: f64) ->
     );
     let s = spec(&plant, &exp, freq);
     let live_m = metrics::compute(&run.truth, &s);
-    let mut lat = run.wire_to_wire_us.clone();
-    lat.sort_by(f64::total_cmp);
+    let lat = Percentiles::of(&run.wire_to_wire_us);
     eprintln!(
         "live {}: {live_m:?}; wire-to-wire p50 {:.0} µs over {} commands; commands per mode {:?}",
         scheme.name(),
-        lat.get(lat.len() / 2).copied().unwrap_or(f64::NAN),
-        lat.len(),
+        lat.map_or(f64::NAN, |p| p.p50),
+        lat.map_or(0, |p| p.count),
         run.commands_per_mode
     );
     let live_rms = live_m.residual_rms_deg;
@@ -304,8 +300,10 @@ fn fusion_vision_losses(health: &Heartbeats) -> (u64, u32) {
     wait_for("a heartbeat of fusion", Duration::from_secs(30), || {
         health
             .drain(|h| {
-                if h.name.as_str() == "fusion" {
-                    latest = h.counter("vision_losses").map(|v| (v, h.pid));
+                if h.name.as_str() == gaze_fusion::service::PROCESS {
+                    latest = h
+                        .counter(heartbeat::fusion::VISION_LOSSES)
+                        .map(|v| (v, h.pid));
                 }
             })
             .unwrap();

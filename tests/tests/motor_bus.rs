@@ -7,9 +7,10 @@ use gaze_common::clock::now_ns;
 use gaze_common::msg::{
     EyeAngles, EyeCommand, Health, MotorState, NeckCommand, ProcState, joint_status, motor_outcome,
 };
+use gaze_common::topics::heartbeat::motor;
 use gaze_common::topics::{EYE_COMMAND, HEALTH, MOTOR_STATE, NECK_COMMAND};
-use gaze_sim::faulhaber_emu::{EmuConfig, FaulhaberBus, Fault};
-use gaze_test_support::{ChildGuard, ScratchInstance};
+use gaze_emu::faulhaber::{EmuConfig, FaulhaberBus, Fault};
+use gaze_test_support::{ChildGuard, ScratchInstance, binary};
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::sync::atomic::Ordering;
@@ -96,7 +97,7 @@ impl Rig {
         let state = bus.subscriber(&MOTOR_STATE).unwrap();
         let health = bus.subscriber(&HEALTH).unwrap();
         let motor = ChildGuard::new(
-            Command::new(env!("CARGO_BIN_EXE_gaze-motor"))
+            Command::new(binary("gaze-motor"))
                 .arg("--config")
                 .arg(&cfg_path)
                 .arg("--port")
@@ -132,7 +133,7 @@ impl Rig {
                 .health
                 .receive_timeout(Duration::from_millis(200))
                 .unwrap();
-            if let Some(h) = h.filter(|h| h.name.as_str() == "motor" && f(h)) {
+            if let Some(h) = h.filter(|h| h.name.as_str() == gaze_motor::service::PROCESS && f(h)) {
                 return h;
             }
         }
@@ -370,7 +371,7 @@ fn out_of_range_commands_are_clamped_to_the_limits() {
     assert_ne!(state.joints[4].status & joint_status::CLAMPED, 0);
     assert_eq!(state.joints[5].status & joint_status::CLAMPED, 0);
     assert!((state.joints[3].target - max as f64 / CPR).abs() < 1e-9);
-    rig.health_until(|h| h.counter("clamped").unwrap_or(0) >= 2);
+    rig.health_until(|h| h.counter(motor::CLAMPED).unwrap_or(0) >= 2);
 }
 
 #[test]
@@ -403,7 +404,7 @@ fn nan_and_stale_commands_are_never_executed() {
     assert_eq!((held.command_bytes, held.write_start_ns), (0, 0));
     assert_queries(&held, 6, "only position queries went out");
     let h = rig.health_until(|h| {
-        h.counter("stale").unwrap_or(0) >= 1 && h.counter("invalid").unwrap_or(0) >= 2
+        h.counter(motor::STALE).unwrap_or(0) >= 1 && h.counter(motor::INVALID).unwrap_or(0) >= 2
     });
     assert_eq!(h.state, ProcState::Degraded as u32, "holding is reported");
     for (d, b) in rig.emu.drives().iter().zip(&before) {
@@ -523,7 +524,9 @@ fn faults_are_reported_and_the_bus_keeps_working() {
     // The noise is counted whether it came in while a reply was awaited (garbage) or between (late bytes).
     let h = rig.health_until(|h| {
         let c = |n| h.counter(n).unwrap_or(0);
-        c("no_reply") > 0 && c("faults") > 0 && c("garbage") + c("late_bytes") > 0
+        c(motor::NO_REPLY) > 0
+            && c(motor::FAULTS) > 0
+            && c(motor::GARBAGE) + c(motor::LATE_BYTES) > 0
     });
     assert_eq!(h.state, ProcState::Degraded as u32);
     // The other drives still follow.
@@ -548,7 +551,7 @@ fn faults_are_reported_and_the_bus_keeps_working() {
 #[test]
 fn a_bus_that_cannot_fit_the_period_is_refused() {
     let cfg = config_file("slow", 0..9, 9600);
-    let out = Command::new(env!("CARGO_BIN_EXE_gaze-motor"))
+    let out = Command::new(binary("gaze-motor"))
         .arg("--config")
         .arg(&cfg)
         .env(Instance::ENV, instance().name())
@@ -598,7 +601,10 @@ fn neck_commands_alone_get_their_own_cycles_and_stale_ones_are_held() {
     // The fresh ones above can have gone stale on a loaded machine: count from a heartbeat sent after them
     // (the first one received may have been on its way already).
     rig.health_until(|_| true);
-    let stale_before = rig.health_until(|_| true).counter("stale").unwrap_or(0);
+    let stale_before = rig
+        .health_until(|_| true)
+        .counter(motor::STALE)
+        .unwrap_or(0);
     for k in 0..10 {
         let old = NeckCommand {
             seq: seq + 1 + k,
@@ -608,7 +614,7 @@ fn neck_commands_alone_get_their_own_cycles_and_stale_ones_are_held() {
         rig.neck.send(old).unwrap();
         std::thread::sleep(Duration::from_millis(20));
     }
-    rig.health_until(|h| h.counter("stale").unwrap_or(0) > stale_before);
+    rig.health_until(|h| h.counter(motor::STALE).unwrap_or(0) > stale_before);
     for (d, b) in rig.emu.drives().iter().zip(&before) {
         assert_eq!(
             d.loads, b.loads,
@@ -640,7 +646,10 @@ fn a_neck_command_that_ages_while_waiting_for_an_eye_cycle_is_dropped() {
     let neck_loads: Vec<u64> = (1..=3).map(|a| rig.emu.drive(a).unwrap().loads).collect();
     // A heartbeat sent after that cycle (the first one received may have been on its way already).
     rig.health_until(|_| true);
-    let stale_before = rig.health_until(|_| true).counter("stale").unwrap_or(0);
+    let stale_before = rig
+        .health_until(|_| true)
+        .counter(motor::STALE)
+        .unwrap_or(0);
     // Eye commands flow: one was executed just now, at `sent` or later.
     let (cmd, _) = rig.execute_new(|k| eye_angles(k + 100));
     let sent = cmd.t_ns;
@@ -657,7 +666,7 @@ fn a_neck_command_that_ages_while_waiting_for_an_eye_cycle_is_dropped() {
         std::thread::sleep(Duration::from_millis(10));
     }
     rig.execute_new(|k| eye_angles(k + 200));
-    rig.health_until(|h| h.counter("stale").unwrap_or(0) > stale_before);
+    rig.health_until(|h| h.counter(motor::STALE).unwrap_or(0) > stale_before);
     for (a, before) in (1..=3).zip(neck_loads) {
         assert_eq!(
             rig.emu.drive(a).unwrap().loads,
@@ -677,7 +686,7 @@ fn losing_the_serial_line_stops_the_service_with_a_clear_error() {
     let eye = bus.publisher(&EYE_COMMAND).unwrap();
     let state = bus.subscriber(&MOTOR_STATE).unwrap();
     let mut motor = ChildGuard::new(
-        Command::new(env!("CARGO_BIN_EXE_gaze-motor"))
+        Command::new(binary("gaze-motor"))
             .arg("--config")
             .arg(&cfg_path)
             .arg("--port")
@@ -730,7 +739,7 @@ fn a_drive_missing_at_start_is_named() {
     let mut emu_cfg = EmuConfig::from_motor_config(&cfg);
     emu_cfg.nodes.truncate(1);
     let emu = FaulhaberBus::start(emu_cfg, None).unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_gaze-motor"))
+    let out = Command::new(binary("gaze-motor"))
         .arg("--config")
         .arg(&cfg_path)
         .arg("--port")
@@ -931,9 +940,9 @@ fn scripted_line(
     use gaze_motor::codec::{Command as DriveCommand, CommandSplitter};
     use serialport::SerialPort;
     use std::io::{Read, Write};
-    let mut pty = gaze_sim::pty::open(None).unwrap();
+    let mut pty = gaze_emu::pty::open(None).unwrap();
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let mut drives = gaze_sim::faulhaber_emu::DriveBus::new(&EmuConfig::from_motor_config(cfg));
+    let mut drives = gaze_emu::faulhaber::DriveBus::new(&EmuConfig::from_motor_config(cfg));
     let line = {
         let stop = stop.clone();
         std::thread::spawn(move || {

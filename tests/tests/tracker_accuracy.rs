@@ -2,7 +2,7 @@
 
 use gaze_common::geometry::Intrinsics;
 use gaze_common::msg::FrameHeader;
-use gaze_sim::render::{RenderConfig, Renderer, Scene};
+use gaze_plant::render::{RenderConfig, Renderer, Scene};
 use gaze_tracker::FrameError;
 use gaze_tracker::tangent::roll_of_vertices;
 use gaze_tracker::{Algo, Tracker};

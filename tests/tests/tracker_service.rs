@@ -4,9 +4,10 @@
 use gaze_common::bus::{Bus, Instance};
 use gaze_common::clock::now_ns;
 use gaze_common::msg::{Eye, FrameHeader, MotorState, TargetObs};
+use gaze_common::topics::heartbeat::tracker;
 use gaze_common::topics::{HEALTH, MOTOR_STATE, TARGET};
-use gaze_sim::render::{RenderConfig, Renderer, Scene};
-use gaze_test_support::{ChildGuard, ScratchInstance};
+use gaze_plant::render::{RenderConfig, Renderer, Scene};
+use gaze_test_support::{ChildGuard, ScratchInstance, binary};
 use nalgebra::Isometry3;
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -16,9 +17,9 @@ fn instance() -> ScratchInstance {
 }
 
 fn start_tracker(inst: &Instance, algo: &str) -> ChildGuard {
-    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/tracker.toml");
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/tracker.toml");
     ChildGuard::new(
-        Command::new(env!("CARGO_BIN_EXE_gaze-tracker"))
+        Command::new(binary("gaze-tracker"))
             .args(["--algo", algo, "--config", config])
             .env("GAZE_INSTANCE", inst.name())
             .spawn()
@@ -133,10 +134,10 @@ fn rendered_frames_become_observations_with_roll_and_depth() {
             continue;
         };
         if h.name.as_str().starts_with("tracker-triangle")
-            && h.counter("bad_size") == Some(1)
-            && h.counter("bad_format") == Some(1)
+            && h.counter(tracker::BAD_SIZE) == Some(1)
+            && h.counter(tracker::BAD_FORMAT) == Some(1)
         {
-            assert_eq!(h.counter("rejected"), Some(2));
+            assert_eq!(h.counter(tracker::REJECTED), Some(2));
             break;
         }
     }

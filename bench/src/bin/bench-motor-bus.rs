@@ -14,8 +14,9 @@ use gaze_common::msg::{
     EyeAngles, EyeCommand, Health, MotorState, NeckCommand, joint_status, motor_outcome,
 };
 use gaze_common::topics::{EYE_COMMAND, HEALTH, MOTOR_STATE, NECK_COMMAND};
+use gaze_emu::faulhaber::{EmuConfig, FaulhaberBus};
+use gaze_eval::percentiles::Percentiles;
 use gaze_motor::config::MotorConfig;
-use gaze_sim::faulhaber_emu::{EmuConfig, FaulhaberBus};
 use gaze_test_support::{ChildGuard, ScratchInstance, bin_dir};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -57,7 +58,7 @@ struct Measured {
 }
 
 fn latest_motor_health(sub: &Sub<Health>, wait: Duration) -> anyhow::Result<Health> {
-    next_health(sub, "motor", wait)
+    next_health(sub, gaze_motor::service::PROCESS, wait)
 }
 
 fn run(cfg_path: &Path, motor_bin: &Path, seconds: f64) -> anyhow::Result<Measured> {
@@ -88,7 +89,7 @@ fn run(cfg_path: &Path, motor_bin: &Path, seconds: f64) -> anyhow::Result<Measur
     let has_neck = cfg.nodes.iter().any(|n| n.joint < 3);
     let warmup = (1e9 / period_ns as f64) as u64;
     let total = warmup + (seconds * 1e9 / period_ns as f64) as u64;
-    let mut start: Option<(Health, gaze_sim::faulhaber_emu::EmuStats)> = None;
+    let mut start: Option<(Health, gaze_emu::faulhaber::EmuStats)> = None;
     let (mut executed, mut sent, mut reads, mut tx) = (0usize, 0usize, 0usize, 0u64);
     let mut latency_us = Vec::new();
     let mut collect = |s: MotorState, measuring: bool| {
@@ -175,14 +176,6 @@ fn run(cfg_path: &Path, motor_bin: &Path, seconds: f64) -> anyhow::Result<Measur
     })
 }
 
-fn percentile(v: &mut [f64], p: f64) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    v[((v.len() - 1) as f64 * p).round() as usize]
-}
-
 fn main() -> anyhow::Result<()> {
     gaze_common::logging::init();
     let args = Args::parse();
@@ -197,11 +190,9 @@ fn main() -> anyhow::Result<()> {
     }
     let mut results = Vec::new();
     for cfg in [&args.config6, &args.config9] {
-        let mut m = run(cfg, &motor_bin, args.seconds)?;
-        let (p50, p99) = (
-            percentile(&mut m.latency_us, 0.5),
-            percentile(&mut m.latency_us, 0.99),
-        );
+        let m = run(cfg, &motor_bin, args.seconds)?;
+        let (p50, p99) =
+            Percentiles::of(&m.latency_us).map_or((f64::NAN, f64::NAN), |p| (p.p50, p.p99));
         println!(
             "motor-bus: {} motors at {} baud, {:.2} ms period: {:.1} bytes/cycle ({:.1} commands+queries, \
              emulator saw {:.1}), {:.3} ms wire time/cycle = {:.1}% of the period, {:.2} position reads/cycle; \

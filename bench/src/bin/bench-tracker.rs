@@ -8,7 +8,8 @@
 use anyhow::{Context, Result};
 use clap::Parser;
 use gaze_common::geometry::{Intrinsics, JointOrder};
-use gaze_sim::render::{RenderConfig, Renderer, Scene, Shadow};
+use gaze_eval::percentiles::Percentiles;
+use gaze_plant::render::{RenderConfig, Renderer, Scene, Shadow};
 use gaze_tracker::tangent::roll_of_vertices;
 use gaze_tracker::{Algo, Tracker};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
@@ -86,9 +87,15 @@ fn thread_cpu_ms() -> f64 {
     ts.tv_sec as f64 * 1e3 + ts.tv_nsec as f64 / 1e6
 }
 
-fn percentile(v: &mut [f64], p: f64) -> f64 {
-    v.sort_by(|a, b| a.total_cmp(b));
-    v[((v.len() - 1) as f64 * p).round() as usize]
+/// `{"p50": …, "p99": …}` of `v` (nulls without a sample).
+fn p50_p99(v: &[f64]) -> serde_json::Value {
+    let p = Percentiles::of(v);
+    json!({"p50": p.map(|p| p.p50), "p99": p.map(|p| p.p99)})
+}
+
+/// The fraction of one core that two cameras at 30 fps need, from the median CPU ms per frame.
+fn core_fraction_2cams_30fps(cpu_ms: &[f64]) -> Option<f64> {
+    Percentiles::of(cpu_ms).map(|p| 60.0 * p.p50 / 1e3)
 }
 
 fn rms(v: &[f64]) -> Option<f64> {
@@ -207,7 +214,7 @@ fn run_size(
         sharp_cpu_ms.push(thread_cpu_ms() - c0);
     }
     let results = scores
-        .iter_mut()
+        .iter()
         .map(|s| {
             let with_target = s.frames - s.empty;
             json!({
@@ -219,8 +226,8 @@ fn run_size(
                 "false_positive_rate": s.false_pos as f64 / s.empty.max(1) as f64,
                 "px_error_rms": rms(&s.px_sq),
                 "roll_error_rms_deg": rms(&s.roll_sq).map(f64::to_degrees),
-                "ms_per_frame": {"p50": percentile(&mut s.ms, 0.5), "p99": percentile(&mut s.ms, 0.99)},
-                "cpu_ms_per_frame": {"p50": percentile(&mut s.cpu_ms, 0.5), "p99": percentile(&mut s.cpu_ms, 0.99)},
+                "ms_per_frame": p50_p99(&s.ms),
+                "cpu_ms_per_frame": p50_p99(&s.cpu_ms),
             })
         })
         .collect();
@@ -229,14 +236,13 @@ fn run_size(
         "height": height,
         "frames": total,
         "blur_samples": args.blur_samples,
-        "ms_per_frame": {"p50": percentile(&mut render_ms, 0.5), "p99": percentile(&mut render_ms, 0.99)},
-        "cpu_ms_per_frame": {"p50": percentile(&mut render_cpu_ms, 0.5), "p99": percentile(&mut render_cpu_ms, 0.99)},
-        // Two cameras at 30 fps: the fraction of one core the renderer needs (from its CPU time).
-        "core_fraction_2cams_30fps": 60.0 * percentile(&mut render_cpu_ms, 0.5) / 1e3,
+        "ms_per_frame": p50_p99(&render_ms),
+        "cpu_ms_per_frame": p50_p99(&render_cpu_ms),
+        "core_fraction_2cams_30fps": core_fraction_2cams_30fps(&render_cpu_ms),
         "no_blur": {
-            "ms_per_frame": {"p50": percentile(&mut sharp_ms, 0.5), "p99": percentile(&mut sharp_ms, 0.99)},
-            "cpu_ms_per_frame": {"p50": percentile(&mut sharp_cpu_ms, 0.5), "p99": percentile(&mut sharp_cpu_ms, 0.99)},
-            "core_fraction_2cams_30fps": 60.0 * percentile(&mut sharp_cpu_ms, 0.5) / 1e3,
+            "ms_per_frame": p50_p99(&sharp_ms),
+            "cpu_ms_per_frame": p50_p99(&sharp_cpu_ms),
+            "core_fraction_2cams_30fps": core_fraction_2cams_30fps(&sharp_cpu_ms),
         },
     });
     Ok((results, render))

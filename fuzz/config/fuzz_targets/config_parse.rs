@@ -34,16 +34,16 @@ fuzz_target!(|data: &[u8]| {
     check::<gaze_fusion::FusionConfig>(text);
     check::<gaze_tracker::TrackerConfig>(text);
     check::<gaze_camera::config::CamerasConfig>(text);
-    check::<gaze_sim::plant::PlantConfig>(text);
-    check::<gaze_sim::runner::Experiment>(text);
+    check::<gaze_plant::PlantConfig>(text);
+    check::<gaze_plant::experiment::Experiment>(text);
     check::<gaze_imu::config::XsensConfig>(text);
     check::<gaze_motor::config::MotorConfig>(text);
     // Sections with their own checks, on their own.
     check::<gaze_supervisor::config::SupervisorConfig>(text);
     check::<gaze_motor::config::NodeConfig>(text);
-    check::<gaze_sim::render::RenderConfig>(text);
-    check::<gaze_sim::plant::stimulus::Component>(text);
-    check::<gaze_sim::plant::imu::ImuParams>(text);
-    check::<gaze_sim::plant::camera::CameraParams>(text);
-    check::<gaze_sim::plant::servo::ServoParams>(text);
+    check::<gaze_plant::render::RenderConfig>(text);
+    check::<gaze_plant::stimulus::Component>(text);
+    check::<gaze_plant::imu::ImuParams>(text);
+    check::<gaze_plant::camera::CameraParams>(text);
+    check::<gaze_plant::servo::ServoParams>(text);
 });

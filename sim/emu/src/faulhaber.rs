@@ -1,6 +1,6 @@
 //! A Faulhaber MCDC 3003 bus on a pseudo-terminal: N drives with node numbers on one line, speaking the
 //! ASCII protocol of `gaze_motor::codec`, each with its state (enabled, mode, loaded target, answer mode,
-//! limits) and a shaft that moves under `plant::servo::Servo` at the `SP`/`AC` it was given.
+//! limits) and a shaft that moves under `gaze_plant::servo::Servo` at the `SP`/`AC` it was given.
 //!
 //! The line is paced at the configured baud rate (a pty has none of its own): a command byte is taken as
 //! arriving 10 bits after the previous one (or after it was read, if later), and a reply's last byte is
@@ -9,9 +9,9 @@
 //! `DriveBus` is the pure part (lines in, reply bytes out, `advance(dt)`); `FaulhaberBus` puts it on a pty
 //! in a thread, with faults on demand, and exposes the shafts (`joint_positions`) for a simulator.
 
-use crate::plant::servo::{Servo, ServoParams};
 use gaze_motor::codec::{Cmd, Command, CommandSplitter, DriveError, Reply};
 use gaze_motor::config::MotorConfig;
+use gaze_plant::servo::{Servo, ServoParams};
 use serialport::{SerialPort, TTYPort};
 use std::io::{ErrorKind, Read, Write};
 use std::path::{Path, PathBuf};

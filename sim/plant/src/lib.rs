@@ -1,12 +1,17 @@
-//! The plant: a head on a neck on a moving platform, two eyes on servo gimbals, an IMU off the eyes, cameras,
-//! and the target on a screen. No clock and no IO: the caller advances it, so the offline runner and a live
-//! simulator step the same model.
+//! gaze-plant: the simulated robot as pure code. The plant: a head on a neck on a moving platform, two eyes on
+//! servo gimbals, an IMU off the eyes, cameras, and the target on a screen; the stimulus that moves it
+//! (`stimulus`, from an `experiment` file); the camera renderer (`render`, `camera_render`). No clock and no
+//! IO: the caller advances it, so the lab's offline runner and the live simulator (gaze-sim) step the same
+//! model.
 //!
 //! World frame: origin at the neck pivot at t = 0, x towards the target, z up. Head frame = IMU frame
 //! (x forward, y left, z up), rigidly offset from the neck pivot. The head is level at t = 0.
 
 pub mod camera;
+pub mod camera_render;
+pub mod experiment;
 pub mod imu;
+pub mod render;
 pub mod servo;
 pub mod stimulus;
 

@@ -1,15 +1,10 @@
-//! gaze-sim: the test bench. The plant (head, neck, eyes, target), sensor models, device emulators on
-//! pseudo-terminals, the camera renderer, stub producers and the offline runner. Library code is pure where it
-//! can be (models, renderer); the emulators and the live simulator do IO.
+//! gaze-sim: the simulated robot in real time and the stub producer. `cycle` is the simulator's real-time
+//! cycle (pure: time and drive shafts in, publications out), `devices` sets up the emulated devices behind
+//! the plant, `ports` publishes the cycle's output on the bus; `stubs` and `stub` make and publish any
+//! service's messages with faults on demand (the gaze-stub binary).
 
-pub mod faulhaber_emu;
-pub mod live;
-pub mod metrics;
-pub mod plant;
-pub mod plots;
-pub mod pty;
-pub mod render;
-pub mod runner;
+pub mod cycle;
+pub mod devices;
+pub mod ports;
+pub mod stub;
 pub mod stubs;
-pub mod vision;
-pub mod xsens_emu;

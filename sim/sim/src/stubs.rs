@@ -1,13 +1,14 @@
 //! Stub producers: plausible content for any service at any rate, and faults on demand (gaps, bursts,
 //! NaN/inf values, frames of the wrong size). Pure: content is a function of the sample index and time;
-//! the `gaze-stub` binary does the publishing.
+//! `stub` publishes them (the gaze-stub binary).
 
-use crate::render::{RenderConfig, Renderer, Scene};
 use gaze_common::geometry::Intrinsics;
 use gaze_common::msg::{
     EyeAngles, EyeCommand, FOURCC_YUYV, FrameHeader, ImuSample, JOINTS, JointState, Mode,
     MotorState, NeckCommand, TargetObs, imu_flags, joint_status,
 };
+use gaze_common::topics;
+use gaze_plant::render::{RenderConfig, Renderer, Scene};
 use nalgebra::Isometry3;
 use std::f64::consts::TAU;
 use std::str::FromStr;
@@ -24,23 +25,42 @@ pub enum Stream {
     Camera(u32),
 }
 
+impl Stream {
+    /// Every stream a stub can publish.
+    pub const ALL: [Stream; 7] = [
+        Stream::Imu,
+        Stream::Target,
+        Stream::EyeCommand,
+        Stream::NeckCommand,
+        Stream::MotorState,
+        Stream::Camera(0),
+        Stream::Camera(1),
+    ];
+
+    /// The service it publishes, by its name in the catalogue (`gaze_common::topics`).
+    pub fn topic(self) -> &'static str {
+        match self {
+            Stream::Imu => topics::IMU.name,
+            Stream::Target => topics::TARGET.name,
+            Stream::EyeCommand => topics::EYE_COMMAND.name,
+            Stream::NeckCommand => topics::NECK_COMMAND.name,
+            Stream::MotorState => topics::MOTOR_STATE.name,
+            Stream::Camera(c) => topics::CAMERA[c.min(1) as usize].name,
+        }
+    }
+}
+
 impl FromStr for Stream {
     type Err = String;
+    /// A topic's name; a camera's may be written with `_` for its `/` (`camera_left`).
     fn from_str(s: &str) -> Result<Self, String> {
-        Ok(match s {
-            "imu" => Stream::Imu,
-            "target" => Stream::Target,
-            "eye_command" => Stream::EyeCommand,
-            "neck_command" => Stream::NeckCommand,
-            "motor_state" => Stream::MotorState,
-            "camera/left" | "camera_left" => Stream::Camera(0),
-            "camera/right" | "camera_right" => Stream::Camera(1),
-            _ => {
-                return Err(format!(
-                    "unknown stream {s:?}: imu, target, eye_command, neck_command, motor_state, camera/left, camera/right"
-                ));
-            }
-        })
+        Stream::ALL
+            .into_iter()
+            .find(|st| st.topic() == s || st.topic().replace('/', "_") == s)
+            .ok_or_else(|| {
+                let names: Vec<&str> = Stream::ALL.iter().map(|st| st.topic()).collect();
+                format!("unknown stream {s:?}: {}", names.join(", "))
+            })
     }
 }
 
@@ -270,7 +290,7 @@ pub fn frame_header(
     }
 }
 
-/// Paints stub camera frames with the real target (a triangle with its red dot, `crate::render`), drifting
+/// Paints stub camera frames with the real target (a triangle with its red dot, `gaze_plant::render`), drifting
 /// sideways with the sway, as a camera fixed in the head 1 m from the screen sees it: a real tracker finds it.
 pub struct FramePainter {
     renderer: Renderer,
@@ -339,7 +359,20 @@ mod tests {
                 .contains("STREAM@HZ")
         );
         assert!("imu@0".parse::<StreamSpec>().is_err());
-        assert!("gps@5".parse::<StreamSpec>().unwrap_err().contains("gps"));
+        let unknown = "gps@5".parse::<StreamSpec>().unwrap_err();
+        assert!(
+            unknown.contains("gps") && unknown.contains("camera/left"),
+            "{unknown}"
+        );
+    }
+
+    #[test]
+    fn every_stream_parses_from_its_catalogue_name() {
+        for st in Stream::ALL {
+            assert_eq!(st.topic().parse::<Stream>(), Ok(st));
+        }
+        assert_eq!("camera_left".parse::<Stream>(), Ok(Stream::Camera(0)));
+        assert_eq!(Stream::EyeCommand.topic(), topics::EYE_COMMAND.name);
     }
 
     #[test]

@@ -142,7 +142,7 @@ fn ipc_floor(cpus: [Option<usize>; 3], rate: f64, count: u64) -> anyhow::Result<
     let _guard = ws
         .attach_notification(sink.listener())
         .map_err(|e| anyhow::anyhow!("attach: {e:?}"))?;
-    let mut lat = HopLatencies::new();
+    let mut lat = HopLatencies::with_capacity(count as usize);
     let mut last_seq = 0;
     let deadline = now_ns() + run_timeout(rate, count).as_nanos() as u64;
     while last_seq < count + WARMUP && now_ns() < deadline {
@@ -188,7 +188,7 @@ fn uds_floor(cpus: [Option<usize>; 3], rate: f64, count: u64) -> anyhow::Result<
     let (mut input, _) = listener.accept()?;
     let mut source = start_source("uds-source", &at, cpus[0], rate, count)?;
     input.set_read_timeout(Some(run_timeout(rate, count)))?;
-    let mut lat = HopLatencies::new();
+    let mut lat = HopLatencies::with_capacity(count as usize);
     let mut buf = [0u8; PROBE_BYTES];
     // The relay closes its end when the source has finished.
     while read_full(&mut input, &mut buf)? {

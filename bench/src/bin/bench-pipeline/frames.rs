@@ -136,7 +136,9 @@ impl Run<'_> {
         &self,
         mut deliver: impl FnMut(u64, u64) -> anyhow::Result<(u64, u64)>,
     ) -> anyhow::Result<Timing> {
-        let (mut delivered, mut publish) = (Latencies::new(), Latencies::new());
+        let n = self.frames as usize;
+        let (mut delivered, mut publish) =
+            (Latencies::with_capacity(n), Latencies::with_capacity(n));
         let period = (1e9 / self.rate) as u64;
         let mut next = now_ns() + period;
         for seq in 1..=self.frames + WARMUP {

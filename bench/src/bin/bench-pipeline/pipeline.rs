@@ -1,5 +1,5 @@
 //! The running pipeline: the simulated set (a process-set file under gaze-supervisor, through
-//! `gaze_sim::live`) on an experiment, in one placement, and what a window of it measured.
+//! `gaze_lab::live`) on an experiment, in one placement, and what a window of it measured.
 //!
 //! Placements are rewrites of the configured set's `cpus`, `fifo_priority` and `cpu_wake_latency_us`,
 //! written beside bench.json so a run can be repeated by hand
@@ -12,6 +12,7 @@ use gaze_bench::{MotorBus, counter_growth};
 use gaze_common::bus::{Bus, Instance};
 use gaze_common::clock::now_ns;
 use gaze_common::msg::{ControlKind, Health, MotorState};
+use gaze_common::topics::heartbeat::{fusion, motor};
 use gaze_common::topics::{EYE_COMMAND, HEALTH, MOTOR_STATE};
 use gaze_supervisor::control;
 use gaze_supervisor::proc_stats;
@@ -171,7 +172,7 @@ pub fn during_live_run<T: Send>(
     spec: &LiveSpec,
     measure: impl FnOnce(&Instance) -> anyhow::Result<T> + Send,
 ) -> anyhow::Result<T> {
-    use gaze_sim::live::{LiveOptions, own_bin_dir, run_with};
+    use gaze_lab::live::{LiveOptions, own_bin_dir, run_with};
     let exp = std::fs::canonicalize(format!("config/experiments/{}.toml", spec.experiment))
         .with_context(|| {
             format!(
@@ -179,7 +180,7 @@ pub fn during_live_run<T: Send>(
                 spec.experiment
             )
         })?;
-    let freq_hz = gaze_common::config::load::<gaze_sim::runner::Experiment>(&exp)?.freq_hz;
+    let freq_hz = gaze_common::config::load::<gaze_plant::experiment::Experiment>(&exp)?.freq_hz;
     let opts = LiveOptions {
         bin_dir: own_bin_dir(),
         set: spec.set.to_path_buf(),
@@ -310,7 +311,13 @@ pub fn measure_window(
     let t0 = now_ns();
     let end = t0 + (seconds * 1e9) as u64;
 
-    let (mut w2w, mut first, mut second) = (Latencies::new(), Latencies::new(), Latencies::new());
+    // One command per IMU sample, at up to 120 Hz.
+    let n = (seconds * 120.0) as usize;
+    let (mut w2w, mut first, mut second) = (
+        Latencies::with_capacity(n),
+        Latencies::with_capacity(n),
+        Latencies::with_capacity(n),
+    );
     let mut published: HashMap<u64, u64> = HashMap::new();
     let mut beats: HashMap<String, (Health, Health)> = HashMap::new();
     let mut ran_on: Vec<BTreeSet<usize>> = vec![BTreeSet::new(); procs.len()];
@@ -390,9 +397,9 @@ pub fn measure_window(
             .map_or(0, |(a, b)| counter_growth(a, b, counter))
     };
     let (motor, fusion_imu, fusion_vision) = (
-        growth("motor", "deadline_miss"),
-        growth("fusion", "imu_losses"),
-        growth("fusion", "vision_losses"),
+        growth("motor", motor::DEADLINE_MISS),
+        growth("fusion", fusion::IMU_LOSSES),
+        growth("fusion", fusion::VISION_LOSSES),
     );
     let (motor_a, motor_b) = beats.get("motor").context("no heartbeat from motor")?;
     let control_cpu_percent = CONTROL

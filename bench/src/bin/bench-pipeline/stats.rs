@@ -1,44 +1,23 @@
-//! Latency histograms and their percentiles.
+//! Latencies and their percentiles (`gaze_eval::percentiles`, nearest rank), µs.
 
-use anyhow::ensure;
-use hdrhistogram::Histogram;
+pub use gaze_eval::percentiles::Percentiles;
 use serde::Serialize;
 
-/// Latency percentiles in microseconds.
-#[derive(Debug, Clone, Copy, Serialize)]
-pub struct Percentiles {
-    pub p50: f64,
-    pub p99: f64,
-    pub p999: f64,
-    pub max: f64,
-    pub count: u64,
-}
-
-/// Latencies in ns; bounded and allocated up front so recording allocates nothing.
-pub struct Latencies(Histogram<u64>);
-
-const MAX_LATENCY_NS: u64 = 10_000_000_000;
+/// Latencies, recorded in ns and reported in µs. Room for the expected count is taken up front, so that
+/// recording in a measuring loop does not allocate.
+pub struct Latencies(Vec<f64>);
 
 impl Latencies {
-    pub fn new() -> Self {
-        Self(Histogram::new_with_bounds(1, MAX_LATENCY_NS, 3).expect("static bounds"))
+    pub fn with_capacity(samples: usize) -> Self {
+        Self(Vec::with_capacity(samples))
     }
 
     pub fn record(&mut self, from_ns: u64, to_ns: u64) {
-        self.0
-            .saturating_record(to_ns.saturating_sub(from_ns).clamp(1, MAX_LATENCY_NS));
+        self.0.push(to_ns.saturating_sub(from_ns) as f64 * 1e-3);
     }
 
     pub fn percentiles(&self) -> anyhow::Result<Percentiles> {
-        ensure!(!self.0.is_empty(), "no samples");
-        let us = |q: f64| (self.0.value_at_quantile(q) as f64 / 100.0).round() / 10.0;
-        Ok(Percentiles {
-            p50: us(0.5),
-            p99: us(0.99),
-            p999: us(0.999),
-            max: (self.0.max() as f64 / 100.0).round() / 10.0,
-            count: self.0.len(),
-        })
+        Percentiles::of(&self.0).ok_or_else(|| anyhow::anyhow!("no samples"))
     }
 }
 
@@ -58,10 +37,13 @@ pub struct HopLatencies {
 }
 
 impl HopLatencies {
-    pub fn new() -> Self {
+    pub fn with_capacity(samples: usize) -> Self {
         Self {
-            total: Latencies::new(),
-            hops: [Latencies::new(), Latencies::new()],
+            total: Latencies::with_capacity(samples),
+            hops: [
+                Latencies::with_capacity(samples),
+                Latencies::with_capacity(samples),
+            ],
         }
     }
 

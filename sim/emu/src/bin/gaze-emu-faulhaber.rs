@@ -5,8 +5,8 @@
 
 use anyhow::Context;
 use clap::Parser;
+use gaze_emu::faulhaber::{EmuConfig, FaulhaberBus, Fault};
 use gaze_motor::config::MotorConfig;
-use gaze_sim::faulhaber_emu::{EmuConfig, FaulhaberBus, Fault};
 use std::io::BufRead;
 use std::path::PathBuf;
 

@@ -1,4 +1,4 @@
-//! gaze-emu-xsens: an emulated Xsens MTx on a pseudo-terminal (see `gaze_sim::xsens_emu`), with a
+//! gaze-emu-xsens: an emulated Xsens MTx on a pseudo-terminal (see `gaze_emu::xsens`), with a
 //! deterministic motion and faults on demand. Publishes its counters on `health` as `emu-xsens`.
 
 use anyhow::{Context, Result};
@@ -7,7 +7,7 @@ use gaze_common::bus::{Bus, Instance};
 use gaze_common::health::{HEARTBEAT_PERIOD_NS, Heartbeat};
 use gaze_common::msg::ProcState;
 use gaze_common::topics::HEALTH;
-use gaze_sim::xsens_emu::{EmuOptions, EmuStats, Fault, FaultPlan, SineMotion, spawn};
+use gaze_emu::xsens::{EmuOptions, EmuStats, Fault, FaultPlan, SineMotion, spawn};
 use std::path::PathBuf;
 use std::time::Duration;
 

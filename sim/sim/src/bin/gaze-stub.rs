@@ -3,14 +3,14 @@
 //!
 //! `gaze-stub --name tracker --publish target@15 --tracker-id 2 --hang-after 3`
 
-use anyhow::Context as _;
 use clap::Parser;
-use gaze_common::bus::{Bus, FramePub, Instance, Pub};
+use gaze_common::bus::{Bus, Instance};
 use gaze_common::clock::{now_ns, sleep_until_ns};
 use gaze_common::health::{HEARTBEAT_PERIOD_NS, Heartbeat};
-use gaze_common::msg::{Eye, ProcState};
-use gaze_common::topics::{self};
-use gaze_sim::stubs::{self, Action, Context, Faults, FramePainter, Sample, Stream, StreamSpec};
+use gaze_common::msg::ProcState;
+use gaze_common::topics;
+use gaze_sim::stub::{Counts, StreamState};
+use gaze_sim::stubs::{Context, Faults, StreamSpec};
 use std::time::Duration;
 
 #[derive(Parser, Debug)]
@@ -73,123 +73,6 @@ fn parse_size(s: &str) -> Result<(u32, u32), String> {
     Ok((w, h))
 }
 
-enum Port {
-    Msg(Stream, PubAny),
-    Frame(u32, FramePub, Box<FramePainter>),
-}
-
-/// One publisher per message type.
-enum PubAny {
-    Imu(Pub<gaze_common::msg::ImuSample>),
-    Target(Pub<gaze_common::msg::TargetObs>),
-    Eye(Pub<gaze_common::msg::EyeCommand>),
-    Neck(Pub<gaze_common::msg::NeckCommand>),
-    Motor(Pub<gaze_common::msg::MotorState>),
-}
-
-impl PubAny {
-    fn send(&self, s: Sample) -> anyhow::Result<()> {
-        match (self, s) {
-            (PubAny::Imu(p), Sample::Imu(v)) => p.send(v)?,
-            (PubAny::Target(p), Sample::Target(v)) => p.send(v)?,
-            (PubAny::Eye(p), Sample::EyeCommand(v)) => p.send(v)?,
-            (PubAny::Neck(p), Sample::NeckCommand(v)) => p.send(v)?,
-            (PubAny::Motor(p), Sample::MotorState(v)) => p.send(v)?,
-            _ => anyhow::bail!("sample does not match its publisher"),
-        };
-        Ok(())
-    }
-}
-
-struct StreamState {
-    port: Port,
-    period_ns: u64,
-    next_ns: u64,
-    tick: u64,
-    seq: u64,
-}
-
-#[derive(Default)]
-struct Counts {
-    sent: u64,
-    skipped: u64,
-    poisoned: u64,
-    bursts: u64,
-    wrong_size: u64,
-    errors: u64,
-}
-
-fn open_port(bus: &Bus, stream: Stream, ctx: &Context) -> anyhow::Result<Port> {
-    Ok(match stream {
-        Stream::Imu => Port::Msg(stream, PubAny::Imu(bus.publisher(&topics::IMU)?)),
-        Stream::Target => Port::Msg(stream, PubAny::Target(bus.publisher(&topics::TARGET)?)),
-        Stream::EyeCommand => Port::Msg(stream, PubAny::Eye(bus.publisher(&topics::EYE_COMMAND)?)),
-        Stream::NeckCommand => {
-            Port::Msg(stream, PubAny::Neck(bus.publisher(&topics::NECK_COMMAND)?))
-        }
-        Stream::MotorState => {
-            Port::Msg(stream, PubAny::Motor(bus.publisher(&topics::MOTOR_STATE)?))
-        }
-        Stream::Camera(c) => {
-            let eye = Eye::from_u32(c).context("camera index")?;
-            let bytes = (ctx.width * ctx.height * 2) as usize;
-            Port::Frame(
-                c,
-                bus.frame_publisher(eye, bytes)?,
-                Box::new(FramePainter::new(ctx)),
-            )
-        }
-    })
-}
-
-/// Sends what tick `k` of one stream calls for, stamped with its scheduled time.
-fn tick(
-    s: &mut StreamState,
-    faults: &Faults,
-    ctx: &Context,
-    t0: u64,
-    counts: &mut Counts,
-) -> anyhow::Result<()> {
-    s.tick += 1;
-    let action = faults.action(s.tick);
-    let n = match action {
-        Action::Skip => {
-            counts.skipped += 1;
-            s.seq += 1; // a gap: the consumer sees the sequence jump
-            return Ok(());
-        }
-        Action::Burst(n) => {
-            counts.bursts += 1;
-            n
-        }
-        _ => 1,
-    };
-    for _ in 0..n {
-        s.seq += 1;
-        let t_ns = s.next_ns;
-        let t_s = t_ns.saturating_sub(t0) as f64 * 1e-9;
-        match &mut s.port {
-            Port::Msg(stream, p) => {
-                let mut v =
-                    stubs::sample(*stream, s.seq, t_ns, t_s, ctx).context("message stream")?;
-                if let Action::Poison(x) = action {
-                    v.poison(x);
-                    counts.poisoned += 1;
-                }
-                p.send(v)?;
-            }
-            Port::Frame(c, p, painter) => {
-                let wrong = action == Action::WrongSize;
-                counts.wrong_size += wrong as u64;
-                let h = stubs::frame_header(*c, s.seq, t_ns, ctx, wrong);
-                p.send_with(h, |buf| painter.paint(buf, t_s))?;
-            }
-        }
-        counts.sent += 1;
-    }
-    Ok(())
-}
-
 fn main() -> anyhow::Result<()> {
     gaze_common::logging::init();
     let args = Args::parse();
@@ -217,17 +100,8 @@ fn main() -> anyhow::Result<()> {
     let mut streams = args
         .publish
         .iter()
-        .map(|spec| {
-            let period_ns = (1e9 / spec.rate_hz) as u64;
-            Ok(StreamState {
-                port: open_port(&bus, spec.stream, &ctx)?,
-                period_ns,
-                next_ns: t0 + period_ns,
-                tick: 0,
-                seq: 0,
-            })
-        })
-        .collect::<anyhow::Result<Vec<_>>>()?;
+        .map(|spec| StreamState::open(&bus, spec, &ctx, t0))
+        .collect::<Result<Vec<_>, _>>()?;
     let health = bus.publisher(&topics::HEALTH)?;
     let mut hb = Heartbeat::new(&args.name);
     let mut next_beat = t0;
@@ -249,32 +123,10 @@ fn main() -> anyhow::Result<()> {
         let hung = hang_at.is_some_and(|t| now >= t);
         if !hung {
             for s in &mut streams {
-                // Catch up a short delay sample by sample; after a long stall, start again from now.
-                if now > s.next_ns + 4 * s.period_ns {
-                    s.next_ns = now;
-                }
-                while s.next_ns <= now {
-                    if let Err(e) = tick(s, &faults, &ctx, t0, &mut counts) {
-                        counts.errors += 1;
-                        tracing::warn!("send: {e}");
-                    }
-                    s.next_ns += s.period_ns;
-                }
+                s.run_due(now, &faults, &ctx, t0, &mut counts);
             }
             if !args.no_heartbeat && now >= next_beat {
-                let beat = hb.beat(
-                    ProcState::Running,
-                    0,
-                    &[
-                        ("sent", counts.sent),
-                        ("skipped", counts.skipped),
-                        ("poisoned", counts.poisoned),
-                        ("bursts", counts.bursts),
-                        ("wrong_size", counts.wrong_size),
-                        ("errors", counts.errors),
-                        ("tracker_id", tracker_id as u64),
-                    ],
-                );
+                let beat = hb.beat(ProcState::Running, 0, &counts.heartbeat(tracker_id));
                 let _ = health.send(beat);
                 next_beat = now + HEARTBEAT_PERIOD_NS;
             }

@@ -1,0 +1,103 @@
+//! `scripts/gaze experiment NAME`: every scheme on one stimulus, offline or live; writes `metrics.json`,
+//! `angles.png` and `gaze_error.png`.
+
+use crate::error::{LabError, write_json};
+use crate::schemes::Setup;
+use gaze_common::msg::Truth;
+use gaze_eval::percentiles::Percentiles;
+use gaze_eval::plots::runs;
+use gaze_fusion::Scheme;
+use serde_json::{Value, json};
+use std::path::Path;
+use std::time::Instant;
+
+/// One stimulus's settings beyond the experiment file.
+#[derive(Debug, Clone)]
+pub struct SingleOptions {
+    /// Default: the experiment's.
+    pub freq_hz: Option<f64>,
+    /// Default: the experiment's.
+    pub duration_s: Option<f64>,
+    /// IMU and command rate (offline), default: the plant's.
+    pub rate_hz: Option<f64>,
+    /// Through the live process set instead of the offline runner.
+    pub live: bool,
+    pub modes: Vec<Scheme>,
+}
+
+pub fn single(setup: &Setup, o: &SingleOptions, out: &Path) -> Result<(), LabError> {
+    let freq = o.freq_hz.unwrap_or(setup.exp.freq_hz);
+    let duration = o.duration_s.unwrap_or(setup.exp.duration_s);
+    let opts = setup.options(freq, 1.0, duration, o.rate_hz);
+    let started = Instant::now();
+    let (runs, latencies) = if o.live {
+        setup.run_all_live(&o.modes, freq, duration, out)?
+    } else {
+        (setup.run_all(&o.modes, &opts), Vec::new())
+    };
+    let wall = started.elapsed().as_secs_f64();
+    let fit = setup.exp.single_frequency().then_some(freq);
+    let m = setup.metrics(&runs, fit);
+    let modes: serde_json::Map<String, Value> = m
+        .iter()
+        .map(|(s, mm)| {
+            (
+                s.to_string(),
+                serde_json::to_value(mm).unwrap_or(Value::Null),
+            )
+        })
+        .collect();
+    let runner = if o.live {
+        "live"
+    } else if setup.render.is_some() {
+        "offline-rendered"
+    } else {
+        "offline"
+    };
+    let mut doc = json!({
+        "experiment": setup.name,
+        "runner": runner,
+        "freq_hz": freq,
+        "seed": setup.seed,
+        "duration_s": duration,
+        "imu_rate_hz": opts.imu_rate_hz.unwrap_or(setup.plant.imu.rate_hz),
+        "steady_after_s": setup.exp.steady_after_s,
+        "wall_time_s": wall,
+        "modes": modes,
+    });
+    if o.live {
+        doc["wire_to_wire_us"] = serde_json::to_value(Percentiles::of(&latencies))?;
+    }
+    let file = out.join("metrics.json");
+    write_json(&file, &doc)?;
+    for (s, mm) in &m {
+        println!(
+            "{:6} residual {:8.4}° ratio {:7.4} gain {:>7} phase {:>7} max {:7.3}° slip {:7.2} px/s",
+            s.name(),
+            mm.residual_rms_deg,
+            mm.residual_ratio,
+            mm.gain.map(|g| format!("{g:.3}")).unwrap_or("-".into()),
+            mm.phase_deg
+                .map(|p| format!("{p:.1}°"))
+                .unwrap_or("-".into()),
+            mm.max_error_deg,
+            mm.retinal_slip_rms_px_s
+        );
+    }
+    let series: Vec<(&str, &[Truth])> =
+        runs.iter().map(|(s, t)| (s.name(), t.as_slice())).collect();
+    let title = format!("{} at {freq} Hz ({})", setup.name, setup.exp.description);
+    runs::time_series(
+        &out.join("angles.png"),
+        &title,
+        &series,
+        setup.plant.joint_order,
+    )?;
+    runs::gaze_error(&out.join("gaze_error.png"), &title, &series)?;
+    println!(
+        "wrote {} ({wall:.1} s wall for {} runs of {duration} s)",
+        file.display(),
+        runs.len()
+    );
+    Ok(())
+}
