@@ -27,15 +27,9 @@ fn configs(name: &str) -> (PlantConfig, FusionConfig, Experiment) {
 
 /// A plant without noise, bias, delay or servo lag.
 fn ideal(plant: &mut PlantConfig, fusion: &mut FusionConfig) {
-    let i = &mut plant.imu;
-    i.latency_s = 0.0;
-    i.gyro_noise_density_deg_s_rthz = 0.0;
-    i.gyro_bias_sigma_deg_s = 0.0;
-    i.gyro_bias_walk_deg_s_rts = 0.0;
-    i.acc_noise_density_m_s2_rthz = 0.0;
-    i.acc_bias_sigma_m_s2 = 0.0;
-    i.acc_bias_walk_m_s2_rts = 0.0;
-    i.orientation_error_deg = 0.0;
+    plant.imu = plant.imu.without_noise();
+    plant.imu.latency_s = 0.0;
+    plant.imu.orientation_error_deg = 0.0;
     plant.servo.bandwidth_hz = 200.0;
     plant.servo.max_speed_rad_s = 100.0;
     plant.servo.max_accel_rad_s2 = 1e5;

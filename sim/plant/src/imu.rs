@@ -24,6 +24,21 @@ pub struct ImuParams {
     pub orientation_error_tau_s: f64,
 }
 
+impl ImuParams {
+    /// The same sensor without noise or bias (rate and latency kept): for tests that check geometry.
+    pub fn without_noise(&self) -> Self {
+        Self {
+            gyro_noise_density_deg_s_rthz: 0.0,
+            gyro_bias_sigma_deg_s: 0.0,
+            gyro_bias_walk_deg_s_rts: 0.0,
+            acc_noise_density_m_s2_rthz: 0.0,
+            acc_bias_sigma_m_s2: 0.0,
+            acc_bias_walk_m_s2_rts: 0.0,
+            ..self.clone()
+        }
+    }
+}
+
 impl Validate for ImuParams {
     fn validate(&self) -> Result<(), Invalid> {
         in_range("rate_hz", self.rate_hz, 1.0, 512.0)?;

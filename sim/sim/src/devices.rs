@@ -95,14 +95,7 @@ mod tests {
     #[test]
     fn the_imu_at_rest_before_the_stimulus_feels_gravity_and_no_turn() {
         let cfg = plant_cfg();
-        let mut ideal = cfg.imu.clone();
-        ideal.gyro_noise_density_deg_s_rthz = 0.0;
-        ideal.gyro_bias_sigma_deg_s = 0.0;
-        ideal.gyro_bias_walk_deg_s_rts = 0.0;
-        ideal.acc_noise_density_m_s2_rthz = 0.0;
-        ideal.acc_bias_sigma_m_s2 = 0.0;
-        ideal.acc_bias_walk_m_s2_rts = 0.0;
-        let model = ImuModel::new(ideal, rand_chacha::ChaCha8Rng::seed_from_u64(1));
+        let model = ImuModel::new(cfg.imu.without_noise(), rand_chacha::ChaCha8Rng::seed_from_u64(1));
         let plant = Plant::new(cfg, Stimulus::new(&[], 0.5, 1.0, 0.0, 0.0, 10.0), 1.0);
         let mut source = imu_source(plant, model, StimulusClock::default(), 5);
         let m = source(2.0);
