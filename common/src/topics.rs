@@ -260,6 +260,10 @@ pub mod heartbeat {
         pub const BUS_BYTES: &str = "bus_bytes";
         /// From each cycle's first byte to its last reply byte, summed, µs.
         pub const BUS_US: &str = "bus_us";
+        /// Drives found reset (settings and position lost), each set up and referenced again.
+        pub const RESETS: &str = "resets";
+        /// Overtemperature or current-limiting episodes the drives reported in `OST`.
+        pub const DRIVE_FAULTS: &str = "drive_faults";
     }
 
     /// gaze-imu's counters.
@@ -314,12 +318,14 @@ pub mod heartbeat {
     /// gaze-camera's counters.
     pub mod camera {
         pub const FRAMES: &str = "frames";
-        /// Frames the driver dropped (gaps in its sequence).
+        /// Frames the driver dropped (gaps in its sequence), and older frames skipped to publish the newest.
         pub const DROPPED: &str = "dropped";
         pub const BAD_FRAMES: &str = "bad_frames";
         pub const DECODE_ERRORS: &str = "decode_errors";
         pub const TIMEOUTS: &str = "timeouts";
         pub const REOPENS: &str = "reopens";
+        /// Streams restarted in place (STREAMOFF/STREAMON) after a queue error, without reopening.
+        pub const RESTARTS: &str = "restarts";
     }
 }
 

@@ -51,20 +51,44 @@ pub fn payload(
     }
 }
 
-/// The middle of the exposure, CLOCK_MONOTONIC ns, from a V4L2 timestamp: the driver stamps the start of
-/// exposure (SOE) or the end of the frame (EOF, most UVC cameras); the readout after the exposure is not
-/// known and is left out.
+/// What a buffer stamped "start of exposure" (`TSTAMP_SRC_SOE`) was stamped at, from this driver.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SoeStamp {
+    /// What the flag says: the exposure began then.
+    StartOfExposure,
+    /// uvcvideo flags every buffer SOE but stamps it when the frame's first USB packet arrives (unless its
+    /// `hwtimestamps` module option is on, which is off by default): about when the exposure ended.
+    FirstPacket,
+}
+
+impl SoeStamp {
+    pub fn of_driver(driver: &str) -> Self {
+        if driver == "uvcvideo" {
+            SoeStamp::FirstPacket
+        } else {
+            SoeStamp::StartOfExposure
+        }
+    }
+}
+
+/// The middle of the exposure, CLOCK_MONOTONIC ns, from a V4L2 timestamp and the exposure the camera was
+/// granted. The buffer's flags say what was stamped: the start of exposure (SOE; half an exposure later),
+/// or the end of the frame (EOF; half an exposure earlier, the readout after the exposure not being known).
+/// A first-packet stamp flagged SOE (`SoeStamp::FirstPacket`) is about the end of the exposure: as EOF.
 pub fn exposure_mid_ns(
     sec: i64,
     usec: i64,
     flags: u32,
+    soe: SoeStamp,
     exposure_ns: u64,
 ) -> Result<u64, BufferError> {
     if flags & flags::TIMESTAMP_MASK != flags::TIMESTAMP_MONOTONIC {
         return Err(BufferError::NotMonotonic(flags));
     }
     let t = (sec.max(0) as u64) * 1_000_000_000 + (usec.max(0) as u64) * 1000;
-    Ok(if flags & flags::TSTAMP_SRC_MASK == flags::TSTAMP_SRC_SOE {
+    let at_start =
+        flags & flags::TSTAMP_SRC_MASK == flags::TSTAMP_SRC_SOE && soe == SoeStamp::StartOfExposure;
+    Ok(if at_start {
         t + exposure_ns / 2
     } else {
         t.saturating_sub(exposure_ns / 2)
@@ -79,15 +103,19 @@ pub struct DropCounter {
 }
 
 impl DropCounter {
-    /// Takes the next sequence number; returns the cumulative count of dropped frames.
-    pub fn next(&mut self, sequence: u32) -> u64 {
+    /// Takes the next sequence number and the frames skipped to reach it (older frames left unpublished);
+    /// returns the cumulative count of dropped frames. The skipped frames are in the sequence gap when the
+    /// driver numbers its frames, and are counted even when it does not.
+    pub fn next(&mut self, sequence: u32, skipped: u32) -> u64 {
+        let mut missed = skipped as u64;
         if let Some(last) = self.last {
             let gap = sequence.wrapping_sub(last);
             // A jump backwards (more than half the range) is a restarted stream, not 4 billion drops.
             if gap > 1 && gap < u32::MAX / 2 {
-                self.dropped += (gap - 1) as u64;
+                missed = missed.max((gap - 1) as u64);
             }
         }
+        self.dropped += missed;
         self.last = Some(sequence);
         self.dropped
     }
@@ -140,18 +168,32 @@ mod tests {
     #[test]
     fn timestamps_move_to_the_middle_of_the_exposure() {
         let mono = flags::TIMESTAMP_MONOTONIC;
-        // End of frame (the default source): half an exposure earlier.
+        let soe = mono | flags::TSTAMP_SRC_SOE;
+        let honest = SoeStamp::of_driver("vivid");
+        let uvc = SoeStamp::of_driver("uvcvideo");
         assert_eq!(
-            exposure_mid_ns(2, 500, mono, 10_000_000).unwrap(),
-            2_000_500_000 - 5_000_000
+            (honest, uvc),
+            (SoeStamp::StartOfExposure, SoeStamp::FirstPacket)
         );
+        // End of frame (the default source): half an exposure earlier, whatever the driver.
+        for d in [honest, uvc] {
+            assert_eq!(
+                exposure_mid_ns(2, 500, mono, d, 10_000_000).unwrap(),
+                2_000_500_000 - 5_000_000
+            );
+        }
         // Start of exposure: half an exposure later.
         assert_eq!(
-            exposure_mid_ns(2, 500, mono | flags::TSTAMP_SRC_SOE, 10_000_000).unwrap(),
+            exposure_mid_ns(2, 500, soe, honest, 10_000_000).unwrap(),
             2_000_500_000 + 5_000_000
         );
+        // uvcvideo's "start of exposure" is its first packet, after the exposure: half an exposure earlier.
+        assert_eq!(
+            exposure_mid_ns(2, 500, soe, uvc, 10_000_000).unwrap(),
+            2_000_500_000 - 5_000_000
+        );
         assert!(matches!(
-            exposure_mid_ns(2, 0, 0x4000, 0),
+            exposure_mid_ns(2, 0, 0x4000, honest, 0),
             Err(BufferError::NotMonotonic(_))
         ));
     }
@@ -159,17 +201,29 @@ mod tests {
     #[test]
     fn sequence_gaps_count_as_drops_and_restarts_do_not() {
         let mut d = DropCounter::default();
-        assert_eq!(d.next(10), 0);
-        assert_eq!(d.next(11), 0);
-        assert_eq!(d.next(14), 2);
+        assert_eq!(d.next(10, 0), 0);
+        assert_eq!(d.next(11, 0), 0);
+        assert_eq!(d.next(14, 0), 2);
         // Wraps around 2³².
         let mut w = DropCounter::default();
-        w.next(u32::MAX - 1);
-        assert_eq!(w.next(1), 2);
+        w.next(u32::MAX - 1, 0);
+        assert_eq!(w.next(1, 0), 2);
         // The driver restarted its count: not a drop.
-        assert_eq!(d.next(0), 2);
+        assert_eq!(d.next(0, 0), 2);
         d.restart();
-        assert_eq!(d.next(500), 2);
+        assert_eq!(d.next(500, 0), 2);
         assert_eq!(d.dropped(), 2);
+    }
+
+    #[test]
+    fn skipped_frames_count_as_dropped_once() {
+        let mut d = DropCounter::default();
+        d.next(1, 0);
+        // Frames 2 and 3 were skipped to publish 4: in the gap, not counted twice.
+        assert_eq!(d.next(4, 2), 2);
+        // A driver that does not number its frames: the skipped ones still count.
+        let mut z = DropCounter::default();
+        z.next(0, 0);
+        assert_eq!(z.next(0, 3), 3);
     }
 }

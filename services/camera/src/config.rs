@@ -4,7 +4,7 @@ use crate::negotiate::FormatChoice;
 use gaze_common::config::{Invalid, Validate, in_range, in_range_u};
 use gaze_common::msg::Eye;
 use serde::Deserialize;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -26,16 +26,22 @@ impl CamerasConfig {
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CameraConfig {
+    /// `/dev/videoN`, or better a link that follows the camera: `/dev/v4l/by-path/…-video-index0`,
+    /// `/dev/v4l/by-id/…-video-index0`.
     pub device: PathBuf,
+    /// The camera's `bus_info` (where it is plugged in); if absent, the camera found at the first open.
+    #[serde(default)]
+    pub bus_info: Option<String>,
     pub width: u32,
     pub height: u32,
     pub fps: f64,
     pub format: FormatChoice,
     /// Memory-mapped buffers in the driver's queue.
     pub buffers: u32,
-    /// Exposure time, s: the frame's time stamp is moved to the middle of it.
+    /// Exposure time set on the camera, s; the frame's time stamp is moved to the middle of the exposure
+    /// the camera granted.
     pub exposure_s: f64,
-    /// A dequeue that waits longer than this gives up (the device is checked, heartbeats go on), ms.
+    /// No frame for this long counts a timeout, and health says degraded until frames come again, ms.
     pub timeout_ms: u64,
 }
 
@@ -46,8 +52,45 @@ pub struct ReopenConfig {
     pub max_backoff_ms: u64,
 }
 
+/// What `device` may be.
+const DEVICES: &str = "/dev/videoN, /dev/v4l/by-path/…-video-index0 or /dev/v4l/by-id/…-video-index0 \
+                       (see `ls -l /dev/v4l/by-path/`)";
+
+fn check_device(path: &Path) -> Result<(), Invalid> {
+    let bad = |why: String| Err(Invalid::new("device", why));
+    let s = path.to_string_lossy();
+    let digits = |n: &str| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit());
+    if let Some(n) = s.strip_prefix("/dev/video") {
+        return if digits(n) {
+            Ok(())
+        } else {
+            bad(format!("{s}: allowed {DEVICES}"))
+        };
+    }
+    let link = s
+        .strip_prefix("/dev/v4l/by-path/")
+        .or_else(|| s.strip_prefix("/dev/v4l/by-id/"));
+    match link.and_then(|l| l.rsplit_once("-video-index")) {
+        Some((name, "0")) if !name.is_empty() && !name.contains('/') => Ok(()),
+        Some((_, n)) if digits(n) => bad(format!(
+            "{s}: index {n} is not the camera's video node (a UVC camera's index 1 is its metadata \
+             node): allowed {DEVICES}"
+        )),
+        _ => bad(format!("{s}: allowed {DEVICES}")),
+    }
+}
+
 impl CameraConfig {
     fn check(&self) -> Result<(), Invalid> {
+        check_device(&self.device)?;
+        if let Some(b) = &self.bus_info
+            && (b.is_empty() || b.len() > 31)
+        {
+            return Err(Invalid::new(
+                "bus_info",
+                format!("\"{b}\": allowed 1 to 31 characters, as `v4l2-ctl -D` shows it"),
+            ));
+        }
         in_range_u("width", self.width as u64, 2, 4096)?;
         if !self.width.is_multiple_of(2) {
             return Err(Invalid::new("width", "YUYV needs an even width"));
@@ -84,34 +127,84 @@ mod tests {
     use super::*;
     use std::path::Path;
 
+    const SHIPPED: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/cameras.toml");
+
+    fn shipped() -> String {
+        std::fs::read_to_string(SHIPPED).unwrap()
+    }
+
+    fn parse(text: &str) -> Result<CamerasConfig, gaze_common::config::ConfigError> {
+        gaze_common::config::parse::<CamerasConfig>(text, Path::new(SHIPPED))
+    }
+
     #[test]
     fn the_shipped_config_loads() {
-        let path = Path::new(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../../config/cameras.toml"
-        ));
-        let c: CamerasConfig = gaze_common::config::load(path).unwrap();
+        let c: CamerasConfig = gaze_common::config::load(Path::new(SHIPPED)).unwrap();
         assert_eq!((c.left.width, c.left.height), (320, 240));
-        assert_eq!(c.camera(Eye::Right).device, Path::new("/dev/video1"));
+        assert!(c.camera(Eye::Right).device.starts_with("/dev/v4l/by-path/"));
+        assert_eq!(c.left.bus_info, None);
     }
 
     #[test]
     fn bad_values_name_their_key() {
-        let path = Path::new(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../../config/cameras.toml"
-        ));
-        let text = std::fs::read_to_string(path)
-            .unwrap()
-            .replace("fps = 15.0", "fps = 0.0");
-        let e = gaze_common::config::parse::<CamerasConfig>(&text, path).unwrap_err();
+        let e = parse(&shipped().replace("fps = 15.0", "fps = 0.0")).unwrap_err();
         assert_eq!(e.key(), Some("left.fps"), "{e}");
-        let text = std::fs::read_to_string(path).unwrap().replacen(
-            "format = \"auto\"",
-            "format = \"rgb\"",
+        let e = parse(&shipped().replacen("format = \"auto\"", "format = \"rgb\"", 1)).unwrap_err();
+        assert_eq!(e.key(), Some("left.format"), "{e}");
+        assert!(e.to_string().contains("yu12"), "names what is allowed: {e}");
+    }
+
+    /// The shipped config with the left camera's `device` line replaced.
+    fn with_left_device(device: &str) -> String {
+        let text = shipped();
+        let line = text.lines().find(|l| l.starts_with("device = ")).unwrap();
+        text.replacen(line, &format!("device = \"{device}\""), 1)
+    }
+
+    #[test]
+    fn devices_are_video_nodes_or_their_udev_links() {
+        for ok in [
+            "/dev/video0",
+            "/dev/video12",
+            "/dev/v4l/by-path/pci-0000:00:14.0-usb-0:1:1.0-video-index0",
+            "/dev/v4l/by-id/usb-046d_0825_ABCD-video-index0",
+        ] {
+            let c = parse(&with_left_device(ok)).unwrap();
+            assert_eq!(c.left.device, Path::new(ok));
+        }
+        let e = parse(&with_left_device(
+            "/dev/v4l/by-path/pci-0000:00:14.0-usb-0:1:1.0-video-index1",
+        ))
+        .unwrap_err();
+        assert_eq!(e.key(), Some("left.device"), "{e}");
+        let msg = e.to_string();
+        assert!(
+            msg.contains("metadata node") && msg.contains("video-index0"),
+            "{msg}"
+        );
+        assert!(msg.contains("cameras.toml"), "names the file: {msg}");
+        for bad in ["/dev/videoX", "/dev/cam", "video0", "/dev/v4l/by-path/x"] {
+            let e = parse(&with_left_device(bad)).unwrap_err();
+            assert_eq!(e.key(), Some("left.device"), "{bad}: {e}");
+            assert!(e.to_string().contains("allowed /dev/videoN"), "{e}");
+        }
+    }
+
+    #[test]
+    fn bus_info_is_optional_and_checked() {
+        let text = shipped().replacen(
+            "width = 320",
+            "bus_info = \"usb-0000:00:14.0-1\"\nwidth = 320",
             1,
         );
-        let e = gaze_common::config::parse::<CamerasConfig>(&text, path).unwrap_err();
-        assert_eq!(e.key(), Some("left.format"), "{e}");
+        let c = parse(&text).unwrap();
+        assert_eq!(c.left.bus_info.as_deref(), Some("usb-0000:00:14.0-1"));
+        assert_eq!(c.right.bus_info, None);
+        let long = shipped().replacen(
+            "width = 320",
+            &format!("bus_info = \"{}\"\nwidth = 320", "x".repeat(32)),
+            1,
+        );
+        assert_eq!(parse(&long).unwrap_err().key(), Some("left.bus_info"));
     }
 }

@@ -8,9 +8,11 @@
 use anyhow::Result;
 use clap::Parser;
 use gaze_camera::config::CamerasConfig;
+use gaze_camera::device::kernel::KernelDevice;
 use gaze_camera::service::{CameraService, process_name};
 use gaze_camera::source::{Encoding, FileSource, StreamFormat};
 use gaze_common::bus::{Bus, Instance};
+use gaze_common::clock::now_ns;
 use gaze_common::msg::Eye;
 use gaze_common::topics::HEALTH;
 use std::path::PathBuf;
@@ -57,27 +59,29 @@ fn main() -> Result<()> {
     let instance = Instance::from_env()?;
     let bus = Bus::open(&instance, &process_name(eye))?;
     let health = bus.publisher(&HEALTH)?;
-    // The segment is sized for the configured frame: YUYV at 2 bytes a pixel (MJPG is decoded to it).
-    let out = bus.frame_publisher(eye, cam.width as usize * cam.height as usize * 2)?;
-    let mut svc = CameraService::new(eye, &out, &health, &bus);
+    let encoding = match args.file_format {
+        FileFormat::Yuyv => Encoding::Yuyv {
+            stride: 2 * cam.width,
+        },
+        FileFormat::Mjpg => Encoding::Mjpg,
+    };
+    let format = StreamFormat {
+        width: cam.width,
+        height: cam.height,
+        encoding,
+    };
+    // The segment is sized for the configured frame as published (packed YUYV, whatever is captured: the
+    // device must grant the configured size).
+    let out = bus.frame_publisher(eye, format.published_bytes())?;
+    let mut svc = CameraService::new(eye, &out, &health, now_ns);
+    let mut pause = &bus;
 
     if let Some(path) = &args.file {
-        let encoding = match args.file_format {
-            FileFormat::Yuyv => Encoding::Yuyv {
-                stride: 2 * cam.width,
-            },
-            FileFormat::Mjpg => Encoding::Mjpg,
-        };
-        let format = StreamFormat {
-            width: cam.width,
-            height: cam.height,
-            encoding,
-        };
         let mut source = FileSource::open(path, format, cam.fps, args.repeat)?;
         tracing::info!(file = %path.display(), frames = source.frame_count(), service = out.service(), "replaying");
-        svc.replay(&mut source)?;
+        svc.replay(&mut source, &mut pause)?;
     } else {
-        svc.capture(&cam, &cfg.reopen)?;
+        svc.capture(&mut KernelDevice::default(), &cam, &cfg.reopen, &mut pause)?;
     }
     tracing::info!(frames = svc.frames(), "camera stopped");
     Ok(())

@@ -1,7 +1,8 @@
 //! Motion-JPEG frames decoded to YUYV, for cameras that offer the configured size and rate only as MJPG.
 //!
-//! zune-jpeg decodes to interleaved YCbCr (no RGB round trip); `pack_yuyv` then writes it out as YUYV, the
-//! chroma of each pixel pair averaged, straight into the frame's shared-memory slot.
+//! A frame without Huffman tables (as UVC cameras send them) gets the standard ones (`huffman`); zune-jpeg
+//! decodes to interleaved YCbCr (no RGB round trip); `pack_yuyv` then writes it out as YUYV, the chroma of
+//! each pixel pair averaged, straight into the frame's shared-memory slot.
 
 use zune_jpeg::JpegDecoder;
 use zune_jpeg::zune_core::bytestream::ZCursor;
@@ -27,6 +28,8 @@ pub struct MjpgDecoder {
     width: u32,
     height: u32,
     ycbcr: Vec<u8>,
+    /// A frame with the Huffman tables it left out.
+    with_tables: Vec<u8>,
 }
 
 impl MjpgDecoder {
@@ -35,12 +38,14 @@ impl MjpgDecoder {
             width,
             height,
             ycbcr: vec![0; width as usize * height as usize * 3],
+            with_tables: Vec::new(),
         }
     }
 
     /// Decodes one JPEG to YCbCr in the decoder's buffer (checked before a frame slot is loaned, so a bad
     /// frame is never published).
     pub fn decode(&mut self, jpeg: &[u8]) -> Result<&[u8], DecodeError> {
+        let jpeg = crate::huffman::with_tables(jpeg, &mut self.with_tables);
         let opts = DecoderOptions::default().jpeg_set_out_colorspace(ColorSpace::YCbCr);
         let mut dec = JpegDecoder::new_with_options(ZCursor::new(jpeg), opts);
         dec.decode_headers()
@@ -134,6 +139,25 @@ mod tests {
         let ycc = d.decode(&FIXTURE[a..b]).unwrap();
         assert!(ycc[(2 * 32 + 28) * 3 + 2] > 190, "Cr of top right");
         assert!(ycc[(2 * 32 + 2) * 3 + 2] < 135, "Cr of top left");
+    }
+
+    /// The fixture with its DHT segments stripped (see tests/data/README.md), as UVC cameras send frames.
+    const NO_DHT: &[u8] = include_bytes!("../tests/data/two-frames-32x16-no-dht.mjpg");
+
+    #[test]
+    fn frames_without_huffman_tables_decode_to_the_same_pixels() {
+        let with = crate::source::split_mjpeg(FIXTURE).unwrap();
+        let without = crate::source::split_mjpeg(NO_DHT).unwrap();
+        assert_eq!(without.len(), 2);
+        let mut d = MjpgDecoder::new(32, 16);
+        for ((a, b), (c, e)) in with.into_iter().zip(without) {
+            assert!(!crate::jpeg::header(NO_DHT, c).unwrap().has_dht);
+            // zune-jpeg alone cannot decode it.
+            let mut bare = JpegDecoder::new(ZCursor::new(&NO_DHT[c..e]));
+            assert!(bare.decode().is_err());
+            let want = d.decode(&FIXTURE[a..b]).unwrap().to_vec();
+            assert_eq!(d.decode(&NO_DHT[c..e]).unwrap(), &want[..]);
+        }
     }
 
     #[test]

@@ -1,15 +1,18 @@
-//! Where frames come from: a V4L2 device (`v4l_source`) or a file of frames (`FileSource`), behind one
-//! trait so the publishing path is the same for both.
+//! Where frames come from: a V4L2 device (`camera`) or a file of frames (`FileSource`), behind one trait so
+//! the publishing path is the same for both.
 
 use crate::buffer::BufferError;
 use gaze_common::clock::{now_ns, sleep_until_ns};
 use std::path::Path;
+use std::time::Duration;
 
 /// How the source's frames are encoded.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Encoding {
     /// YUYV with this many bytes per row.
     Yuyv { stride: u32 },
+    /// Planar YUV 4:2:0 (Y, then Cb, then Cr) with this many bytes per Y row, half as many per chroma row.
+    Yu12 { stride: u32 },
     /// One JPEG per frame.
     Mjpg,
 }
@@ -25,10 +28,20 @@ pub struct StreamFormat {
 impl StreamFormat {
     /// Bytes of an uncompressed frame (None for MJPG, whose size varies).
     pub fn raw_frame_bytes(&self) -> Option<usize> {
+        let h = self.height as usize;
         match self.encoding {
-            Encoding::Yuyv { stride } => Some(stride as usize * self.height as usize),
+            Encoding::Yuyv { stride } => Some(stride as usize * h),
+            Encoding::Yu12 { stride } => {
+                let s = stride as usize;
+                Some(s * h + 2 * (s / 2) * h.div_ceil(2))
+            }
             Encoding::Mjpg => None,
         }
+    }
+
+    /// Bytes of the frame as published: YUYV without padding, whatever it was captured in.
+    pub fn published_bytes(&self) -> usize {
+        2 * self.width as usize * self.height as usize
     }
 }
 
@@ -39,7 +52,19 @@ pub struct Captured<'a> {
     pub t_ns: u64,
     /// The source's own frame counter (gaps are dropped frames).
     pub sequence: u32,
+    /// Newer frames were waiting: this many older ones were skipped to publish this one.
+    pub skipped: u32,
     pub data: &'a [u8],
+}
+
+/// What a wait for the next frame gave.
+#[derive(Debug)]
+pub enum Next<'a> {
+    Frame(Captured<'a>),
+    /// No frame within the wait (or a signal cut it short): ask again.
+    Idle,
+    /// The stream broke and was restarted in place (why is given); frames follow.
+    Restarted(std::io::Error),
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -47,15 +72,12 @@ pub enum SourceError {
     /// This frame is bad; the stream goes on.
     #[error(transparent)]
     Frame(#[from] BufferError),
-    /// The device is gone or broken: reopen it.
+    /// The device is gone (or broken beyond a restart of its stream): reopen it.
     #[error("{what}: {source}")]
-    Device {
+    Lost {
         what: String,
         source: std::io::Error,
     },
-    /// It cannot serve the configuration; reopening will not help.
-    #[error(transparent)]
-    Negotiation(#[from] crate::negotiate::NegotiationError),
     #[error("end of the frame file")]
     End,
     #[error("{0}")]
@@ -64,8 +86,8 @@ pub enum SourceError {
 
 pub trait FrameSource {
     fn format(&self) -> StreamFormat;
-    /// The next frame, or `None` if none arrived within the source's timeout.
-    fn next_frame(&mut self) -> Result<Option<Captured<'_>>, SourceError>;
+    /// The next frame, waiting up to `wait` for it (a file source paces itself instead).
+    fn next_frame(&mut self, wait: Duration) -> Result<Next<'_>, SourceError>;
 }
 
 /// Frames from a file, paced at a frame rate and stamped with the time they are "exposed": raw YUYV frames
@@ -89,10 +111,8 @@ impl FileSource {
         fps: f64,
         repeat: bool,
     ) -> Result<Self, SourceError> {
-        let data = std::fs::read(path).map_err(|e| SourceError::Device {
-            what: format!("read {}", path.display()),
-            source: e,
-        })?;
+        let data = std::fs::read(path)
+            .map_err(|e| SourceError::File(format!("read {}: {e}", path.display())))?;
         Self::from_bytes(data, format, fps, repeat)
             .map_err(|e| SourceError::File(format!("{}: {e}", path.display())))
     }
@@ -140,7 +160,7 @@ impl FrameSource for FileSource {
         self.format
     }
 
-    fn next_frame(&mut self) -> Result<Option<Captured<'_>>, SourceError> {
+    fn next_frame(&mut self, _wait: Duration) -> Result<Next<'_>, SourceError> {
         if self.next == self.frames.len() {
             if !self.repeat {
                 return Err(SourceError::End);
@@ -154,40 +174,24 @@ impl FrameSource for FileSource {
         let (a, b) = self.frames[self.next];
         self.next += 1;
         self.sequence = self.sequence.wrapping_add(1);
-        Ok(Some(Captured {
+        Ok(Next::Frame(Captured {
             t_ns,
             sequence: self.sequence,
+            skipped: 0,
             data: &self.data[a..b],
         }))
     }
 }
 
-/// Splits a Motion-JPEG stream into its JPEGs: each starts with SOI (FF D8); its headers are walked by
-/// their lengths up to SOS, and the entropy-coded data runs to the EOI (FF D9), where a 0xFF in the data
-/// is always followed by 00 or a restart marker.
+/// Splits a Motion-JPEG stream into its JPEGs: each starts with SOI (FF D8); its header is walked up to SOS
+/// (`jpeg::header`), and the entropy-coded data runs to the EOI (FF D9), where a 0xFF in the data is always
+/// followed by 00 or a restart marker.
 pub fn split_mjpeg(data: &[u8]) -> Result<Vec<(usize, usize)>, String> {
     let mut frames = Vec::new();
     let mut i = 0;
     while i < data.len() {
-        if data.get(i..i + 2) != Some(&[0xFF, 0xD8]) {
-            return Err(format!("no JPEG start (FF D8) at byte {i}"));
-        }
         let start = i;
-        i += 2;
-        // Header segments: FF xx LEN_HI LEN_LO ...
-        loop {
-            let seg = data
-                .get(i..i + 4)
-                .ok_or_else(|| format!("JPEG at byte {start} ends inside its headers"))?;
-            if seg[0] != 0xFF {
-                return Err(format!("bad JPEG marker at byte {i}"));
-            }
-            let len = u16::from_be_bytes([seg[2], seg[3]]) as usize;
-            i += 2 + len;
-            if seg[1] == 0xDA {
-                break;
-            }
-        }
+        i = crate::jpeg::header(data, start)?.scan;
         // Entropy-coded data up to EOI.
         loop {
             let pair = data
@@ -226,17 +230,23 @@ mod tests {
         assert_eq!(s.frame_count(), 3);
         let mut firsts = vec![];
         let mut last_t = 0;
-        while let Ok(Some(f)) = s.next_frame() {
+        while let Ok(Next::Frame(f)) = s.next_frame(Duration::ZERO) {
             assert_eq!(f.data.len(), 8);
             assert!(f.t_ns > last_t);
             last_t = f.t_ns;
             firsts.push((f.data[0], f.sequence));
         }
         assert_eq!(firsts, [(0, 1), (1, 2), (2, 3)]);
-        assert!(matches!(s.next_frame(), Err(SourceError::End)));
+        assert!(matches!(
+            s.next_frame(Duration::ZERO),
+            Err(SourceError::End)
+        ));
         let mut r = FileSource::from_bytes(data, yuyv(2, 2), 1000.0, true).unwrap();
         let seen: Vec<u8> = (0..5)
-            .map(|_| r.next_frame().unwrap().unwrap().data[0])
+            .map(|_| match r.next_frame(Duration::ZERO) {
+                Ok(Next::Frame(f)) => f.data[0],
+                other => panic!("{other:?}"),
+            })
             .collect();
         assert_eq!(seen, [0, 1, 2, 0, 1]);
     }
