@@ -3,6 +3,7 @@
 //! and `rt` (syscalls).
 
 pub mod backoff;
+pub mod bin_dir;
 pub mod bus;
 pub mod clock;
 pub mod config;

@@ -141,7 +141,7 @@ fn live_run(
     experiment: PathBuf,
     freq: f64,
 ) -> Result<LiveRun, LabError> {
-    let bin_dir = live::own_bin_dir();
+    let bin_dir = gaze_common::bin_dir::bin_dir();
     let log = o.out.join("supervisor.log");
     let mut swapped = None;
     let mut last_line = -1.0;
@@ -204,7 +204,7 @@ fn status_line(t: f64, so_far: &LiveRun, swapped: bool) {
 fn report(o: &DemoOptions, instance: &Instance) -> Result<PathBuf, LabError> {
     let recording = PathBuf::from(format!("/tmp/gaze-{}/run.mcap", instance.name()));
     let report_dir = o.out.join("report");
-    let recorder = live::own_bin_dir().join("gaze-recorder");
+    let recorder = gaze_common::bin_dir::bin_dir().join("gaze-recorder");
     let status = Command::new(&recorder)
         .arg("report")
         .arg(&recording)

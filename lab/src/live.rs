@@ -9,7 +9,7 @@
 use gaze_common::bus::{Bus, Instance};
 use gaze_common::msg::{Mode, Truth};
 use gaze_common::topics::{EYE_COMMAND, MOTOR_STATE, TRUTH};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -199,12 +199,4 @@ pub fn run_with(
     }
     sup.stop();
     Ok(run)
-}
-
-/// The directory of the running executable (where cargo puts every binary of the workspace).
-pub fn own_bin_dir() -> PathBuf {
-    std::env::current_exe()
-        .ok()
-        .and_then(|p| p.parent().map(Path::to_path_buf))
-        .unwrap_or_else(|| PathBuf::from("target/release"))
 }

@@ -136,7 +136,7 @@ impl Setup {
             let r = live::run(
                 &instance,
                 &LiveOptions {
-                    bin_dir: live::own_bin_dir(),
+                    bin_dir: gaze_common::bin_dir::bin_dir(),
                     set: self.config.join("sim.toml"),
                     experiment: experiment.clone(),
                     freq_hz: freq,

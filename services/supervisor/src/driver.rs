@@ -69,10 +69,7 @@ pub fn context_for(file: &Path, instance: Instance) -> Context {
         })
         .and_then(|d| d.canonicalize().ok())
         .unwrap_or_else(|| PathBuf::from("."));
-    let bin_dir = std::env::current_exe()
-        .ok()
-        .and_then(|p| p.parent().map(Path::to_path_buf))
-        .unwrap_or_else(|| PathBuf::from("."));
+    let bin_dir = gaze_common::bin_dir::bin_dir();
     Context {
         instance,
         config_dir,

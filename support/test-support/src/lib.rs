@@ -116,16 +116,7 @@ impl Drop for ChildGuard {
     }
 }
 
-/// target/<profile>, where cargo puts every binary of the workspace: the folder of the running executable
-/// (a bench or another binary), or the one above it for a test (`deps/`) or an example (`examples/`).
-pub fn bin_dir() -> PathBuf {
-    let exe = std::env::current_exe().expect("the path of the running executable");
-    let dir = exe.parent().expect("the folder of the running executable");
-    match dir.file_name().and_then(|n| n.to_str()) {
-        Some("deps" | "examples") => dir.parent().expect("target/<profile>").to_path_buf(),
-        _ => dir.to_path_buf(),
-    }
-}
+pub use gaze_common::bin_dir::bin_dir;
 
 /// The path of the workspace's binary `name` in [`bin_dir`]; panics, naming it, if it has not been built.
 /// Tests use it for another crate's binaries (their own are in `CARGO_BIN_EXE_<name>`): cargo does not
@@ -192,11 +183,6 @@ mod tests {
             ScratchInstance::new("s").unwrap(),
         );
         assert_ne!(a.name(), b.name());
-    }
-
-    #[test]
-    fn the_bin_dir_of_a_test_is_the_profile_folder() {
-        assert!(bin_dir().join("deps").is_dir(), "{}", bin_dir().display());
     }
 
     /// The child is gone, not a zombie: the guard reaped it.

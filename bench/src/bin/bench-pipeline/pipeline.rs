@@ -172,7 +172,7 @@ pub fn during_live_run<T: Send>(
     spec: &LiveSpec,
     measure: impl FnOnce(&Instance) -> anyhow::Result<T> + Send,
 ) -> anyhow::Result<T> {
-    use gaze_lab::live::{LiveOptions, own_bin_dir, run_with};
+    use gaze_lab::live::{LiveOptions, run_with};
     let exp = std::fs::canonicalize(format!("config/experiments/{}.toml", spec.experiment))
         .with_context(|| {
             format!(
@@ -182,7 +182,7 @@ pub fn during_live_run<T: Send>(
         })?;
     let freq_hz = gaze_common::config::load::<gaze_plant::experiment::Experiment>(&exp)?.freq_hz;
     let opts = LiveOptions {
-        bin_dir: own_bin_dir(),
+        bin_dir: gaze_common::bin_dir::bin_dir(),
         set: spec.set.to_path_buf(),
         experiment: exp,
         freq_hz,

@@ -44,10 +44,7 @@ impl Setup {
             })
             .map_err(anyhow::Error::msg)?,
         );
-        let bin_dir = std::env::current_exe()?
-            .parent()
-            .context("gaze-soak has no directory")?
-            .to_path_buf();
+        let bin_dir = gaze_common::bin_dir::bin_dir();
         for b in BINARIES {
             if !bin_dir.join(b).exists() {
                 bail!(
