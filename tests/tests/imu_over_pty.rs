@@ -64,6 +64,10 @@ fn shipped_config() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/devices/xsens.toml")
 }
 
+fn fast_config() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/devices/xsens-fast.toml")
+}
+
 /// Everything the driver publishes, as this test saw it.
 struct Observer {
     _bus: Bus,
@@ -449,42 +453,44 @@ struct ScriptedDevice {
 
 impl ScriptedDevice {
     fn start(link: &Path, samples: u64) -> Self {
-        use gaze_emu::xsens::{Device, State};
-        use gaze_imu::message::{Command as XCommand, ErrorCode, mid};
+        use gaze_emu::xsens::wire::{Reader, message};
+        use gaze_emu::xsens::{Device, Response, State};
         use serialport::SerialPort;
         use std::io::{Read, Write};
+        const SET_PERIOD: u8 = 0x04;
+        const ERROR: u8 = 0x42;
         let mut pty = gaze_emu::pty::open(Some(link)).unwrap();
         let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
         let flag = stop.clone();
         let thread = std::thread::spawn(move || {
             let mut device = Device::default();
-            let mut decoder = gaze_imu::Decoder::default();
+            let mut reader = Reader::default();
             let mut motion = SineMotion::default();
             let (mut refused, mut sent, mut injected) = (false, 0u64, 0u64);
             let mut buf = [0u8; 512];
             pty.master.set_timeout(Duration::from_millis(10)).unwrap();
             while !flag.load(Ordering::Relaxed) {
                 match pty.master.read(&mut buf) {
-                    Ok(n) => decoder.push(&buf[..n]),
-                    Err(_) => decoder.idle(),
+                    Ok(n) => reader.push(&buf[..n]),
+                    Err(_) => reader.idle(),
                 }
                 let mut out = Vec::new();
-                while let Some(f) = decoder.next_frame() {
-                    if !refused
-                        && XCommand::from_frame(&f).is_ok_and(|c| c.mid() == mid::SET_PERIOD)
-                    {
+                while let Some(m) = reader.next_message() {
+                    if !refused && m.mid == SET_PERIOD && m.data.len() == 2 {
                         refused = true;
-                        out.extend(ErrorCode::INVALID_PERIOD.to_bytes());
-                    } else {
-                        device.handle(&f, gaze_common::clock::now_ns(), &mut out);
+                        out.extend(message(ERROR, &[0x03]));
+                    } else if let Response::Reply(bytes) =
+                        device.handle(&m, gaze_common::clock::now_ns())
+                    {
+                        out.extend(bytes);
                     }
                 }
                 if device.state == State::Measurement && sent < samples {
                     out.extend(device.mtdata(&motion.measure(sent as f64 / 60.0)));
                     sent += 1;
                     if sent.is_multiple_of(3) {
-                        out.extend(gaze_imu::encode(0x7A, &[1, 2, 3]).unwrap());
-                        out.extend(ErrorCode::INVALID_MESSAGE.to_bytes());
+                        out.extend(message(0x7A, &[1, 2, 3]));
+                        out.extend(message(ERROR, &[0x04]));
                         injected += 2;
                     }
                 }
@@ -536,4 +542,102 @@ fn a_refused_configuration_is_retried_and_stray_messages_while_measuring_are_ski
     ] {
         assert_eq!(obs.counter(c), 0, "{c}");
     }
+}
+
+/// The counter values of `samples` make one run from 0, without a gap.
+fn one_run_from_zero(samples: &[ImuSample]) -> bool {
+    counters(samples)
+        .iter()
+        .enumerate()
+        .all(|(i, c)| *c == i as u32)
+}
+
+/// A factory-fresh device (115 200 baud, 100 Hz) and gaze-imu with `xsens-fast.toml` (921 600 baud,
+/// 200 Hz): the driver finds it at the factory rate after trying 921 600 and 460 800, switches it
+/// (SetBaudrate, Reset), reopens at 921 600 and streams 200 Hz. The device keeps that rate (through power
+/// cycles too: `gaze_emu::xsens::device` tests), so the shipped configuration (115 200) must then look for
+/// it at its probe rates and switch it back.
+#[test]
+fn the_driver_switches_the_line_to_921600_baud_for_200_hz_and_back() {
+    let instance = unique();
+    let name = instance.name().to_string();
+    let dir = RunDir::new(&name);
+    let mut obs = Observer::new(&instance);
+    let emu = spawn(
+        EmuOptions {
+            link: dir.link(),
+            faults: FaultPlan::default(),
+            max_slots: None,
+            reopen_after: None,
+        },
+        Box::new(SineMotion::default()),
+    )
+    .unwrap();
+    assert_eq!(emu.stats().baud, 115_200);
+
+    let mut fast = start_driver_with(&instance, &dir.link(), &fast_config());
+    let n = 600;
+    assert!(
+        obs.until(Duration::from_secs(40), |o| o.samples.len() >= n),
+        "got {} samples; last heartbeat {:?}",
+        obs.samples.len(),
+        obs.last_health
+    );
+    let stats = emu.stats();
+    assert_eq!(stats.baud, 921_600, "the device runs at the new rate");
+    assert!(
+        stats.misframed_bytes > 0,
+        "the tries at 921 600 and 460 800 were noise"
+    );
+    let samples: Vec<ImuSample> = obs.samples.drain(..).take(n).collect();
+    assert!(
+        one_run_from_zero(&samples),
+        "{:?}",
+        &counters(&samples)[..20]
+    );
+    assert!(
+        samples
+            .iter()
+            .all(|s| s.flags & imu_flags::HAS_ORIENTATION == 0)
+    );
+    let span_s = (samples[n - 1].t_ns - samples[0].t_ns) as f64 * 1e-9;
+    assert!(
+        (2.0..6.0).contains(&span_s),
+        "{n} samples at 200 Hz took {span_s} s"
+    );
+    obs.until(Duration::from_millis(300), |_| false);
+    assert_eq!(obs.counter(imu::SETUPS), 1);
+    // 921 600, 460 800, 115 200 (found, switched), 921 600.
+    assert_eq!(obs.counter(imu::OPENS), 4);
+    assert_eq!(obs.counter(imu::COUNTER_GAPS), 0);
+    assert!(
+        fast.terminate(STOP).is_some_and(|s| s.success()),
+        "gaze-imu exits cleanly on SIGTERM"
+    );
+
+    // The device, still at 921 600 (and streaming to nobody), meets the shipped configuration.
+    assert_eq!(emu.stats().baud, 921_600);
+    obs.until(Duration::from_millis(300), |_| false);
+    obs.samples.clear();
+    let shipped = start_driver(&instance, &dir.link());
+    let pid = shipped.id();
+    let back = obs.until(Duration::from_secs(40), |o| {
+        o.samples.len() >= 120
+            && o.last_health
+                .as_ref()
+                .is_some_and(|h| h.pid == pid && h.counter(imu::PUBLISHED).unwrap_or(0) >= 120)
+    });
+    assert!(back, "last heartbeat {:?}", obs.last_health);
+    assert_eq!(emu.stats().baud, 115_200, "switched back");
+    assert!(one_run_from_zero(&obs.samples[..120]));
+    // 115 200 (nothing), 460 800 (nothing), 921 600 (found, switched), 115 200.
+    assert_eq!(obs.counter(imu::OPENS), 4);
+    assert_eq!(obs.counter(imu::SETUPS), 1);
+    assert!(
+        obs.samples
+            .iter()
+            .all(|s| s.flags & imu_flags::HAS_ORIENTATION != 0)
+    );
+    drop(shipped);
+    emu.stop().unwrap();
 }

@@ -8,6 +8,8 @@ pub mod mid {
     pub const REQ_DID: u8 = 0x00;
     pub const DEVICE_ID: u8 = 0x01;
     pub const SET_PERIOD: u8 = 0x04;
+    pub const REQ_CONFIGURATION: u8 = 0x0C;
+    pub const CONFIGURATION: u8 = 0x0D;
     pub const GO_TO_MEASUREMENT: u8 = 0x10;
     pub const REQ_FW_REV: u8 = 0x12;
     pub const SET_BAUDRATE: u8 = 0x18;
@@ -21,6 +23,28 @@ pub mod mid {
     pub const ERROR: u8 = 0x42;
     pub const SET_OUTPUT_MODE: u8 = 0xD0;
     pub const SET_OUTPUT_SETTINGS: u8 = 0xD2;
+    pub const SET_OUTPUT_SKIP_FACTOR: u8 = 0xD4;
+}
+
+/// SetBaudrate codes and the rates they select (CMT; docs/protocols.md, sampling and baud rate).
+pub const BAUD_CODES: [(u32, u8); 12] = [
+    (921_600, 0x80),
+    (460_800, 0x00),
+    (230_400, 0x01),
+    (115_200, 0x02),
+    (76_800, 0x03),
+    (57_600, 0x04),
+    (38_400, 0x05),
+    (28_800, 0x06),
+    (19_200, 0x07),
+    (14_400, 0x08),
+    (9_600, 0x09),
+    (4_800, 0x0B),
+];
+
+/// The SetBaudrate code of `baud`, if an MTx runs at that rate.
+pub fn baud_code(baud: u32) -> Option<u8> {
+    BAUD_CODES.iter().find(|(b, _)| *b == baud).map(|(_, c)| *c)
 }
 
 /// Units of SetPeriod: ticks of 1/115200 s.
@@ -30,6 +54,7 @@ pub const PERIOD_TICK_HZ: u32 = 115_200;
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Command {
     ReqDid,
+    ReqConfiguration,
     GoToConfig,
     GoToMeasurement,
     ReqFwRev,
@@ -43,6 +68,8 @@ pub enum Command {
     SetOutputMode(OutputMode),
     ReqOutputSettings,
     SetOutputSettings(OutputSettings),
+    /// Send one MTData every `n + 1` samples (0xFFFF: only on ReqData).
+    SetOutputSkipFactor(u16),
     /// A baud-rate code (0x02 = 115200); takes effect after a Reset.
     SetBaudrate(u8),
 }
@@ -61,6 +88,7 @@ impl Command {
         use Command::*;
         match self {
             ReqDid => mid::REQ_DID,
+            ReqConfiguration => mid::REQ_CONFIGURATION,
             GoToConfig => mid::GO_TO_CONFIG,
             GoToMeasurement => mid::GO_TO_MEASUREMENT,
             ReqFwRev => mid::REQ_FW_REV,
@@ -72,6 +100,7 @@ impl Command {
             ReqOutputMode | SetOutputMode(_) => mid::SET_OUTPUT_MODE,
             ReqOutputSettings | SetOutputSettings(_) => mid::SET_OUTPUT_SETTINGS,
             SetBaudrate(_) => mid::SET_BAUDRATE,
+            SetOutputSkipFactor(_) => mid::SET_OUTPUT_SKIP_FACTOR,
         }
     }
 
@@ -84,7 +113,9 @@ impl Command {
     pub fn to_bytes(&self) -> Vec<u8> {
         let mut data = Vec::with_capacity(4);
         match self {
-            Command::SetPeriod(p) => data.extend_from_slice(&p.to_be_bytes()),
+            Command::SetPeriod(p) | Command::SetOutputSkipFactor(p) => {
+                data.extend_from_slice(&p.to_be_bytes())
+            }
             Command::SetOutputMode(m) => data.extend_from_slice(&m.0.to_be_bytes()),
             Command::SetOutputSettings(s) => data.extend_from_slice(&s.0.to_be_bytes()),
             Command::SetBaudrate(code) => data.push(*code),
@@ -104,6 +135,7 @@ impl Command {
         let no_data = |c: Command| if d.is_empty() { Ok(c) } else { Err(bad()) };
         match f.mid {
             mid::REQ_DID => no_data(ReqDid),
+            mid::REQ_CONFIGURATION => no_data(ReqConfiguration),
             mid::GO_TO_CONFIG => no_data(GoToConfig),
             mid::GO_TO_MEASUREMENT => no_data(GoToMeasurement),
             mid::REQ_FW_REV => no_data(ReqFwRev),
@@ -130,6 +162,10 @@ impl Command {
             },
             mid::SET_BAUDRATE => match d {
                 [code] => Ok(SetBaudrate(*code)),
+                _ => Err(bad()),
+            },
+            mid::SET_OUTPUT_SKIP_FACTOR => match d {
+                [a, b] => Ok(SetOutputSkipFactor(u16::from_be_bytes([*a, *b]))),
                 _ => Err(bad()),
             },
             other => Err(CommandError::UnknownMid(other)),
@@ -218,7 +254,7 @@ mod tests {
 
     #[test]
     fn commands_match_the_manual_bytes() {
-        let cases: [(Command, &[u8]); 8] = [
+        let cases: [(Command, &[u8]); 10] = [
             (Command::GoToConfig, &[0xFA, 0xFF, 0x30, 0x00, 0xD1]),
             (Command::GoToMeasurement, &[0xFA, 0xFF, 0x10, 0x00, 0xF1]),
             (Command::ReqDid, &[0xFA, 0xFF, 0x00, 0x00, 0x01]),
@@ -241,6 +277,12 @@ mod tests {
                 &[0xFA, 0xFF, 0x18, 0x01, 0x02, 0xE6],
             ),
             (Command::ReqData, &[0xFA, 0xFF, 0x34, 0x00, 0xCD]),
+            // Derived with the checksum rule.
+            (Command::ReqConfiguration, &[0xFA, 0xFF, 0x0C, 0x00, 0xF5]),
+            (
+                Command::SetOutputSkipFactor(0),
+                &[0xFA, 0xFF, 0xD4, 0x02, 0x00, 0x00, 0x2B],
+            ),
         ];
         for (cmd, bytes) in cases {
             assert_eq!(cmd.to_bytes(), bytes, "{cmd:?}");

@@ -69,7 +69,8 @@ pub enum Orientation {
     /// Roll, pitch, yaw in **degrees**; R = Rz(yaw) · Ry(pitch) · Rx(roll).
     Euler([f32; 3]),
     /// Elements a..i of R, taken row by row as the ethz driver does (UNCONFIRMED against the manual,
-    /// docs/protocols.md; driver and emulator share this code, so only hardware can show it wrong).
+    /// docs/protocols.md; the emulator and the test client read it the same way, from the same source, so
+    /// only hardware can show it wrong).
     Matrix([f32; 9]),
 }
 

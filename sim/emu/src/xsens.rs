@@ -1,367 +1,36 @@
-//! An emulated Xsens MTx on a pseudo-terminal, speaking the legacy MT binary protocol through the same
-//! codec as the driver (`gaze_imu`).
+//! An emulated Xsens MTx on a pseudo-terminal, speaking the legacy MT binary protocol as its manual
+//! describes it. Its framing ([`wire`]), MTData encoder ([`mtdata`]) and Configuration ([`configuration`])
+//! are its own, written from the manual, not gaze-imu's codec: the tests between driver and emulator compare
+//! two readings.
 //!
-//! [`Device`] is the device's protocol state, pure: config and measurement states, acknowledgements, Error
-//! 0x42 for what it refuses, the sample counter. [`FaultPlan`] says, for each measurement slot, whether the
-//! frame goes out clean, after garbage, with a bad checksum, cut short, or not at all. [`spawn`] runs both on
-//! a pty in a thread, paced by absolute deadlines on CLOCK_MONOTONIC, and publishes a stable symlink to the
-//! slave (replaced when the emulator closes and reopens its pty, as a device unplugged and plugged back).
+//! [`Device`] is the device's protocol state, pure. [`FaultPlan`] says, for each measurement slot, whether
+//! the frame goes out clean, after garbage, with a bad checksum, cut short, or not at all. [`spawn`] runs
+//! both on a pty in a thread, paced by absolute deadlines on CLOCK_MONOTONIC, and publishes a stable symlink
+//! to the slave (replaced when the emulator closes and reopens its pty, as a device unplugged and plugged
+//! back). The line has a baud rate: the host's (the slave's termios) must be the device's for either to
+//! understand the other, as on a real line.
 
+pub mod configuration;
+pub mod device;
+pub mod faults;
+pub mod motion;
+pub mod mtdata;
+pub mod wire;
+
+pub use device::{Device, Response, State, Stored};
+pub use faults::{Fault, FaultPlan, Slot, garbage};
+pub use motion::{ImuSource, Measurement, SineMotion};
+
+use device::mid;
+use faults::corrupt;
 use gaze_common::clock::{now_ns, sleep_until_ns};
-use gaze_imu::decoder::Decoder;
-use gaze_imu::frame::Frame;
-use gaze_imu::message::{Command, CommandError, ErrorCode, PERIOD_TICK_HZ, ack, mid};
-use gaze_imu::mtdata::{MtData, Orientation, OutputFormat, OutputMode, OutputSettings};
-use gaze_imu::{encode, frame};
 use serialport::{SerialPort, TTYPort};
 use std::io::{ErrorKind, Read, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
-
-/// What the sensor measures at one instant (the emulator's input).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Measurement {
-    /// Specific force, sensor frame, m/s².
-    pub acc: [f64; 3],
-    /// Rate of turn, sensor frame, rad/s.
-    pub gyr: [f64; 3],
-    /// Magnetic field, sensor frame, normalised to the earth field.
-    pub mag: [f64; 3],
-    /// Orientation of the sensor in the earth frame (w, x, y, z).
-    pub quat: [f64; 4],
-    pub temp_c: f64,
-}
-
-/// Where measurements come from: the live simulator's IMU model, or [`SineMotion`] standalone.
-pub trait ImuSource: Send {
-    /// The measurement at `t_s` seconds since the emulator started.
-    fn measure(&mut self, t_s: f64) -> Measurement;
-}
-
-impl<F: FnMut(f64) -> Measurement + Send> ImuSource for F {
-    fn measure(&mut self, t_s: f64) -> Measurement {
-        self(t_s)
-    }
-}
-
-/// A deterministic motion: rotation about one fixed axis, angle `amplitude · sin(2π f t)`, sensor at rest
-/// otherwise. About a fixed axis the body rate is exactly axis · dθ/dt, so rate and orientation agree.
-#[derive(Debug, Clone, Copy)]
-pub struct SineMotion {
-    pub axis: [f64; 3],
-    pub amplitude_rad: f64,
-    pub freq_hz: f64,
-}
-
-impl Default for SineMotion {
-    fn default() -> Self {
-        // 10° at 0.45 Hz about a tilted axis: the paper's fast neck-roll stimulus, on all three axes.
-        Self {
-            axis: [0.8, 0.36, 0.48],
-            amplitude_rad: 10f64.to_radians(),
-            freq_hz: 0.45,
-        }
-    }
-}
-
-/// Gravity and the earth field in the earth frame (z up; the field dips downwards, normalised).
-const GRAVITY: [f64; 3] = [0.0, 0.0, 9.81];
-const EARTH_FIELD: [f64; 3] = [0.42, 0.0, -0.907];
-
-impl ImuSource for SineMotion {
-    fn measure(&mut self, t_s: f64) -> Measurement {
-        let axis = nalgebra::Unit::new_normalize(nalgebra::Vector3::from(self.axis));
-        let w = 2.0 * std::f64::consts::PI * self.freq_hz;
-        let angle = self.amplitude_rad * (w * t_s).sin();
-        let rate = self.amplitude_rad * w * (w * t_s).cos();
-        let q = nalgebra::UnitQuaternion::from_axis_angle(&axis, angle);
-        let to_sensor = |v: [f64; 3]| {
-            let s = q.inverse_transform_vector(&nalgebra::Vector3::from(v));
-            [s.x, s.y, s.z]
-        };
-        Measurement {
-            acc: to_sensor(GRAVITY),
-            gyr: (axis.into_inner() * rate).into(),
-            mag: to_sensor(EARTH_FIELD),
-            quat: [q.w, q.i, q.j, q.k],
-            temp_c: 25.0,
-        }
-    }
-}
-
-/// The device's protocol state.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum State {
-    Config,
-    /// Streaming because the host said GoToMeasurement.
-    Measurement,
-    /// Streaming by itself after power-on or a Reset that nobody answered, as an MTx does.
-    PowerOnMeasurement,
-    /// After a Reset: a WakeUpAck before `until_ns` keeps it in config state.
-    AwaitWakeUpAck {
-        until_ns: u64,
-    },
-}
-
-/// How long a device waits for WakeUpAck after a Reset before it starts measuring.
-const WAKE_UP_WINDOW_NS: u64 = 500_000_000;
-/// Shortest SetPeriod: 512 Hz (docs/protocols.md, sampling).
-const MIN_PERIOD_TICKS: u16 = 225;
-/// Baud codes an MTx accepts (docs/protocols.md, sampling and baud rate).
-const BAUD_CODES: [u8; 12] = [
-    0x00, 0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 0x07, 0x08, 0x09, 0x0B, 0x80,
-];
-const DEVICE_ID: u32 = 0x0050_0A1B;
-const FIRMWARE: [u8; 3] = [2, 5, 0];
-const PRODUCT_CODE: &[u8] = b"MTx-49A53G25";
-
-#[derive(Debug, Clone)]
-pub struct Device {
-    pub state: State,
-    mode: OutputMode,
-    settings: OutputSettings,
-    period_ticks: u16,
-    counter: u16,
-}
-
-impl Default for Device {
-    /// The CMT defaults (orientation quaternion + sample counter) plus calibrated data, at 100 Hz.
-    fn default() -> Self {
-        Self {
-            state: State::PowerOnMeasurement,
-            mode: OutputMode(OutputMode::CALIB | OutputMode::ORIENT),
-            settings: OutputSettings(OutputSettings::SAMPLE_COUNTER),
-            period_ticks: 1152,
-            counter: 0,
-        }
-    }
-}
-
-impl Device {
-    pub fn measuring(&self) -> bool {
-        matches!(self.state, State::Measurement | State::PowerOnMeasurement)
-    }
-
-    pub fn format(&self) -> OutputFormat {
-        OutputFormat::new(self.mode, self.settings).expect("only valid formats are accepted")
-    }
-
-    /// Measurement period in ns for `n` periods (exact, no accumulated rounding).
-    pub fn periods_ns(&self, n: u64) -> u64 {
-        n * self.period_ticks as u64 * 1_000_000_000 / PERIOD_TICK_HZ as u64
-    }
-
-    /// Power cycle: the stored configuration stays, the device measures by itself.
-    pub fn power_on(&mut self) {
-        self.state = State::PowerOnMeasurement;
-        self.counter = 0;
-    }
-
-    /// Time passes (the wake-up window after a Reset).
-    pub fn tick(&mut self, now_ns: u64) {
-        if let State::AwaitWakeUpAck { until_ns } = self.state
-            && now_ns >= until_ns
-        {
-            self.power_on();
-        }
-    }
-
-    /// Answers one message from the host; the reply bytes are appended to `out`.
-    pub fn handle(&mut self, f: &Frame<'_>, now_ns: u64, out: &mut Vec<u8>) {
-        let cmd = match Command::from_frame(f) {
-            Ok(c) => c,
-            Err(CommandError::UnknownMid(_) | CommandError::BadLength { .. }) => {
-                out.extend(ErrorCode::INVALID_MESSAGE.to_bytes());
-                return;
-            }
-        };
-        let measuring = self.measuring();
-        let reply: Result<Vec<u8>, ErrorCode> = match cmd {
-            Command::GoToConfig => {
-                self.state = State::Config;
-                Ok(vec![])
-            }
-            Command::Reset => {
-                self.state = State::AwaitWakeUpAck {
-                    until_ns: now_ns + WAKE_UP_WINDOW_NS,
-                };
-                out.extend(ack(&cmd, &[]));
-                out.extend(encode(mid::WAKE_UP, &[]).expect("empty"));
-                return;
-            }
-            Command::WakeUpAck => {
-                if matches!(self.state, State::AwaitWakeUpAck { .. }) {
-                    self.state = State::Config;
-                }
-                // WakeUpAck has no acknowledgement of its own.
-                return;
-            }
-            // In measurement state an MTx only listens to the commands above.
-            _ if measuring => Err(ErrorCode::INVALID_MESSAGE),
-            Command::GoToMeasurement => {
-                self.state = State::Measurement;
-                self.counter = 0;
-                Ok(vec![])
-            }
-            Command::ReqDid => Ok(DEVICE_ID.to_be_bytes().to_vec()),
-            Command::ReqFwRev => Ok(FIRMWARE.to_vec()),
-            Command::ReqProductCode => Ok(PRODUCT_CODE.to_vec()),
-            Command::ReqPeriod => Ok(self.period_ticks.to_be_bytes().to_vec()),
-            Command::SetPeriod(p) if p < MIN_PERIOD_TICKS => Err(ErrorCode::INVALID_PERIOD),
-            Command::SetPeriod(p) => {
-                self.period_ticks = p;
-                Ok(vec![])
-            }
-            Command::ReqOutputMode => Ok(self.mode.0.to_be_bytes().to_vec()),
-            Command::SetOutputMode(m) => match OutputFormat::new(m, self.settings) {
-                Ok(_) => {
-                    self.mode = m;
-                    Ok(vec![])
-                }
-                Err(_) => Err(ErrorCode::PARAMETER_INVALID),
-            },
-            Command::ReqOutputSettings => Ok(self.settings.0.to_be_bytes().to_vec()),
-            Command::SetOutputSettings(s) => match OutputFormat::new(self.mode, s) {
-                Ok(_) => {
-                    self.settings = s;
-                    Ok(vec![])
-                }
-                Err(_) => Err(ErrorCode::PARAMETER_INVALID),
-            },
-            Command::SetBaudrate(code) if BAUD_CODES.contains(&code) => Ok(vec![]),
-            Command::SetBaudrate(_) => Err(ErrorCode::BAUD_RATE_INVALID),
-            // Polling (skip factor 65535) is not emulated.
-            Command::ReqData => Err(ErrorCode::INVALID_MESSAGE),
-        };
-        match reply {
-            Ok(data) => out.extend(ack(&cmd, &data)),
-            Err(code) => out.extend(code.to_bytes()),
-        }
-    }
-
-    /// The MTData frame for `m` with the next sample counter.
-    pub fn mtdata(&mut self, m: &Measurement) -> Vec<u8> {
-        let format = self.format();
-        let f32s = |v: [f64; 3]| v.map(|x| x as f32);
-        let data = MtData {
-            temp: Some(m.temp_c as f32),
-            acc: Some(f32s(m.acc)),
-            gyr: Some(f32s(m.gyr)),
-            mag: Some(f32s(m.mag)),
-            orientation: format
-                .orientation()
-                .map(|kind| Orientation::from_wxyz(kind, m.quat)),
-            status: Some(0),
-            counter: Some(self.counter),
-        };
-        self.counter = self.counter.wrapping_add(1);
-        encode(mid::MT_DATA, &data.encode(&format)).expect("MTData fits")
-    }
-}
-
-/// A fault the emulator can put on the line.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum Fault {
-    /// Bytes without a preamble before a good frame.
-    Garbage,
-    /// A frame with a wrong checksum (its sample is lost).
-    BadChecksum,
-    /// A frame cut in the middle of its data, the next frame following at once (its sample is lost).
-    Truncate,
-    /// Nothing for `silence_slots` periods (those samples are lost; the counter runs on).
-    Silence,
-}
-
-/// What goes out in one measurement slot.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Slot {
-    Good,
-    GoodAfterGarbage,
-    BadChecksum,
-    Truncated,
-    Silent,
-}
-
-impl Slot {
-    /// The host gets this slot's sample.
-    pub fn delivers(self) -> bool {
-        matches!(self, Slot::Good | Slot::GoodAfterGarbage)
-    }
-}
-
-/// Deterministic faults: slot k (counted over the host's measurement sessions) gets the next fault of
-/// `kinds` in turn when k is a positive multiple of `every`.
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
-pub struct FaultPlan {
-    pub every: u64,
-    pub kinds: Vec<Fault>,
-    pub silence_slots: u64,
-}
-
-impl FaultPlan {
-    fn fault_at(&self, k: u64) -> Option<Fault> {
-        if self.every == 0 || self.kinds.is_empty() || k == 0 || !k.is_multiple_of(self.every) {
-            return None;
-        }
-        Some(self.kinds[((k / self.every - 1) % self.kinds.len() as u64) as usize])
-    }
-
-    /// What slot `k` carries.
-    pub fn slot(&self, k: u64) -> Slot {
-        // A silence that started at or before k and still lasts.
-        let silenced = (0..self.silence_slots.min(self.every))
-            .any(|back| k >= back && self.fault_at(k - back) == Some(Fault::Silence));
-        if silenced {
-            return Slot::Silent;
-        }
-        match self.fault_at(k) {
-            None => Slot::Good,
-            Some(Fault::Garbage) => Slot::GoodAfterGarbage,
-            Some(Fault::BadChecksum) => Slot::BadChecksum,
-            Some(Fault::Truncate) => Slot::Truncated,
-            Some(Fault::Silence) => Slot::Silent,
-        }
-    }
-}
-
-/// Garbage for slot `k`: 5–20 bytes, never a preamble, different each time.
-pub fn garbage(k: u64) -> Vec<u8> {
-    let mut x = k.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
-    let n = 5 + (k % 16) as usize;
-    (0..n)
-        .map(|_| {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            match (x >> 24) as u8 {
-                frame::PREAMBLE => 0x00,
-                b => b,
-            }
-        })
-        .collect()
-}
-
-/// Applies a slot's fault to its frame: the bytes to write.
-fn corrupt(slot: Slot, k: u64, frame: Vec<u8>) -> Vec<u8> {
-    match slot {
-        Slot::Good => frame,
-        Slot::GoodAfterGarbage => [garbage(k), frame].concat(),
-        Slot::BadChecksum => {
-            let mut f = frame;
-            *f.last_mut().expect("a frame") ^= 0x5A;
-            f
-        }
-        // Header and half the data: the next frame's preamble lands inside the announced length.
-        Slot::Truncated => {
-            let header = if frame[3] == frame::EXT_LEN { 6 } else { 4 };
-            let data = frame.len() - header - 1;
-            frame[..header + data / 2].to_vec()
-        }
-        Slot::Silent => Vec::new(),
-    }
-}
+use wire::Reader;
 
 /// What the emulator did, for tests and its heartbeat.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -379,6 +48,12 @@ pub struct EmuStats {
     /// Messages from the host, and the Error messages answered.
     pub commands: u64,
     pub errors_sent: u64,
+    /// MTData sent in answer to ReqData (polled mode).
+    pub polled: u64,
+    /// Bytes that crossed the line while host and device ran at different baud rates (unreadable).
+    pub misframed_bytes: u64,
+    /// The device's line rate now, bit/s.
+    pub baud: u32,
     /// Writes that timed out (nobody reading the slave); the bytes are dropped as on a real line.
     pub write_timeouts: u64,
     /// Stalls longer than `MAX_BACKLOG_NS` (the machine was busy); the stream skipped ahead.
@@ -434,10 +109,18 @@ impl Drop for EmuHandle {
     }
 }
 
-/// The pty pair; the emulator keeps the slave open too (see `crate::pty`).
+/// The pty pair. The emulator keeps the slave open too (see `crate::pty`), and reads the host's baud rate
+/// from it: the two ends of a pty share one termios.
 struct Line {
     master: TTYPort,
-    _slave: TTYPort,
+    slave: TTYPort,
+}
+
+impl Line {
+    /// The rate the host set on its end, bit/s (0 if it cannot be read).
+    fn host_baud(&self) -> u32 {
+        self.slave.baud_rate().unwrap_or(0)
+    }
 }
 
 fn open_line(link: &Path) -> std::io::Result<Line> {
@@ -445,8 +128,19 @@ fn open_line(link: &Path) -> std::io::Result<Line> {
     tracing::info!(link = %link.display(), slave = %pty.path.display(), "xsens emulator line open");
     Ok(Line {
         master: pty.master,
-        _slave: pty.slave,
+        slave: pty.slave,
     })
+}
+
+/// What a receiver at another baud rate makes of `bytes`: as many bytes, none of them a preamble.
+fn misframed(bytes: &[u8]) -> Vec<u8> {
+    bytes
+        .iter()
+        .map(|b| match b.rotate_left(3) ^ 0x55 {
+            wire::PREAMBLE => 0x00,
+            x => x,
+        })
+        .collect()
 }
 
 /// Opens the pty (the link exists when this returns) and runs the emulator in a thread.
@@ -454,10 +148,13 @@ pub fn spawn(opts: EmuOptions, source: Box<dyn ImuSource>) -> std::io::Result<Em
     let line = open_line(&opts.link)?;
     let stop = Arc::new(AtomicBool::new(false));
     let stats = Arc::new(Mutex::new(EmuStats::default()));
-    let (s, st) = (stop.clone(), stats.clone());
+    let mut emulator = Emulator::new(opts, source, line, stats.clone());
+    // The device's state is there to read before the thread first runs.
+    emulator.publish_stats();
+    let s = stop.clone();
     let thread = std::thread::Builder::new()
         .name("xsens-emu".into())
-        .spawn(move || Emulator::new(opts, source, line, st).run(&s))?;
+        .spawn(move || emulator.run(&s))?;
     Ok(EmuHandle {
         stop,
         stats,
@@ -478,7 +175,7 @@ struct Emulator {
     source: Box<dyn ImuSource>,
     line: Line,
     device: Device,
-    decoder: Decoder,
+    reader: Reader,
     stats: Arc<Mutex<EmuStats>>,
     local: EmuStats,
     start_ns: u64,
@@ -499,7 +196,7 @@ impl Emulator {
             source,
             line,
             device: Device::default(),
-            decoder: Decoder::default(),
+            reader: Reader::default(),
             stats,
             local: EmuStats::default(),
             start_ns: now_ns(),
@@ -508,16 +205,28 @@ impl Emulator {
         }
     }
 
-    fn publish_stats(&self) {
+    fn publish_stats(&mut self) {
+        self.local.baud = self.device.line_baud();
         *self.stats.lock().expect("stats lock") = self.local;
+    }
+
+    /// Host and device run at the same rate.
+    fn in_step(&self) -> bool {
+        self.line.host_baud() == self.device.line_baud()
     }
 
     fn write(&mut self, bytes: &[u8]) {
         if bytes.is_empty() {
             return;
         }
+        let bytes = if self.in_step() {
+            bytes.to_vec()
+        } else {
+            self.local.misframed_bytes += bytes.len() as u64;
+            misframed(bytes)
+        };
         let _ = self.line.master.set_timeout(WRITE_TIMEOUT);
-        if let Err(e) = self.line.master.write_all(bytes) {
+        if let Err(e) = self.line.master.write_all(&bytes) {
             if e.kind() == ErrorKind::TimedOut {
                 self.local.write_timeouts += 1;
             } else {
@@ -526,25 +235,39 @@ impl Emulator {
         }
     }
 
+    fn t_s(&self, t_ns: u64) -> f64 {
+        t_ns.saturating_sub(self.start_ns) as f64 * 1e-9
+    }
+
     /// Reads host bytes for up to `wait`, answering every complete message.
     fn serve(&mut self, wait: Duration) -> std::io::Result<()> {
         let _ = self.line.master.set_timeout(wait);
         let mut buf = [0u8; 512];
         match self.line.master.read(&mut buf) {
-            Ok(n) => self.decoder.push(&buf[..n]),
+            Ok(n) if self.in_step() => self.reader.push(&buf[..n]),
+            Ok(n) => self.local.misframed_bytes += n as u64,
             Err(e) if matches!(e.kind(), ErrorKind::TimedOut | ErrorKind::Interrupted) => {
-                self.decoder.idle();
+                self.reader.idle();
             }
             Err(e) => return Err(e),
         }
         let mut out = Vec::new();
         let was_measuring = self.device.state == State::Measurement;
-        while let Some(f) = self.decoder.next_frame() {
+        while let Some(m) = self.reader.next_message() {
             self.local.commands += 1;
-            let before = out.len();
-            self.device.handle(&f, now_ns(), &mut out);
-            if out.get(before + 2) == Some(&mid::ERROR) {
-                self.local.errors_sent += 1;
+            let now = now_ns();
+            match self.device.handle(&m, now) {
+                Response::Reply(bytes) => {
+                    if bytes.get(2) == Some(&mid::ERROR) {
+                        self.local.errors_sent += 1;
+                    }
+                    out.extend(bytes);
+                }
+                Response::Sample => {
+                    let sample = self.source.measure(self.t_s(now));
+                    out.extend(self.device.mtdata(&sample));
+                    self.local.polled += 1;
+                }
             }
         }
         self.write(&out);
@@ -557,7 +280,7 @@ impl Emulator {
 
     fn reopen(&mut self) -> std::io::Result<()> {
         self.line = open_line(&self.opts.link)?;
-        self.decoder = Decoder::default();
+        self.reader = Reader::default();
         self.device.power_on();
         self.stream = None;
         self.local.reopens += 1;
@@ -568,7 +291,6 @@ impl Emulator {
     /// Sends the frame of the slot that is due (sleeping to its deadline first).
     fn emit(&mut self, deadline_ns: u64) -> std::io::Result<()> {
         sleep_until_ns(deadline_ns);
-        let t_s = (deadline_ns - self.start_ns) as f64 * 1e-9;
         let host_session = self.device.state == State::Measurement;
         let k = self.local.slots;
         if host_session {
@@ -579,7 +301,7 @@ impl Emulator {
                 return Ok(());
             }
         }
-        let m = self.source.measure(t_s);
+        let m = self.source.measure(self.t_s(deadline_ns));
         let frame = self.device.mtdata(&m);
         if !host_session {
             self.local.unsolicited += 1;
@@ -606,23 +328,24 @@ impl Emulator {
     fn run(mut self, stop: &AtomicBool) -> std::io::Result<()> {
         while !stop.load(Ordering::Relaxed) {
             let now = now_ns();
-            self.device.tick(now);
-            if !self.device.measuring() {
+            let wake_up = self.device.tick(now);
+            self.write(&wake_up);
+            if !self.device.streaming() {
                 self.stream = None;
                 self.serve(IDLE_READ_WAIT)?;
                 self.publish_stats();
                 continue;
             }
             let (t0, sent) = *self.stream.get_or_insert((now, 0));
-            let mut due = t0 + self.device.periods_ns(sent + 1);
+            let mut due = t0 + self.device.output_periods_ns(sent + 1);
             if now > due + MAX_BACKLOG_NS {
                 // A real MTx never stalls: when the machine stalls the emulator its frames are sent late, in
                 // a burst, as a host that was slow to read would find them queued in its UART buffer. Only a
                 // stall longer than such a buffer holds is skipped (and counted).
                 self.local.overruns += 1;
-                let behind = (now - t0) / self.device.periods_ns(1).max(1);
+                let behind = (now - t0) / self.device.output_periods_ns(1).max(1);
                 self.stream = Some((t0, behind));
-                due = t0 + self.device.periods_ns(behind + 1);
+                due = t0 + self.device.output_periods_ns(behind + 1);
             }
             if due > now + MIN_READ_WAIT_NS {
                 self.serve(Duration::from_nanos(due - now - MIN_READ_WAIT_NS / 2))?;
@@ -644,143 +367,29 @@ impl Emulator {
 mod tests {
     use super::*;
 
-    fn frame(bytes: &[u8]) -> Vec<u8> {
-        bytes.to_vec()
-    }
-
-    fn answer(d: &mut Device, cmd: Command) -> Vec<u8> {
-        let mut dec = Decoder::default();
-        dec.push(&cmd.to_bytes());
-        let f = dec.next_frame().unwrap();
-        let mut out = Vec::new();
-        d.handle(&f, 0, &mut out);
-        out
-    }
-
     #[test]
-    fn answers_configuration_as_the_device_does() {
-        let mut d = Device::default();
-        assert!(d.measuring());
-        // In measurement state only GoToConfig and friends are heard.
-        assert_eq!(
-            answer(&mut d, Command::SetPeriod(1920)),
-            frame(&[0xFA, 0xFF, 0x42, 0x01, 0x04, 0xBA])
-        );
-        assert_eq!(
-            answer(&mut d, Command::GoToConfig),
-            frame(&[0xFA, 0xFF, 0x31, 0x00, 0xD0])
-        );
-        assert_eq!(d.state, State::Config);
-        let did = answer(&mut d, Command::ReqDid);
-        assert_eq!(&did[..4], &[0xFA, 0xFF, 0x01, 0x04]);
-        assert_eq!(
-            answer(&mut d, Command::SetPeriod(1920)),
-            frame(&[0xFA, 0xFF, 0x05, 0x00, 0xFC])
-        );
-        assert_eq!(d.periods_ns(3), 50_000_000);
-        // 1000 Hz is beyond the MTx: Error 0x42 "invalid period".
-        assert_eq!(
-            answer(&mut d, Command::SetPeriod(115)),
-            frame(&[0xFA, 0xFF, 0x42, 0x01, 0x03, 0xBB])
-        );
-        let raw = Command::SetOutputMode(OutputMode(OutputMode::RAW));
-        assert_eq!(answer(&mut d, raw)[2..5], [0x42, 0x01, 0x21]);
-        assert_eq!(
-            answer(&mut d, Command::GoToMeasurement),
-            frame(&[0xFA, 0xFF, 0x11, 0x00, 0xF0])
-        );
-        assert_eq!(d.state, State::Measurement);
+    fn a_receiver_at_another_rate_never_sees_a_preamble() {
+        let all: Vec<u8> = (0..=255).collect();
+        let seen = misframed(&all);
+        assert_eq!(seen.len(), all.len());
+        assert!(!seen.contains(&wire::PREAMBLE));
+        assert_ne!(seen, all);
     }
 
+    /// On a pty the host's termios is what the emulator reads as the line's rate.
     #[test]
-    fn reset_waits_for_wake_up_ack() {
-        let mut d = Device::default();
-        let out = answer(&mut d, Command::Reset);
-        assert_eq!(
-            out,
-            [
-                ack(&Command::Reset, &[]),
-                encode(mid::WAKE_UP, &[]).unwrap()
-            ]
-            .concat()
-        );
-        assert!(answer(&mut d, Command::WakeUpAck).is_empty());
-        assert_eq!(d.state, State::Config);
-        answer(&mut d, Command::Reset);
-        d.tick(WAKE_UP_WINDOW_NS + 1);
-        assert_eq!(d.state, State::PowerOnMeasurement);
-    }
-
-    #[test]
-    fn mtdata_counts_and_decodes_with_the_driver_codec() {
-        let mut d = Device::default();
-        let m = SineMotion::default().measure(0.3);
-        let mut dec = Decoder::default();
-        dec.push(&d.mtdata(&m));
-        dec.push(&d.mtdata(&m));
-        for want in 0..2u16 {
-            let f = dec.next_frame().unwrap();
-            let got = MtData::parse(&d.format(), f.data).unwrap();
-            assert_eq!(got.counter, Some(want));
-            let acc = got.acc.unwrap();
-            let g = acc.iter().map(|a| (*a as f64).powi(2)).sum::<f64>().sqrt();
-            assert!((g - 9.81).abs() < 1e-4);
+    fn the_host_baud_rate_is_read_from_the_slave() {
+        let dir = std::env::temp_dir().join(format!("gaze-xsens-baud-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let link = dir.join("imu.tty");
+        let line = open_line(&link).unwrap();
+        for baud in [115_200, 921_600, 4_800] {
+            let host = serialport::new(link.to_string_lossy(), baud)
+                .open_native()
+                .unwrap();
+            assert_eq!(line.host_baud(), baud);
+            drop(host);
         }
-    }
-
-    #[test]
-    fn fault_plan_rotates_and_silences_spans() {
-        let plan = FaultPlan {
-            every: 10,
-            kinds: vec![
-                Fault::Garbage,
-                Fault::BadChecksum,
-                Fault::Truncate,
-                Fault::Silence,
-            ],
-            silence_slots: 3,
-        };
-        let slots: Vec<Slot> = (0..45).map(|k| plan.slot(k)).collect();
-        assert_eq!(slots[0], Slot::Good);
-        assert_eq!(slots[10], Slot::GoodAfterGarbage);
-        assert_eq!(slots[20], Slot::BadChecksum);
-        assert_eq!(slots[30], Slot::Truncated);
-        assert_eq!(
-            &slots[39..44],
-            &[
-                Slot::Good,
-                Slot::Silent,
-                Slot::Silent,
-                Slot::Silent,
-                Slot::Good
-            ]
-        );
-        assert!(garbage(7).iter().all(|b| *b != 0xFA));
-    }
-
-    #[test]
-    fn faults_are_seen_by_the_driver_decoder_as_what_they_are() {
-        let mut d = Device::default();
-        let m = SineMotion::default().measure(0.0);
-        let mut dec = Decoder::default();
-        for (k, slot) in [
-            Slot::GoodAfterGarbage,
-            Slot::Truncated,
-            Slot::Good,
-            Slot::BadChecksum,
-            Slot::Good,
-        ]
-        .into_iter()
-        .enumerate()
-        {
-            dec.push(&corrupt(slot, k as u64, d.mtdata(&m)));
-        }
-        let mut n = 0;
-        while dec.next_frame().is_some() {
-            n += 1;
-        }
-        let s = dec.stats();
-        assert_eq!((n, s.truncated, s.bad_checksum), (3, 1, 1));
-        assert!(s.garbage_bytes as usize >= garbage(0).len());
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

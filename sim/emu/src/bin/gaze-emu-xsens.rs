@@ -39,7 +39,7 @@ struct Cli {
     freq_hz: f64,
 }
 
-fn counters(s: &EmuStats) -> [(&'static str, u64); 12] {
+fn counters(s: &EmuStats) -> [(&'static str, u64); 15] {
     [
         ("slots", s.slots),
         ("good", s.good),
@@ -50,6 +50,9 @@ fn counters(s: &EmuStats) -> [(&'static str, u64); 12] {
         ("unsolicited", s.unsolicited),
         ("commands", s.commands),
         ("errors_sent", s.errors_sent),
+        ("polled", s.polled),
+        ("misframed_bytes", s.misframed_bytes),
+        ("baud", s.baud as u64),
         ("write_timeouts", s.write_timeouts),
         ("overruns", s.overruns),
         ("reopens", s.reopens),
