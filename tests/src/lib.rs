@@ -1,5 +1,8 @@
 //! Shared pieces of the end-to-end tests: deterministic messages that a sending process makes and a
-//! receiving process checks field by field, so that a field lost or reordered in transit fails the test.
+//! receiving process checks field by field, so that a field lost or reordered in transit fails the test,
+//! and the two sides of the round trip that exchanges them (`roundtrip`).
+
+pub mod roundtrip;
 
 use gaze_common::msg::*;
 
