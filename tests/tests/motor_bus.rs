@@ -85,10 +85,25 @@ impl Rig {
 
     /// With a command deadline of `deadline_ms`.
     fn start_with(tag: &str, joints: std::ops::Range<usize>, deadline_ms: u64) -> Rig {
+        Self::start_edited(tag, joints, deadline_ms, str::to_string, |_| {})
+    }
+
+    /// With the configuration's text edited by `edit_config`, and the emulated drives by `edit_emu`.
+    fn start_edited(
+        tag: &str,
+        joints: std::ops::Range<usize>,
+        deadline_ms: u64,
+        edit_config: impl Fn(&str) -> String,
+        edit_emu: impl FnOnce(&mut EmuConfig),
+    ) -> Rig {
         let inst = instance();
         let cfg_path = config_file_with(tag, joints, 115200, deadline_ms);
+        let text = std::fs::read_to_string(&cfg_path).unwrap();
+        std::fs::write(&cfg_path, edit_config(&text)).unwrap();
         let cfg = gaze_common::config::load(&cfg_path).unwrap();
-        let emu = FaulhaberBus::start(EmuConfig::from_motor_config(&cfg), None).unwrap();
+        let mut emu_cfg = EmuConfig::from_motor_config(&cfg);
+        edit_emu(&mut emu_cfg);
+        let emu = FaulhaberBus::start(emu_cfg, None).unwrap();
         let bus = Bus::open(&inst, "test").unwrap();
         let (eye, neck) = (
             bus.publisher(&EYE_COMMAND).unwrap(),
@@ -138,6 +153,14 @@ impl Rig {
             }
         }
         panic!("no matching heartbeat from gaze-motor within {WAIT:?}");
+    }
+
+    /// The first heartbeat of gaze-motor sent after now (the ones queued before are dropped).
+    fn next_health(&mut self) -> Health {
+        while self.health.receive().unwrap().is_some() {}
+        // One already on its way when the queue was drained may be next.
+        self.health_until(|_| true);
+        self.health_until(|_| true)
     }
 
     /// Publishes `cmd` (fresh `t_ns` unless `age_ns` is given) until a motor state with `outcome` for it
@@ -425,10 +448,10 @@ fn nan_and_stale_commands_are_never_executed() {
     );
 }
 
-/// What a cycle wrote besides its command is its position queries: whole `nPOS\r` (nodes 1–9), at most one
-/// per drive, at least one per joint it marks fresh. A read whose reply came late, or not at all, sent its
-/// query too but marks no joint fresh (how many there were depends on the machine), so the fresh joints
-/// are a lower bound, not the count.
+/// What a cycle wrote besides its command is its queries: whole `nPOS\r` (nodes 1–9), at most one per
+/// drive, at least one per joint it marks fresh, and at most one status query (`nOST\r` or `nCST\r`, as
+/// long). A read whose reply came late, or not at all, sent its query too but marks no joint fresh (how
+/// many there were depends on the machine), so the fresh joints are a lower bound, not the count.
 fn assert_queries(s: &MotorState, drives: usize, what: &str) {
     let query = b"1POS\r".len();
     let fresh = s
@@ -440,7 +463,7 @@ fn assert_queries(s: &MotorState, drives: usize, what: &str) {
         .checked_sub(s.command_bytes as usize)
         .unwrap_or_else(|| panic!("{what}: fewer bytes written than the command's: {s:?}"));
     assert!(
-        rest.is_multiple_of(query) && (fresh..=drives).contains(&(rest / query)),
+        rest.is_multiple_of(query) && (fresh..=drives + 1).contains(&(rest / query)),
         "{what}: {rest} bytes besides the command for {fresh} fresh reads of {drives} drives: {s:?}"
     );
 }
@@ -525,7 +548,7 @@ fn faults_are_reported_and_the_bus_keeps_working() {
     let h = rig.health_until(|h| {
         let c = |n| h.counter(n).unwrap_or(0);
         c(motor::NO_REPLY) > 0
-            && c(motor::FAULTS) > 0
+            && c(motor::DRIVE_FAULTS) > 0
             && c(motor::GARBAGE) + c(motor::LATE_BYTES) > 0
     });
     assert_eq!(h.state, ProcState::Degraded as u32);
@@ -750,17 +773,345 @@ fn a_drive_missing_at_start_is_named() {
         .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("node 2 (joint 4) does not answer"), "{err}");
+    assert!(
+        err.contains("node 2 (joint 4) does not answer `2VER`"),
+        "{err}"
+    );
+    let d = emu.drive(1).unwrap();
+    assert!(
+        !d.enabled && d.loads == 0 && d.answer_mode == 2,
+        "the bus was refused before any drive was set up: {d:?}"
+    );
+}
+
+/// Identification comes before any set-up: a node that says it is another drive stops gaze-motor at start,
+/// named, and no drive was touched.
+#[test]
+fn a_node_of_another_type_is_refused_by_name_before_any_drive_is_set_up() {
+    let cfg_path = config_file("wrong-type", 3..6, 115200);
+    let cfg = gaze_common::config::load(&cfg_path).unwrap();
+    let mut emu_cfg = EmuConfig::from_motor_config(&cfg);
+    emu_cfg.nodes[1].model = "MCBL3006S".into();
+    let emu = FaulhaberBus::start(emu_cfg, None).unwrap();
+    let out = Command::new(binary("gaze-motor"))
+        .arg("--config")
+        .arg(&cfg_path)
+        .arg("--port")
+        .arg(emu.path())
+        .env(Instance::ENV, instance().name())
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("node 2 (joint 4) is a \"MCBL3006S\""), "{err}");
+    assert!(err.contains("drive_type \"MCDC3003S\""), "{err}");
+    for d in emu.drives() {
+        assert!(
+            !d.enabled && d.loads == 0,
+            "drive {} was set up: {d:?}",
+            d.address
+        );
+    }
+}
+
+/// Each joint is referenced by the method its configuration names. Every drive was just powered up, so
+/// each counter reads 0 wherever its shaft stands: joint 3 (`current`) stands 0.05 rad up, which becomes
+/// its zero; joint 4 (`limit`, switch at −35°) 0.2 rad up, homed down to the switch and then held at its
+/// −30° limit; joint 5 (`index`, index pulse at 0) 0.4 motor revolutions above the index, homed down to
+/// it. A target of 0.1 rad is then 0.15 rad of shaft on joint 3 and 0.1 rad on the other two, and every
+/// counter reads its joint's angle.
+#[test]
+fn each_joint_is_referenced_by_its_method() {
+    let rev = gaze_emu::faulhaber::COUNTS_PER_MOTOR_REV / CPR;
+    let starts = [0.05, 0.2, 0.4 * rev];
+    let rig = Rig::start_edited(
+        "home",
+        3..6,
+        DEADLINE_MS,
+        |t| {
+            t.replace(
+                "address = 2\n",
+                "address = 2\nhome = \"limit\"\nhome_deg = -35\n",
+            )
+            .replace("address = 3\n", "address = 3\nhome = \"index\"\n")
+        },
+        |e| {
+            for (n, a) in e.nodes.iter_mut().zip(starts) {
+                (n.initial_rad, n.counter_zero_rad) = (a, a);
+            }
+        },
+    );
+    let homings: Vec<u64> = rig.emu.drives().iter().map(|d| d.homings).collect();
+    assert_eq!(homings, [0, 1, 1], "only the limit and index joints home");
+    let low = -LIMIT_DEG.to_radians();
+    rig.command_until(
+        eyes([0.0; 3], [0.0; 3]),
+        None,
+        motor_outcome::EXECUTED,
+        |_, emu| {
+            let d = emu.drive(2).unwrap();
+            (d.angle - low).abs() < 20.0 / CPR
+        },
+    );
+    let d = rig.emu.drive(2).unwrap();
+    assert!(
+        (d.position - counts(d.angle)).abs() <= 20,
+        "joint 4's counter reads its angle after homing: {d:?}"
+    );
+    let shaft = [0.15, 0.1, 0.1];
+    rig.command_until(
+        eyes([0.1; 3], [0.0; 3]),
+        None,
+        motor_outcome::EXECUTED,
+        |_, emu| {
+            emu.drives()
+                .iter()
+                .zip(shaft)
+                .all(|(d, want)| (d.angle - want).abs() < 20.0 / CPR)
+        },
+    );
+    for d in rig.emu.drives() {
+        assert!(
+            (d.position - counts(0.1)).abs() <= 20,
+            "drive {} reads 0.1 rad in its frame: {d:?}",
+            d.address
+        );
+    }
+}
+
+/// A drive whose supply drops out comes back disabled, with its power-on settings and its counter at 0. The
+/// watch finds it (its `CST`), health counts it, and gaze-motor sets it up again and references it where
+/// it stood (`current`: its last position read before the reset). Until then it does not move, though
+/// commands with new targets flow all along; afterwards it follows them in its old frame.
+#[test]
+fn a_power_cycled_drive_is_set_up_and_referenced_again_and_moves_only_then() {
+    let mut rig = Rig::start("power", EYES);
+    let at = |a: f64| eyes([a, -a, a], [-a, a, -a]);
+    rig.command_until(at(0.1), None, motor_outcome::EXECUTED, |_, emu| {
+        emu.drives()
+            .iter()
+            .all(|d| (d.angle.abs() - 0.1).abs() < 20.0 / CPR)
+    });
+    let before = rig.emu.drive(2).unwrap();
+    rig.emu.inject(Fault::PowerCycle(2));
+    assert_eq!(rig.emu.drive(2).unwrap().position, 0);
+    let end = Instant::now() + WAIT;
+    let mut k = 0;
+    let mut seq = now_ns();
+    while !rig.emu.drive(2).unwrap().enabled {
+        assert!(
+            Instant::now() < end,
+            "drive 2 was not set up again within {WAIT:?}"
+        );
+        k += 1;
+        seq += 1;
+        let mut c = at(0.1 + 0.0005 * k.min(100) as f64);
+        (c.seq, c.t_ns) = (seq, now_ns());
+        rig.eye.send(c).unwrap();
+        let d = rig.emu.drive(2).unwrap();
+        assert!(
+            d.enabled || (d.angle - before.angle).abs() < 1e-9,
+            "drive 2 moved before it was referenced again: {d:?}"
+        );
+        std::thread::sleep(Duration::from_millis(16));
+    }
+    let h = rig.health_until(|h| h.counter(motor::RESETS).unwrap_or(0) >= 1);
+    assert_eq!(h.counter(motor::RESETS), Some(1));
+    // Referenced where it stood: its counter reads its shaft's angle again, and it follows.
+    let want = -0.13;
+    let s = rig.command_until(at(0.13), None, motor_outcome::EXECUTED, |s, emu| {
+        let d = emu.drive(2).unwrap();
+        all_answered(s) && (d.angle - want).abs() < 20.0 / CPR
+    });
+    let d = rig.emu.drive(2).unwrap();
+    assert!(d.limits_on && d.answer_mode == 0, "set up again: {d:?}");
+    assert!(
+        (d.position - counts(d.angle)).abs() <= 100,
+        "the counter reads the joint's angle again: {d:?}"
+    );
+    assert_ne!(s.joints[4].status & joint_status::ENABLED, 0);
+    assert_eq!(rig.emu.drive(2).unwrap().power_cycles, 1);
+}
+
+/// A reset `limit` joint is homed again while the bus runs, and the line is kept quiet for its `p`
+/// meanwhile: the other drive gets no target until the homing has ended. Then both follow, each counter in
+/// its joint's frame.
+#[test]
+fn a_reset_limit_joint_homes_again_while_the_line_is_kept_quiet() {
+    use gaze_emu::faulhaber::DriveMode;
+    let mut rig = Rig::start_edited(
+        "rehome",
+        3..5,
+        DEADLINE_MS,
+        |t| {
+            t.replace(
+                "address = 2\n",
+                "address = 2\nhome = \"limit\"\nhome_deg = -35\n",
+            )
+        },
+        |_| {},
+    );
+    let at = |a: f64| eyes([a, -a, 0.0], [0.0; 3]);
+    rig.command_until(at(0.1), None, motor_outcome::EXECUTED, |_, emu| {
+        emu.drives()
+            .iter()
+            .all(|d| (d.angle.abs() - 0.1).abs() < 20.0 / CPR)
+    });
+    assert_eq!(rig.emu.drive(2).unwrap().homings, 1);
+    rig.emu.inject(Fault::PowerCycle(2));
+    let end = Instant::now() + WAIT;
+    let (mut seq, mut k) = (now_ns(), 0);
+    let mut quiet = Vec::new();
+    loop {
+        let d = rig.emu.drive(2).unwrap();
+        if d.homings == 2 && d.enabled && d.limits_on {
+            break;
+        }
+        if d.mode == DriveMode::Homing {
+            quiet.push(rig.emu.drive(1).unwrap().loads);
+        }
+        assert!(Instant::now() < end, "drive 2 was not homed again: {d:?}");
+        k += 1;
+        seq += 1;
+        let mut c = at(0.1 + 0.0005 * f64::from(k.min(100)));
+        (c.seq, c.t_ns) = (seq, now_ns());
+        rig.eye.send(c).unwrap();
+        std::thread::sleep(Duration::from_millis(16));
+    }
+    assert!(quiet.len() > 3, "the homing was seen running: {quiet:?}");
+    assert!(
+        quiet.windows(2).all(|w| w[0] == w[1]),
+        "drive 1 was sent targets while drive 2 homed: {quiet:?}"
+    );
+    rig.command_until(at(0.12), None, motor_outcome::EXECUTED, |_, emu| {
+        emu.drives()
+            .iter()
+            .all(|d| (d.angle.abs() - 0.12).abs() < 20.0 / CPR)
+    });
+    for d in rig.emu.drives() {
+        assert!(
+            (d.position - counts(d.angle)).abs() <= 20,
+            "drive {}'s counter reads its joint's angle: {d:?}",
+            d.address
+        );
+    }
+    let h = rig.health_until(|h| h.counter(motor::RESETS).unwrap_or(0) >= 1);
+    assert_eq!(h.counter(motor::RESETS), Some(1));
+}
+
+/// An overheated drive turns its power stage off; the watch finds it in `OST`. gaze-motor holds it (no new
+/// target), reports it once however long it lasts, drives the others on, and enables it again once it
+/// has cooled.
+#[test]
+fn an_overheated_drive_is_held_reported_once_and_enabled_again_after_cooling() {
+    let mut rig = Rig::start("overheat", EYES);
+    let at = |a: f64| eyes([a; 3], [a; 3]);
+    rig.command_until(at(0.05), None, motor_outcome::EXECUTED, |_, _| true);
+    rig.emu.inject(Fault::Overtemperature(3));
+    let mut k = 0u64;
+    let mut next = || {
+        k += 1;
+        at(0.05 + 0.001 * k as f64)
+    };
+    rig.command_until(next(), None, motor_outcome::EXECUTED, |s, _| {
+        s.joints[5].status & joint_status::FAULT != 0
+    });
+    let h = rig.health_until(|h| h.counter(motor::DRIVE_FAULTS).unwrap_or(0) >= 1);
+    assert_eq!(h.state, ProcState::Degraded as u32);
+    let held = rig.emu.drive(3).unwrap();
+    // A second of new targets: the watch reads drive 3's `OST` again and again meanwhile.
+    let end = Instant::now() + Duration::from_secs(1);
+    let mut last = None;
+    while Instant::now() < end {
+        last = Some(rig.command_until(next(), None, motor_outcome::EXECUTED, |_, _| true));
+    }
+    let last = last.unwrap();
+    assert_eq!(last.joints[5].status & joint_status::ENABLED, 0);
+    let d = rig.emu.drive(3).unwrap();
     assert_eq!(
-        emu.drive(1).map(|d| d.enabled),
-        Some(true),
-        "the drive that is there was set up"
+        d.loads, held.loads,
+        "the overheated drive was sent no target"
+    );
+    let h = rig.health_until(|_| true);
+    assert_eq!(h.counter(motor::DRIVE_FAULTS), Some(1), "reported once");
+    assert_eq!(h.counter(motor::RESETS), Some(0), "not taken for a reset");
+    let other = rig.emu.drive(4).unwrap();
+    assert!(other.loads > held.loads, "the others follow");
+    rig.emu.inject(Fault::Cool(3));
+    let want = 0.3;
+    rig.command_until(at(want), None, motor_outcome::EXECUTED, |s, emu| {
+        let d = emu.drive(3).unwrap();
+        s.joints[5].status & joint_status::ENABLED != 0 && (d.angle - want).abs() < 20.0 / CPR
+    });
+    assert_eq!(
+        rig.health_until(|_| true).counter(motor::DRIVE_FAULTS),
+        Some(1)
+    );
+}
+
+/// The status reads go on under the heaviest load (every target of 9 drives new each 60 Hz cycle) and
+/// while holding, and the bus stays inside its budget: 80 % of 16.7 ms at 115 200 baud, 153 bytes.
+#[test]
+fn status_reads_go_on_inside_the_bus_budget() {
+    let mut rig = Rig::start("watch-budget", 0..9);
+    let cfg_bytes = 153.0;
+    let (h0, e0) = (rig.next_health(), rig.emu.stats());
+    let t0 = Instant::now();
+    let mut max_tx = 0;
+    for k in 0..120u64 {
+        let a = |j: usize| 0.2 * ((k as f64) * 0.05 + j as f64).sin();
+        rig.neck
+            .send(NeckCommand {
+                seq: k + 1,
+                t_ns: now_ns(),
+                angles: [a(0), a(1), a(2)],
+            })
+            .unwrap();
+        let mut c = eyes([a(3), a(4), a(5)], [a(6), a(7), a(8)]);
+        (c.seq, c.t_ns) = (now_ns(), now_ns());
+        rig.eye.send(c).unwrap();
+        std::thread::sleep(Duration::from_micros(16_667));
+        while let Some(s) = rig.state.receive().unwrap() {
+            max_tx = max_tx.max(s.bytes_written);
+        }
+    }
+    let (h1, e1) = (rig.next_health(), rig.emu.stats());
+    let busy = t0.elapsed();
+    let c = |h: &Health, n| h.counter(n).unwrap_or(0) as f64;
+    let cycles = c(&h1, motor::CYCLES) - c(&h0, motor::CYCLES);
+    let bytes = (e1.rx_bytes + e1.tx_bytes - e0.rx_bytes - e0.tx_bytes) as f64;
+    assert!(cycles > 0.0);
+    assert!(
+        bytes / cycles <= cfg_bytes,
+        "{bytes} bytes in {cycles} cycles"
+    );
+    assert!(
+        f64::from(max_tx) <= cfg_bytes,
+        "a cycle wrote {max_tx} bytes"
+    );
+    // One status read per 50 ms (`watch_period_ms`), as long as cycles leave room (a loaded machine
+    // leaves less): at least a third of them.
+    let status = (e1.status_queries - e0.status_queries) as f64;
+    let due = busy.as_secs_f64() / 0.05;
+    assert!(
+        status >= due / 3.0 && status <= due + 2.0,
+        "{status} status reads in {busy:?}"
+    );
+    // Holding (no commands): still watched.
+    let s0 = rig.emu.stats().status_queries;
+    std::thread::sleep(Duration::from_millis(500));
+    assert!(
+        rig.emu.stats().status_queries >= s0 + 3,
+        "no status reads while holding"
     );
 }
 
 /// Replies carry no node number. On a scripted line (the emulated drives answer, except that position
 /// queries get: node 1 `OK`, node 2 an error, node 3 its position followed by a stray value line nobody
 /// asked for, as a late reply meant for another node would come) no wrong line ever passes for a position.
+/// A query answered with anything but a value waits for one until its timeout (a drive answers in order,
+/// and what came first may be a confirmation of an earlier command), then counts as unanswered.
 #[test]
 fn wrong_kind_error_and_stray_replies_never_pass_for_a_position() {
     use gaze_motor::codec::{Cmd, DriveError, Reply};
@@ -793,12 +1144,16 @@ fn wrong_kind_error_and_stray_replies_never_pass_for_a_position() {
     let mut driver = gaze_motor::driver::Driver::new(port, &cfg);
     driver.init().unwrap();
     faulty.store(true, Ordering::Relaxed);
-    for _ in 0..30 {
+    // Each unanswered read costs its timeout and the wait for a late reply (1 s each here): a few rounds.
+    let end = Instant::now() + Duration::from_secs(60);
+    while queries[1..].iter().any(|q| q.load(Ordering::Relaxed) < 2) {
+        assert!(Instant::now() < end, "not every drive was read twice");
         let r = driver
             .cycle(&[None; gaze_common::msg::JOINTS], u64::MAX, || false)
             .unwrap()
             .unwrap();
         assert_eq!((r.command_bytes, r.write_start_ns), (0, 0), "no targets");
+        std::thread::sleep(Duration::from_millis(16));
     }
     stop.store(true, Ordering::Relaxed);
     line.join().unwrap();

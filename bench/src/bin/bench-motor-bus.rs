@@ -2,8 +2,9 @@
 //! gaze-motor process against the emulated bus (paced at the real baud rate) for the 6-motor (eyes) and
 //! 9-motor (eyes + neck) configurations, with every target changing every cycle (the worst case).
 //!
-//! The figures are gaze-motor's own measurements, from its `health` counters: bytes both ways on the line,
-//! and the time from a cycle's first command byte to its last reply byte. Writes `OUT/motor_bus.json`.
+//! The figures are gaze-motor's own measurements, from its `health` counters: bytes both ways on the line
+//! (the status reads of its watch included), and the time from a cycle's first command byte to its last
+//! reply byte. Writes `OUT/motor_bus.json`.
 
 use anyhow::{Context, bail};
 use clap::Parser;
@@ -52,6 +53,8 @@ struct Measured {
     tx_per_cycle: f64,
     emu_bytes_per_cycle: f64,
     reads_per_cycle: f64,
+    /// Status registers (`OST`, `CST`) the emulator was asked for, per cycle.
+    status_per_cycle: f64,
     executed: usize,
     sent: usize,
     latency_us: Vec<f64>,
@@ -170,6 +173,7 @@ fn run(cfg_path: &Path, motor_bin: &Path, seconds: f64) -> anyhow::Result<Measur
         tx_per_cycle: tx as f64 / executed.max(1) as f64,
         emu_bytes_per_cycle: per((e1.rx_bytes + e1.tx_bytes) - (e0.rx_bytes + e0.tx_bytes)),
         reads_per_cycle: reads as f64 / executed.max(1) as f64,
+        status_per_cycle: per(e1.status_queries - e0.status_queries),
         executed,
         sent,
         latency_us,
@@ -195,8 +199,9 @@ fn main() -> anyhow::Result<()> {
             Percentiles::of(&m.latency_us).map_or((f64::NAN, f64::NAN), |p| (p.p50, p.p99));
         println!(
             "motor-bus: {} motors at {} baud, {:.2} ms period: {:.1} bytes/cycle ({:.1} commands+queries, \
-             emulator saw {:.1}), {:.3} ms wire time/cycle = {:.1}% of the period, {:.2} position reads/cycle; \
-             {} cycles; {}/{} commands executed; publish→last byte p50 {:.0} µs, p99 {:.0} µs",
+             emulator saw {:.1}), {:.3} ms wire time/cycle = {:.1}% of the period, {:.2} position reads/cycle, \
+             {:.2} status reads/cycle; {} cycles; {}/{} commands executed; publish→last byte p50 {:.0} µs, \
+             p99 {:.0} µs",
             m.motors,
             m.baud,
             m.period_ms,
@@ -206,6 +211,7 @@ fn main() -> anyhow::Result<()> {
             m.bus.wire_ms_per_cycle,
             100.0 * m.bus.utilization,
             m.reads_per_cycle,
+            m.status_per_cycle,
             m.bus.cycles,
             m.executed,
             m.sent,

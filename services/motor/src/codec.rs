@@ -49,12 +49,48 @@ pub enum Cmd {
     Ost,
     /// Query: drive status.
     Gst,
+    /// Query: configuration status bit field (`cst`).
+    Cst,
+    /// Query: firmware version (text).
+    Ver,
+    /// Query: drive type (text).
+    Gtyp,
+    /// Homing limit mask: the inputs that end the homing sequence (`home_input`).
+    Hl(u8),
+    /// Run the homing sequence; the drive sends `p` when it is done.
+    GoHoSeq,
+}
+
+/// `OST` (operation status) bits this driver reads. Current limiting is in Ostantric and the MotionControl
+/// builder; overtemperature is not in our sources (docs/protocols.md, conformance: check on the hardware).
+pub mod ost {
+    pub const CURRENT_LIMIT: i64 = 1 << 4;
+    pub const OVERTEMPERATURE: i64 = 1 << 7;
+}
+
+/// `CST` (configuration status) bits this driver reads: power stage, position limits and confirmations are
+/// the MotionControl builder's; asynchronous responses are not in our sources.
+pub mod cst {
+    pub const ASYNC: i64 = 1 << 1;
+    pub const CONFIRM: i64 = 1 << 2;
+    pub const POWER: i64 = 1 << 10;
+    pub const LIMITS: i64 = 1 << 13;
+}
+
+/// `HL` mask bits (not in our sources: the reference gives `HL` only as "homing limit mask"): the limit
+/// switch on digital input 1, the encoder's index pulse.
+pub mod home_input {
+    pub const LIMIT_SWITCH: u8 = 1 << 0;
+    pub const INDEX: u8 = 1 << 7;
 }
 
 impl Cmd {
     /// Queries always answer with a value (or an error), whatever the answer mode.
     pub fn is_query(self) -> bool {
-        matches!(self, Cmd::Pos | Cmd::Tpos | Cmd::Gn | Cmd::Ost | Cmd::Gst)
+        matches!(
+            self,
+            Cmd::Pos | Cmd::Tpos | Cmd::Gn | Cmd::Ost | Cmd::Gst | Cmd::Cst | Cmd::Ver | Cmd::Gtyp
+        )
     }
 
     fn mnemonic(self) -> &'static str {
@@ -78,6 +114,11 @@ impl Cmd {
             Cmd::Gn => "GN",
             Cmd::Ost => "OST",
             Cmd::Gst => "GST",
+            Cmd::Cst => "CST",
+            Cmd::Ver => "VER",
+            Cmd::Gtyp => "GTYP",
+            Cmd::Hl(_) => "HL",
+            Cmd::GoHoSeq => "GOHOSEQ",
         }
     }
 
@@ -87,7 +128,7 @@ impl Cmd {
             Cmd::Ho(v) => v.map(Into::into),
             Cmd::Sp(v) | Cmd::Ac(v) | Cmd::Dec(v) => Some(v.into()),
             Cmd::Apl(on) => Some(on.into()),
-            Cmd::Answ(v) | Cmd::NodeAdr(v) => Some(v.into()),
+            Cmd::Answ(v) | Cmd::NodeAdr(v) | Cmd::Hl(v) => Some(v.into()),
             _ => None,
         }
     }
@@ -212,6 +253,11 @@ fn cmd_from(name: &[u8], arg: Option<i64>) -> Result<Cmd, DriveError> {
         b"GN" => none(Cmd::Gn),
         b"OST" => none(Cmd::Ost),
         b"GST" => none(Cmd::Gst),
+        b"CST" => none(Cmd::Cst),
+        b"VER" => none(Cmd::Ver),
+        b"GTYP" => none(Cmd::Gtyp),
+        b"HL" => Ok(Cmd::Hl(u8_arg()?)),
+        b"GOHOSEQ" => none(Cmd::GoHoSeq),
         _ => Err(DriveError::UnknownCommand),
     }
 }
@@ -250,6 +296,50 @@ pub enum Reply {
     /// Asynchronous notification: `p` (position reached), `v` (speed reached).
     Notify(u8),
     Error(DriveError),
+    /// Any other line of printable ASCII: a text answer (`VER`, `GTYP`).
+    Text(Text),
+}
+
+/// A text answer, held inline so that a `Reply` stays `Copy`.
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub struct Text {
+    len: u8,
+    bytes: [u8; MAX_REPLY_LINE],
+}
+
+impl Text {
+    /// A non-empty line of printable ASCII that fits a reply line.
+    pub fn new(line: &[u8]) -> Option<Text> {
+        if line.is_empty()
+            || line.len() > MAX_REPLY_LINE
+            || !line.iter().all(|b| (0x20..0x7F).contains(b))
+        {
+            return None;
+        }
+        let mut bytes = [0; MAX_REPLY_LINE];
+        bytes[..line.len()].copy_from_slice(line);
+        Some(Text {
+            len: line.len() as u8,
+            bytes,
+        })
+    }
+
+    pub fn as_str(&self) -> &str {
+        // Only printable ASCII gets in.
+        std::str::from_utf8(&self.bytes[..usize::from(self.len)]).unwrap_or_default()
+    }
+}
+
+impl fmt::Debug for Text {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{:?}", self.as_str())
+    }
+}
+
+impl fmt::Display for Text {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
 }
 
 impl Reply {
@@ -261,6 +351,7 @@ impl Reply {
             Reply::Value(v) => write!(out, "{v}"),
             Reply::Notify(c) => write!(out, "{}", *c as char),
             Reply::Error(e) => write!(out, "{e}"),
+            Reply::Text(t) => write!(out, "{t}"),
         };
         out.extend_from_slice(b"\r\n");
     }
@@ -288,6 +379,14 @@ impl Reply {
             .into_iter()
             .find(|e| e.to_string().as_bytes() == line)
             .map(Reply::Error)
+            .or_else(|| Text::new(line).map(Reply::Text))
+    }
+
+    /// The answer as text, whatever its form (a drive's type may come as a number).
+    pub fn text(&self) -> String {
+        let mut b = self.to_bytes();
+        b.truncate(b.len() - 2);
+        String::from_utf8_lossy(&b).into_owned()
     }
 }
 
@@ -493,6 +592,11 @@ mod tests {
             Cmd::Gn,
             Cmd::Ost,
             Cmd::Gst,
+            Cmd::Cst,
+            Cmd::Ver,
+            Cmd::Gtyp,
+            Cmd::Hl(home_input::INDEX),
+            Cmd::GoHoSeq,
         ];
         for cmd in all {
             for node in [None, Some(0), Some(9), Some(255)] {
@@ -540,6 +644,23 @@ mod tests {
             let mut p = ReplyParser::new();
             assert_eq!(parse_all(&mut p, &r.to_bytes()), [r]);
         }
+    }
+
+    #[test]
+    fn text_answers_are_kept_and_unprintable_lines_are_garbage() {
+        let mut p = ReplyParser::new();
+        let got = parse_all(&mut p, b"MCDC3003S\r\nVersion 3.1\r\n\x01x\r\n");
+        assert_eq!(got.len(), 2, "{got:?}");
+        assert_eq!(got[0].text(), "MCDC3003S");
+        assert!(matches!(got[1], Reply::Text(t) if t.as_str() == "Version 3.1"));
+        assert_eq!(p.stats().garbage_lines, 1);
+        assert_eq!(
+            Reply::Value(-42).text(),
+            "-42",
+            "a type may come as a number"
+        );
+        assert_eq!(Command::to(2, Cmd::GoHoSeq).to_bytes(), b"2GOHOSEQ\r");
+        assert_eq!(Command::to(2, Cmd::Hl(1)).to_bytes(), b"2HL1\r");
     }
 
     #[test]

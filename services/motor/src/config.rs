@@ -24,8 +24,38 @@ pub struct MotorConfig {
     pub deadline_ms: f64,
     /// How long to wait for a drive's reply, ms.
     pub reply_timeout_ms: f64,
+    /// What every drive must answer to `GTYP`; a node that answers anything else stops gaze-motor at start.
+    #[serde(default = "default_drive_type")]
+    pub drive_type: String,
+    /// One drive's status register (`OST` or `CST`, drive after drive) is read this often, ms.
+    #[serde(default = "default_watch_period_ms")]
+    pub watch_period_ms: f64,
     #[serde(rename = "node")]
     pub nodes: Vec<NodeConfig>,
+}
+
+fn default_drive_type() -> String {
+    "MCDC3003S".into()
+}
+
+fn default_watch_period_ms() -> f64 {
+    50.0
+}
+
+/// How a joint's counter is tied to the joint's angle (an incremental encoder counts from 0 at power-up).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Home {
+    /// The counter is taken as the joint's angle: the joint was at its zero when the drive was powered up.
+    /// After a reset the joint is taken to be where it was last read before it (a reset drive's shaft stops
+    /// where the power went: `history`).
+    #[default]
+    Current,
+    /// The homing sequence runs down to the limit switch on input 1, which is at `home_deg`.
+    Limit,
+    /// The homing sequence runs down to the encoder's next index pulse, which is at `home_deg`: the joint
+    /// must start less than one motor revolution above it.
+    Index,
 }
 
 /// One drive on the bus.
@@ -44,6 +74,12 @@ pub struct NodeConfig {
     pub speed_rpm: u32,
     /// `AC` and `DEC`: motor acceleration and deceleration, rev/s².
     pub accel_rev_s2: u32,
+    /// How the joint is referenced at start and after a reset.
+    #[serde(default)]
+    pub home: Home,
+    /// Joint angle of the switch or index the homing sequence stops at (`limit`, `index`), degrees.
+    #[serde(default)]
+    pub home_deg: f64,
 }
 
 impl NodeConfig {
@@ -52,6 +88,11 @@ impl NodeConfig {
         let lo = (self.min_deg.to_radians() * self.counts_per_rad).ceil();
         let hi = (self.max_deg.to_radians() * self.counts_per_rad).floor();
         (lo as i32, hi as i32)
+    }
+
+    /// `home_deg` in counts.
+    pub fn home_counts(&self) -> i32 {
+        (self.home_deg.to_radians() * self.counts_per_rad).round() as i32
     }
 }
 
@@ -67,6 +108,10 @@ impl MotorConfig {
     pub fn reply_timeout_ns(&self) -> u64 {
         (self.reply_timeout_ms * 1e6).round() as u64
     }
+
+    pub fn watch_period_ns(&self) -> u64 {
+        (self.watch_period_ms * 1e6).round() as u64
+    }
 }
 
 impl Validate for NodeConfig {
@@ -76,8 +121,32 @@ impl Validate for NodeConfig {
         in_range("counts_per_rad", self.counts_per_rad, 1.0, 1e7)?;
         in_range("min_deg", self.min_deg, -180.0, 180.0)?;
         in_range("max_deg", self.max_deg, self.min_deg + 0.1, 180.0)?;
+        // `LL` takes its sign to choose the limit: a lower limit at or above 0 would be taken for the upper
+        // one (and an upper at or below 0 for the lower), and the limits would cross.
+        let (lo, hi) = self.limit_counts();
+        if lo >= 0 {
+            return Err(Invalid::new(
+                "min_deg",
+                format!(
+                    "{} is {lo} counts, not below 0: the drive's LL takes the sign to choose the limit, so a \
+                     lower limit must be below 0 (allowed -180 up to less than 0)",
+                    self.min_deg
+                ),
+            ));
+        }
+        if hi <= 0 {
+            return Err(Invalid::new(
+                "max_deg",
+                format!(
+                    "{} is {hi} counts, not above 0: the drive's LL takes the sign to choose the limit, so an \
+                     upper limit must be above 0 (allowed more than 0 up to 180)",
+                    self.max_deg
+                ),
+            ));
+        }
         in_range_u("speed_rpm", self.speed_rpm.into(), 1, 30_000)?;
-        in_range_u("accel_rev_s2", self.accel_rev_s2.into(), 1, 30_000)
+        in_range_u("accel_rev_s2", self.accel_rev_s2.into(), 1, 30_000)?;
+        in_range("home_deg", self.home_deg, -180.0, 180.0)
     }
 }
 
@@ -93,6 +162,13 @@ impl Validate for MotorConfig {
         in_range("bus_budget", self.bus_budget, 0.1, 1.0)?;
         in_range("deadline_ms", self.deadline_ms, 1.0, 10_000.0)?;
         in_range("reply_timeout_ms", self.reply_timeout_ms, 0.5, 1000.0)?;
+        in_range("watch_period_ms", self.watch_period_ms, 1.0, 10_000.0)?;
+        if self.drive_type.trim().is_empty() {
+            return Err(Invalid::new(
+                "drive_type",
+                "empty: the GTYP answer every drive must give",
+            ));
+        }
         if self.nodes.is_empty() {
             return Err(Invalid::new("node", "at least one [[node]] is needed"));
         }
@@ -178,5 +254,75 @@ pub(crate) mod tests {
         let t = toml(0, 115200) + "node = []\n";
         let e = parse::<MotorConfig>(&t, Path::new("m.toml")).unwrap_err();
         assert_eq!(e.key(), Some("node"), "{e}");
+        let t = toml(1, 115200) + "home = \"switch\"\n";
+        let e = parse::<MotorConfig>(&t, Path::new("m.toml")).unwrap_err();
+        assert!(
+            e.to_string().contains("current"),
+            "names what is allowed: {e}"
+        );
+        // A NaN never gets in.
+        for (from, to, key) in [
+            (
+                "accel_rev_s2 = 500",
+                "accel_rev_s2 = 500\nhome_deg = nan",
+                "node[0].home_deg",
+            ),
+            (
+                "accel_rev_s2 = 500",
+                "accel_rev_s2 = 500\nhome_deg = -200",
+                "node[0].home_deg",
+            ),
+            (
+                "counts_per_rad = 85398.6",
+                "counts_per_rad = nan",
+                "node[0].counts_per_rad",
+            ),
+            ("min_deg = -30", "min_deg = nan", "node[0].min_deg"),
+        ] {
+            let t = toml(1, 115200).replace(from, to);
+            let e = parse::<MotorConfig>(&t, Path::new("m.toml")).unwrap_err();
+            assert_eq!(e.key(), Some(key), "{e}");
+        }
+        let t = toml(1, 115200).replace("[[node]]", "watch_period_ms = 0\n[[node]]");
+        let e = parse::<MotorConfig>(&t, Path::new("m.toml")).unwrap_err();
+        assert_eq!(e.key(), Some("watch_period_ms"), "{e}");
+    }
+
+    #[test]
+    fn limits_that_the_drive_would_take_for_each_other_are_refused_with_file_and_key() {
+        // `LL` takes the sign to choose the limit: a positive lower limit would replace the upper one.
+        let t = toml(1, 115200).replace("min_deg = -30", "min_deg = 5");
+        let e = parse::<MotorConfig>(&t, Path::new("m.toml")).unwrap_err();
+        assert_eq!(e.key(), Some("node[0].min_deg"), "{e}");
+        let s = e.to_string();
+        assert!(s.contains("m.toml") && s.contains("below 0"), "{s}");
+        let t = toml(1, 115200).replace("max_deg = 30", "max_deg = -1");
+        let e = parse::<MotorConfig>(&t, Path::new("m.toml")).unwrap_err();
+        assert_eq!(e.key(), Some("node[0].max_deg"), "{e}");
+        // Less than a count apart, rounded inwards, they would cross.
+        let t = toml(1, 115200)
+            .replace("counts_per_rad = 85398.6", "counts_per_rad = 1")
+            .replace("min_deg = -30", "min_deg = -0.01")
+            .replace("max_deg = 30", "max_deg = 0.5");
+        let e = parse::<MotorConfig>(&t, Path::new("m.toml")).unwrap_err();
+        assert_eq!(e.key(), Some("node[0].min_deg"), "{e}");
+    }
+
+    #[test]
+    fn home_methods_and_the_watch_have_defaults_that_keep_todays_behaviour() {
+        let c = config(2, 115200).unwrap();
+        assert_eq!(c.nodes[0].home, Home::Current);
+        assert_eq!(c.drive_type, "MCDC3003S");
+        assert_eq!(c.watch_period_ns(), 50_000_000);
+        let t = toml(1, 115200).replace(
+            "accel_rev_s2 = 500",
+            "accel_rev_s2 = 500\nhome = \"limit\"\nhome_deg = -35",
+        );
+        let c: MotorConfig = parse(&t, Path::new("m.toml")).unwrap();
+        assert_eq!(c.nodes[0].home, Home::Limit);
+        assert_eq!(
+            c.nodes[0].home_counts(),
+            (-35f64.to_radians() * 85398.6).round() as i32
+        );
     }
 }

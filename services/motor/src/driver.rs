@@ -1,13 +1,27 @@
-//! The serial side of the bus: initialises the drives and runs one cycle per command (targets, broadcast
-//! start, round-robin position reads). This is the IO layer; what to send comes from `plan`.
+//! The serial side of the bus: identifies and sets up the drives (`setup`), runs one cycle per command
+//! (targets, broadcast start, a status read when one is due, round-robin position reads), and follows what
+//! each drive reports (`links`: faults, resets, homing). This is the IO layer; what to send comes from
+//! `plan`, when to read a status register and what it means from `watch`.
 //!
 //! Replies carry no node number, so there is never more than one query outstanding, and input left over
 //! from a late reply is flushed (and counted) before the next query so it cannot answer the wrong one.
 
+mod links;
+mod setup;
+
 use crate::budget::BusBudget;
 use crate::codec::{Cmd, Command, DriveError, Reply, ReplyParser};
-use crate::config::MotorConfig;
+use crate::config::{Home, MotorConfig};
+use crate::history::ReadHistory;
+use crate::log_limit::LogLimit;
 use crate::plan::{BusPlan, NonFinite};
+use crate::watch::{Condition, Finding, Register, Watch};
+use gaze_common::clock::now_ns;
+use gaze_common::msg::{JOINTS, JointState, joint_status};
+use links::Link;
+use serialport::{ClearBuffer, SerialPort};
+use std::io::{ErrorKind, Read, Write};
+use std::time::Duration;
 
 /// Why a cycle wrote nothing.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
@@ -16,12 +30,9 @@ pub enum Refused {
     NonFinite(#[from] NonFinite),
     #[error("the command went stale before its bytes could be written")]
     Stale,
+    #[error("a drive's homing sequence runs: the line is kept quiet for its end")]
+    Referencing,
 }
-use gaze_common::clock::now_ns;
-use gaze_common::msg::{JOINTS, JointState, joint_status};
-use serialport::{ClearBuffer, SerialPort};
-use std::io::{ErrorKind, Read, Write};
-use std::time::Duration;
 
 #[derive(Debug, thiserror::Error)]
 pub enum DriverError {
@@ -54,6 +65,28 @@ pub enum DriverError {
         command: String,
         reply: Reply,
     },
+    #[error(
+        "node {address} (joint {joint}) is a \"{found}\" (`{address}GTYP`), not the configured drive_type \"{expected}\""
+    )]
+    WrongType {
+        address: u8,
+        joint: usize,
+        found: String,
+        expected: String,
+    },
+    #[error("node {address} (joint {joint}) took target {sent} but reads back {read} (`TPOS`)")]
+    TargetNotTaken {
+        address: u8,
+        joint: usize,
+        sent: i32,
+        read: i64,
+    },
+    #[error("node {address} (joint {joint}) did not end its homing sequence within {seconds} s")]
+    HomingTimeout {
+        address: u8,
+        joint: usize,
+        seconds: u64,
+    },
 }
 
 /// What the driver counted since it started.
@@ -64,11 +97,16 @@ pub struct DriverStats {
     /// Input that arrived when no query was outstanding (late replies), flushed.
     pub late_bytes: u64,
     pub no_reply: u64,
+    /// Overtemperature answers to a query.
     pub faults: u64,
     /// Replies of the wrong kind (e.g. `OK` to a query).
     pub unexpected: u64,
     /// Positions that came back too late to say when they were read (not used).
     pub untimed_reads: u64,
+    /// Drives found reset (each set up and referenced again).
+    pub resets: u64,
+    /// Overtemperature or current-limiting episodes a drive reported in `OST`.
+    pub drive_faults: u64,
 }
 
 /// One cycle on the wire, as measured.
@@ -87,25 +125,42 @@ pub struct CycleReport {
     pub command_bytes: usize,
     /// When its last reply byte arrived (or the last read gave up).
     pub end_ns: u64,
-    /// Every byte written in the cycle: the command and the position queries.
+    /// Every byte written in the cycle: the command and the queries.
     pub tx_bytes: usize,
     pub rx_bytes: usize,
     pub targets_sent: usize,
     pub clamped: usize,
+    /// Position reads.
     pub reads: usize,
+    /// Status reads (0 or 1).
+    pub status_reads: usize,
 }
 
 /// A position reply may take twice as long as reads usually take, and this much more, and still be timed by
 /// its query; a reply held up longer (a stalled host or adapter) is not used.
 const REPLY_TURNAROUND_NS: f64 = 3e6;
 
+/// How a drive is referenced, and its reference point in counts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Homing {
+    method: Home,
+    home_counts: i32,
+}
+
 pub struct Driver {
     port: Box<dyn SerialPort>,
     parser: ReplyParser,
     plan: BusPlan,
     reply_timeout_ns: u64,
+    drive_type: String,
     /// Per drive (plan order): `SP` and `AC`/`DEC`.
     profiles: Vec<(u32, u32)>,
+    homing: Vec<Homing>,
+    /// Per drive (plan order): where it stands with the driver.
+    links: Vec<Link>,
+    watch: Watch,
+    /// Per drive (plan order): its position reads, for where it stood when a reset took its counter.
+    histories: Vec<ReadHistory>,
     /// Per drive (plan order): the state published in `MotorState`.
     state: Vec<JointState>,
     stats: DriverStats,
@@ -115,6 +170,7 @@ pub struct Driver {
     /// A query timed out and its reply may still come until then (ns): no other drive is queried meanwhile,
     /// since a reply names no drive and would be taken for the next one's.
     reply_outstanding_until: Option<u64>,
+    setup_log: LogLimit,
 }
 
 /// How long a reply that missed its timeout may still be on its way (a stalled host or adapter), at least:
@@ -123,8 +179,23 @@ pub struct Driver {
 const LATE_REPLY_WINDOW_NS: u64 = 100_000_000;
 
 const POLL_CHUNK: usize = 64;
-/// How long an initialisation query may take before the drive counts as absent.
-const INIT_REPLY_TIMEOUT_NS: u64 = 1_000_000_000;
+
+/// What a query brought.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Awaited {
+    Value(i64),
+    /// No value, but the drive's overtemperature refusal.
+    Overheated,
+    /// No value before the timeout.
+    Nothing,
+}
+
+/// One read planned in a cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum BusRead {
+    Status(usize, Register),
+    Position(usize),
+}
 
 impl Driver {
     /// Opens the configured port (8N1, no flow control).
@@ -143,21 +214,34 @@ impl Driver {
         // The configuration was validated on load, which includes the budget.
         let budget = BusBudget::new(cfg).expect("a validated configuration fits the bus");
         let plan = BusPlan::new(cfg, budget);
-        let state = vec![JointState::default(); plan.joints().len()];
+        let n = plan.joints().len();
         Self {
             port,
             parser: ReplyParser::new(),
             plan,
             reply_timeout_ns: cfg.reply_timeout_ns(),
+            drive_type: cfg.drive_type.clone(),
             profiles: cfg
                 .nodes
                 .iter()
                 .map(|n| (n.speed_rpm, n.accel_rev_s2))
                 .collect(),
-            state,
+            homing: cfg
+                .nodes
+                .iter()
+                .map(|n| Homing {
+                    method: n.home,
+                    home_counts: n.home_counts(),
+                })
+                .collect(),
+            links: vec![Link::Unset; n],
+            watch: Watch::new(n, cfg.watch_period_ns(), now_ns()),
+            histories: vec![ReadHistory::new(0, 0); n],
+            state: vec![JointState::default(); n],
             stats: DriverStats::default(),
             read_ns: budget.wire_ns(budget.worst_read_bytes),
             reply_outstanding_until: None,
+            setup_log: LogLimit::new(1_000_000_000),
         }
     }
 
@@ -174,135 +258,21 @@ impl Driver {
         &self.plan
     }
 
-    /// Every node: confirmations on while configuring (each command must answer `OK`), speed, ramps and
-    /// limits, hold the current position, enable, then confirmations off for the cycles (a broadcast `M`
-    /// would otherwise make every drive answer at once).
-    pub fn init(&mut self) -> Result<(), DriverError> {
-        for i in 0..self.plan.joints().len() {
-            self.init_node(i)?;
-        }
-        self.flush_input()?;
-        Ok(())
-    }
-
-    fn init_node(&mut self, i: usize) -> Result<(), DriverError> {
-        let j = self.plan.joints()[i].clone();
-        let node = |cmd| Command::to(j.address, cmd);
-        // Whether a drive confirms the command that turns confirmations on is not documented: accept either,
-        // however late it comes (`sync`); the `OK`s below prove the drive is there.
-        self.flush_input()?;
-        self.write(&node(Cmd::Answ(2)).to_bytes())?;
-        self.sync(i, node(Cmd::Pos))?;
-        let (speed, accel) = self.profiles[i];
-        let mut setup = vec![Cmd::Sp(speed), Cmd::Ac(accel), Cmd::Dec(accel)];
-        // `LL` takes the sign to choose the limit, so only a positive upper and a negative lower can be set.
-        if j.max_counts > 0 {
-            setup.push(Cmd::Ll(j.max_counts));
-        }
-        if j.min_counts < 0 {
-            setup.push(Cmd::Ll(j.min_counts));
-        }
-        setup.push(Cmd::Apl(true));
-        for cmd in setup {
-            self.expect_ok(i, node(cmd))?;
-        }
-        let pos = self.expect_value(i, node(Cmd::Pos))?;
-        let hold = pos.clamp(j.min_counts.into(), j.max_counts.into()) as i32;
-        // Enabling holds the current position; the move is only to come inside the limits if it was outside.
-        self.expect_ok(i, node(Cmd::En))?;
-        self.expect_ok(i, node(Cmd::La(hold)))?;
-        self.expect_ok(i, node(Cmd::M))?;
-        self.plan.assume_sent(i, hold);
-        let now = now_ns();
-        self.state[i] = JointState {
-            angle: j.angle(pos),
-            target: j.angle(hold.into()),
-            read_ns: now,
-            status: joint_status::ENABLED | joint_status::FRESH,
-            _pad: 0,
-        };
-        // Answer mode 0: the drive may or may not confirm this last command; either is fine, and no reply
-        // is left on its way when the next node's set-up, or the first cycle, begins.
-        self.write(&node(Cmd::Answ(0)).to_bytes())?;
-        self.sync(i, node(Cmd::Pos))?;
-        Ok(())
-    }
-
-    /// Sends the value query `c` and waits for its value, passing over any `OK` before it: that confirmed
-    /// an earlier command that may or may not be confirmed (`ANSW`), and a confirmation can come later than
-    /// any timeout short enough to wait out on every start (a busy host, or a busy emulator). A query is
-    /// never answered `OK`, and a drive answers in order, so after the value no reply is outstanding.
-    fn sync(&mut self, i: usize, c: Command) -> Result<i64, DriverError> {
-        self.write(&c.to_bytes())?;
-        let deadline = now_ns() + self.reply_timeout_ns.max(INIT_REPLY_TIMEOUT_NS);
-        match self.await_reply_where(deadline, |r| *r != Reply::Ok)? {
-            Some(Reply::Value(v)) => Ok(v),
-            Some(other) => Err(self.unexpected(i, c, other)),
-            None => Err(DriverError::NoAnswer {
-                address: self.plan.joints()[i].address,
-                joint: self.plan.joints()[i].joint,
-                command: c.to_string(),
-            }),
-        }
-    }
-
-    fn expect_ok(&mut self, i: usize, c: Command) -> Result<(), DriverError> {
-        match self.query(i, c)? {
-            Reply::Ok => Ok(()),
-            other => Err(self.unexpected(i, c, other)),
-        }
-    }
-
-    fn expect_value(&mut self, i: usize, c: Command) -> Result<i64, DriverError> {
-        match self.query(i, c)? {
-            Reply::Value(v) => Ok(v),
-            other => Err(self.unexpected(i, c, other)),
-        }
-    }
-
-    /// An initialisation query: not time-critical, so it waits long enough for a busy host.
-    fn query(&mut self, i: usize, c: Command) -> Result<Reply, DriverError> {
-        self.flush_input()?;
-        self.write(&c.to_bytes())?;
-        let timeout = self.reply_timeout_ns.max(INIT_REPLY_TIMEOUT_NS);
-        self.await_reply(now_ns() + timeout)?
-            .ok_or_else(|| DriverError::NoAnswer {
-                address: self.plan.joints()[i].address,
-                joint: self.plan.joints()[i].joint,
-                command: c.to_string(),
-            })
-    }
-
-    fn unexpected(&self, i: usize, c: Command, reply: Reply) -> DriverError {
-        let (address, joint) = (self.plan.joints()[i].address, self.plan.joints()[i].joint);
-        let command = c.to_string();
-        match reply {
-            Reply::Error(error) => DriverError::Refused {
-                address,
-                joint,
-                command,
-                error,
-            },
-            reply => DriverError::Unexpected {
-                address,
-                joint,
-                command,
-                reply,
-            },
-        }
-    }
-
-    /// One control cycle: the changed targets and a broadcast start, then position reads round-robin while
-    /// the cycle's time budget lasts and `newer_command()` says no new command is waiting (reads must never
-    /// delay a command). A non-finite target refuses the whole cycle before any byte is written, and so
-    /// does a clock past `fresh_until_ns` just before the write: the caller's verdict on the command's age
-    /// came earlier, and a preemption since may have made it stale.
+    /// One control cycle: the changed targets of the drives that may move and a broadcast start, then a
+    /// status read if one is due and fits, then position reads round-robin while the cycle's time budget
+    /// lasts and `newer_command()` says no new command is waiting (reads must never delay a command). A
+    /// non-finite target refuses the whole cycle before any byte is written, and so does a clock past
+    /// `fresh_until_ns` just before the write: the caller's verdict on the command's age came earlier, and
+    /// a preemption since may have made it stale. While a drive homes nothing is written at all.
     pub fn cycle(
         &mut self,
         targets: &[Option<f64>; JOINTS],
         fresh_until_ns: u64,
         mut newer_command: impl FnMut() -> bool,
     ) -> Result<Result<CycleReport, Refused>, DriverError> {
+        if self.settle()? {
+            return Ok(Err(Refused::Referencing));
+        }
         let cycle = match self.plan.cycle(targets) {
             Ok(c) => c,
             Err(e) => return Ok(Err(e.into())),
@@ -343,54 +313,166 @@ impl Driver {
             self.state[i].target = self.plan.joints()[i].angle(counts.into());
         }
         let rx0 = self.stats.rx_bytes;
-        let budget = *self.plan.budget();
-        let wire_ns = budget.wire_ns(budget.worst_read_bytes);
         let reads = if self.late_reply_may_come()? {
             Vec::new()
         } else {
-            self.plan.reads(cycle.bytes.len())
+            self.reads(cycle.bytes.len(), start_ns)
         };
+        let budget = *self.plan.budget();
         // The first query waits behind the commands on the wire (the drive reads them first).
         let commands_ns = budget.wire_ns(cycle.bytes.len());
-        for i in reads {
+        let mut positions_due = 0;
+        for read in reads {
+            if let BusRead::Position(i) = read {
+                // The round robin moves past a drive that cannot be read (its counter means nothing yet).
+                positions_due += 1;
+                if !self.links[i].reads_status() {
+                    continue;
+                }
+            }
             let t = now_ns();
-            let behind_ns = if report.reads == 0 { commands_ns } else { 0.0 };
+            let first = report.reads + report.status_reads == 0;
+            let behind_ns = if first { commands_ns } else { 0.0 };
             let busy_ns = ((t - start_ns) as f64).max(behind_ns);
+            let wire_ns = budget.wire_ns(match read {
+                BusRead::Status(..) => budget.worst_status_bytes,
+                BusRead::Position(_) => budget.worst_read_bytes,
+            });
             if busy_ns + self.read_ns.max(wire_ns) > budget.cycle_ns {
-                if report.reads == 0 {
+                if first {
                     // Not one read fits. The estimate moves only when a read is made, so one slow spell (a
                     // loaded host, a late drive) would otherwise forbid every later read for good: in the
                     // cycles it forbids, it forgets, towards the wire time, until a read measures again.
                     self.read_ns = 0.9 * self.read_ns + 0.1 * wire_ns;
                 }
+                positions_due -= usize::from(matches!(read, BusRead::Position(_)));
                 break;
             }
             if newer_command() {
+                positions_due -= usize::from(matches!(read, BusRead::Position(_)));
                 break;
             }
-            report.reads += 1;
-            let answered = self.read_position(i, start_ns + behind_ns as u64)?;
+            let parsed_ns = start_ns + behind_ns as u64;
+            let (query, answered) = match read {
+                BusRead::Status(i, r) => {
+                    report.status_reads += 1;
+                    self.watch.done(now_ns());
+                    (self.status_query(i, r), self.read_status(i, r)?)
+                }
+                BusRead::Position(i) => {
+                    report.reads += 1;
+                    (
+                        Command::to(self.plan.joints()[i].address, Cmd::Pos),
+                        self.read_position(i, parsed_ns)?,
+                    )
+                }
+            };
             let took_ns = (now_ns() - t) as f64 - behind_ns;
-            if answered && took_ns > 0.0 {
+            if answered && took_ns > 0.0 && matches!(read, BusRead::Position(_)) {
                 // A timeout says nothing about how long a read usually takes.
                 self.read_ns = 0.9 * self.read_ns + 0.1 * took_ns;
             }
-            report.tx_bytes += Command::to(self.plan.joints()[i].address, Cmd::Pos)
-                .to_bytes()
-                .len();
+            report.tx_bytes += query.to_bytes().len();
             if !answered {
-                // The drive may have missed its target too; a timeout has used the cycle's slack.
-                self.plan.resend(i);
-                let window = (10 * self.reply_timeout_ns)
-                    .clamp(LATE_REPLY_WINDOW_NS, 10 * LATE_REPLY_WINDOW_NS);
-                self.reply_outstanding_until = Some(now_ns() + window);
+                self.reply_lost(read);
                 break;
             }
         }
-        self.plan.read_done(report.reads);
+        self.plan.read_done(positions_due);
         report.rx_bytes = (self.stats.rx_bytes - rx0) as usize;
         report.end_ns = now_ns();
         Ok(Ok(report))
+    }
+
+    /// While the bus holds (no commands): sets up what needs it, and reads a status register if one is due.
+    pub fn watch(&mut self) -> Result<(), DriverError> {
+        if self.settle()? || self.late_reply_may_come()? {
+            return Ok(());
+        }
+        if let Some((i, r)) = self.watch.due(now_ns()) {
+            self.watch.done(now_ns());
+            if self.links[i].reads_status() && !self.read_status(i, r)? {
+                self.reply_lost(BusRead::Status(i, r));
+            }
+        }
+        Ok(())
+    }
+
+    /// The reads of a cycle that wrote `written` bytes: a status read first if one is due (and fits),
+    /// then positions round-robin, of the drives that can be read.
+    fn reads(&mut self, written: usize, now: u64) -> Vec<BusRead> {
+        let mut reads = Vec::new();
+        if let Some((i, r)) = self.watch.due(now)
+            && self.plan.budget().status_fits(written)
+        {
+            if self.links[i].reads_status() {
+                reads.push(BusRead::Status(i, r));
+            } else {
+                self.watch.done(now);
+            }
+        }
+        let status = !reads.is_empty();
+        reads.extend(
+            self.plan
+                .reads(written, status)
+                .into_iter()
+                .map(BusRead::Position),
+        );
+        reads
+    }
+
+    /// A query went unanswered: the drive may have missed its target too, and no other drive is queried
+    /// until its reply has come or cannot come any more.
+    fn reply_lost(&mut self, read: BusRead) {
+        if let BusRead::Position(i) = read {
+            self.plan.resend(i);
+        }
+        let window =
+            (10 * self.reply_timeout_ns).clamp(LATE_REPLY_WINDOW_NS, 10 * LATE_REPLY_WINDOW_NS);
+        self.reply_outstanding_until = Some(now_ns() + window);
+    }
+
+    fn status_query(&self, i: usize, r: Register) -> Command {
+        let cmd = match r {
+            Register::Ost => Cmd::Ost,
+            Register::Cst => Cmd::Cst,
+        };
+        Command::to(self.plan.joints()[i].address, cmd)
+    }
+
+    /// Reads drive `i`'s status register `r` and acts on it; `false` if it did not answer (`NO_REPLY`, which
+    /// only a position read clears: it says whether the joint's angle is being read).
+    fn read_status(&mut self, i: usize, r: Register) -> Result<bool, DriverError> {
+        let c = self.status_query(i, r);
+        self.flush_input()?;
+        self.write(&c.to_bytes())?;
+        let reply = self.await_value(now_ns() + self.reply_timeout_ns)?;
+        match reply {
+            Awaited::Value(v) => match self.watch.reading(i, r, v) {
+                Some(f) => self.found(i, f),
+                None => self.histories[i].confirmed(now_ns()),
+            },
+            Awaited::Overheated => self.overheated(i),
+            Awaited::Nothing => {
+                self.stats.no_reply += 1;
+                self.state[i].status |= joint_status::NO_REPLY;
+                return Ok(false);
+            }
+        }
+        Ok(true)
+    }
+
+    /// A drive answered a query with its overtemperature error.
+    fn overheated(&mut self, i: usize) {
+        self.stats.faults += 1;
+        self.watch.overheated(i);
+        self.found(
+            i,
+            Finding::Condition(Condition {
+                overtemperature: true,
+                current_limit: false,
+            }),
+        );
     }
 
     /// Reads drive `i`'s position into its state; `false` if it did not answer. The drive cannot parse the
@@ -402,7 +484,7 @@ impl Driver {
         self.write(&c.to_bytes())?;
         // The drive reads its encoder as it parses the query, right after the query's last byte.
         let queried_ns = now_ns().max(parsed_ns);
-        let reply = self.await_reply(queried_ns + self.reply_timeout_ns)?;
+        let reply = self.await_value(queried_ns + self.reply_timeout_ns)?;
         let round_trip_ns = now_ns().saturating_sub(queried_ns) as f64;
         // Timed if it came about as fast as reads usually do here (`read_ns`, at least the wire time).
         let budget = self.plan.budget();
@@ -410,36 +492,27 @@ impl Driver {
         let timed = round_trip_ns <= 2.0 * usual_ns + REPLY_TURNAROUND_NS;
         let j = &self.plan.joints()[i];
         let s = &mut self.state[i];
+        if let Awaited::Value(v) = reply {
+            self.histories[i].read(v, queried_ns);
+        }
         match reply {
-            Some(Reply::Value(v)) if timed => {
+            Awaited::Value(v) if timed => {
                 s.angle = j.angle(v);
                 s.read_ns = queried_ns;
                 s.status |= joint_status::FRESH;
                 s.status &= !joint_status::NO_REPLY;
             }
-            Some(Reply::Value(_)) => {
+            Awaited::Value(_) => {
                 // Held up on the way (the kernel's tty worker on a busy host, a stalled adapter): when the
                 // drive read it is unknown, and a consumer that matches it with camera frames needs to know.
                 s.status &= !joint_status::NO_REPLY;
                 self.stats.untimed_reads += 1;
             }
-            Some(Reply::Error(DriveError::Overtemperature)) => {
-                if s.status & joint_status::FAULT == 0 {
-                    tracing::error!(
-                        address = j.address,
-                        joint = j.joint,
-                        "drive reports overtemperature and is disabled"
-                    );
-                }
-                s.status |= joint_status::FAULT;
-                s.status &= !(joint_status::ENABLED | joint_status::NO_REPLY);
-                self.stats.faults += 1;
+            Awaited::Overheated => {
+                s.status &= !joint_status::NO_REPLY;
+                self.overheated(i);
             }
-            Some(_) => {
-                self.stats.unexpected += 1;
-                s.status |= joint_status::NO_REPLY;
-            }
-            None => {
+            Awaited::Nothing => {
                 self.stats.no_reply += 1;
                 s.status |= joint_status::NO_REPLY;
                 return Ok(false);
@@ -464,7 +537,6 @@ impl Driver {
         Ok(())
     }
 
-    /// Drops input nobody asked for (late replies, line noise) and any partial reply line.
     /// Whether a timed-out query's reply may still arrive; bytes that came meanwhile are that reply.
     fn late_reply_may_come(&mut self) -> Result<bool, DriverError> {
         let Some(until) = self.reply_outstanding_until else {
@@ -478,6 +550,7 @@ impl Driver {
         Ok(true)
     }
 
+    /// Drops input nobody asked for (late replies, line noise) and any partial reply line.
     fn flush_input(&mut self) -> Result<(), DriverError> {
         let pending = self.port.bytes_to_read()?;
         if pending > 0 {
@@ -494,12 +567,35 @@ impl Driver {
         self.await_reply_where(deadline_ns, |_| true)
     }
 
+    /// The value a query is answered with before `deadline_ns`, passing over (and counting as unexpected)
+    /// any other line before it. A drive answers in order, and one that a reset left with confirmations on
+    /// answers the cycle's commands (`OK`, `Command not available`) ahead of a query: taken for the answer,
+    /// they would shift every later answer onto the wrong drive. An overtemperature refusal with no value
+    /// after it is the drive's answer.
+    fn await_value(&mut self, deadline_ns: u64) -> Result<Awaited, DriverError> {
+        let (mut passed, mut overheated) = (0, false);
+        let reply = self.await_reply_where(deadline_ns, |r| {
+            let value = matches!(r, Reply::Value(_));
+            if !value {
+                passed += 1;
+                overheated |= *r == Reply::Error(DriveError::Overtemperature);
+            }
+            value
+        })?;
+        self.stats.unexpected += passed;
+        Ok(match reply {
+            Some(Reply::Value(v)) => Awaited::Value(v),
+            _ if overheated => Awaited::Overheated,
+            _ => Awaited::Nothing,
+        })
+    }
+
     /// The first reply that `wanted` accepts to arrive before `deadline_ns`, if any. Replies it passes
     /// over before that one are dropped; any after it in the same read count as unexpected.
     fn await_reply_where(
         &mut self,
         deadline_ns: u64,
-        wanted: impl Fn(&Reply) -> bool,
+        mut wanted: impl FnMut(&Reply) -> bool,
     ) -> Result<Option<Reply>, DriverError> {
         let mut buf = [0u8; POLL_CHUNK];
         loop {

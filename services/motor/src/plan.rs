@@ -1,6 +1,7 @@
 //! What goes on the bus in one control cycle, and the safety rules on the way: a target outside a joint's
-//! limits is clamped (and reported), a non-finite one is refused, and only joints whose target changed are
-//! sent, followed by one broadcast `M` so that every drive starts its move at the same instant.
+//! limits is clamped (and reported), a non-finite one is refused, a joint that may not move (not referenced,
+//! or held for a fault) is sent nothing, and only joints whose target changed are sent, followed by one
+//! broadcast `M` so that every drive starts its move at the same instant.
 //! Position reads are handed out round-robin so every joint is read back in turn.
 
 use crate::budget::BusBudget;
@@ -60,6 +61,8 @@ pub struct BusPlan {
     budget: BusBudget,
     /// The last target sent to each joint; `None` until one is (or when a resend is needed).
     sent: Vec<Option<i32>>,
+    /// Whether each joint may be sent targets; none may until it is set up and referenced.
+    movable: Vec<bool>,
     next_read: usize,
 }
 
@@ -80,10 +83,12 @@ impl BusPlan {
             })
             .collect();
         let sent = vec![None; joints.len()];
+        let movable = vec![false; joints.len()];
         Self {
             joints,
             budget,
             sent,
+            movable,
             next_read: 0,
         }
     }
@@ -111,6 +116,15 @@ impl BusPlan {
         self.sent[i] = None;
     }
 
+    /// Lets drive `i` be sent targets, or stops it (it keeps the target it has).
+    pub fn set_movable(&mut self, i: usize, movable: bool) {
+        self.movable[i] = movable;
+    }
+
+    pub fn is_movable(&self, i: usize) -> bool {
+        self.movable[i]
+    }
+
     /// Plans the cycle for `targets` (radians by joint index; `None` = no new target for that joint).
     /// All-or-nothing: a non-finite target refuses the whole command.
     pub fn cycle(&mut self, targets: &[Option<f64>; JOINTS]) -> Result<Cycle, NonFinite> {
@@ -122,7 +136,7 @@ impl BusPlan {
         }
         let mut c = Cycle::default();
         for (i, j) in self.joints.iter().enumerate() {
-            let Some(rad) = targets[j.joint] else {
+            let Some(rad) = targets[j.joint].filter(|_| self.movable[i]) else {
                 continue;
             };
             let (counts, clamped) = j.counts(rad).ok_or(NonFinite { joint: j.joint })?;
@@ -143,11 +157,11 @@ impl BusPlan {
         Ok(c)
     }
 
-    /// The drives to read after a cycle that wrote `written` bytes, in round-robin order. Call `read_done`
-    /// with how many were actually read.
-    pub fn reads(&self, written: usize) -> Vec<usize> {
+    /// The drives to read after a cycle that wrote `written` bytes (and makes a status read if `status`),
+    /// in round-robin order. Call `read_done` with how many were actually read.
+    pub fn reads(&self, written: usize, status: bool) -> Vec<usize> {
         let n = self.joints.len();
-        let k = self.budget.reads_after(written, n);
+        let k = self.budget.reads_after(written, status, n);
         (0..k).map(|r| (self.next_read + r) % n).collect()
     }
 
@@ -161,10 +175,15 @@ mod tests {
     use super::*;
     use crate::config::tests::config;
 
+    /// Every joint set up and movable.
     fn plan(n: usize) -> BusPlan {
         let c = config(n, 115200).unwrap();
         let b = BusBudget::new(&c).unwrap();
-        BusPlan::new(&c, b)
+        let mut p = BusPlan::new(&c, b);
+        for i in 0..n {
+            p.set_movable(i, true);
+        }
+        p
     }
 
     fn targets(v: &[(usize, f64)]) -> [Option<f64>; JOINTS] {
@@ -220,6 +239,26 @@ mod tests {
     }
 
     #[test]
+    fn a_joint_that_may_not_move_is_sent_nothing_and_keeps_its_target() {
+        let mut p = plan(2);
+        p.cycle(&targets(&[(0, 0.1), (1, 0.1)])).unwrap();
+        p.set_movable(1, false);
+        let c = p.cycle(&targets(&[(0, 0.2), (1, 0.2)])).unwrap();
+        assert_eq!(c.bytes, b"1LA17080\rM\r");
+        let c = p.cycle(&targets(&[(1, 0.3)])).unwrap();
+        assert!(c.bytes.is_empty(), "nothing, not even the start");
+        assert_eq!(p.last_sent(1), Some(8540));
+        p.set_movable(1, true);
+        let c = p.cycle(&targets(&[(1, 0.3)])).unwrap();
+        assert_eq!(c.bytes, b"2LA25620\rM\r");
+        let mut fresh = BusPlan::new(&config(1, 115200).unwrap(), *p.budget());
+        assert!(
+            fresh.cycle(&targets(&[(0, 0.1)])).unwrap().bytes.is_empty(),
+            "not set up yet"
+        );
+    }
+
+    #[test]
     fn joints_not_on_the_bus_are_ignored() {
         let mut p = plan(2);
         let c = p.cycle(&targets(&[(5, 0.3)])).unwrap();
@@ -234,12 +273,14 @@ mod tests {
             .unwrap();
         // 9 × `nLA-42699\r` + `M\r` = 92 bytes; 153 − 92 = 61 → 4 reads of 14.
         assert_eq!(c.bytes.len(), 92);
-        assert_eq!(p.reads(c.bytes.len()), [0, 1, 2, 3]);
+        assert_eq!(p.reads(c.bytes.len(), false), [0, 1, 2, 3]);
         p.read_done(4);
-        assert_eq!(p.reads(c.bytes.len()), [4, 5, 6, 7]);
+        assert_eq!(p.reads(c.bytes.len(), false), [4, 5, 6, 7]);
         p.read_done(2);
-        assert_eq!(p.reads(c.bytes.len()), [6, 7, 8, 0]);
+        assert_eq!(p.reads(c.bytes.len(), false), [6, 7, 8, 0]);
         p.read_done(4);
-        assert_eq!(p.reads(0), [1, 2, 3, 4, 5, 6, 7, 8, 0]);
+        assert_eq!(p.reads(0, false), [1, 2, 3, 4, 5, 6, 7, 8, 0]);
+        // A status read takes the room of one position read here (17 bytes of the 61 left).
+        assert_eq!(p.reads(c.bytes.len(), true), [1, 2, 3]);
     }
 }

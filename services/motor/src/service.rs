@@ -5,7 +5,8 @@
 //! and gets a cycle of its own when they do not. A command is executed only while fresh: one that is stale
 //! on arrival, waited too long to ride along, or went stale before its bytes could be written is held and
 //! counted `stale`; one that was fresh when its write started but whose last byte went out past its
-//! deadline counts as a late write. With no eye command within the deadline the motors hold.
+//! deadline counts as a late write. With no eye command within the deadline the motors hold, and the
+//! drives are still watched (`Drives::watch`: status reads, drives set up again after a reset).
 //!
 //! Generic over the drives (`Drives`), the ports and the clock, so that the rules are tested without a
 //! serial line or a bus; the binary wires `Driver` and the bus to it.
@@ -36,6 +37,8 @@ pub trait Drives {
         fresh_until_ns: u64,
         newer_command: impl FnMut() -> bool,
     ) -> Result<Result<CycleReport, Refused>, DriverError>;
+    /// While holding: what the drives need between cycles (see `Driver::watch`).
+    fn watch(&mut self) -> Result<(), DriverError>;
     fn joint_states(&self) -> [JointState; JOINTS];
     fn stats(&self) -> DriverStats;
     fn garbage_lines(&self) -> u64;
@@ -49,6 +52,9 @@ impl Drives for Driver {
         newer_command: impl FnMut() -> bool,
     ) -> Result<Result<CycleReport, Refused>, DriverError> {
         Driver::cycle(self, targets, fresh_until_ns, newer_command)
+    }
+    fn watch(&mut self) -> Result<(), DriverError> {
+        Driver::watch(self)
     }
     fn joint_states(&self) -> [JointState; JOINTS] {
         Driver::joint_states(self)
@@ -293,9 +299,11 @@ where
             .map(|_| ())
     }
 
-    /// No eye command came within the deadline: hold, and run the neck command waiting for an eye cycle.
+    /// No eye command came within the deadline: hold, watch the drives, and run the neck command waiting
+    /// for an eye cycle.
     pub fn missed_deadline(&mut self) -> Result<(), DriverError> {
         self.counters.deadline_miss += 1;
+        self.driver.watch()?;
         if self.hold.is_none() {
             tracing::warn!(
                 deadline_ms = self.deadline_ns as f64 / 1e6,
@@ -354,6 +362,8 @@ where
                 self.counters.stale += 1;
                 return Ok(newer);
             }
+            // A drive homes: nothing goes on the line until it is done (it logged why).
+            Err(Refused::Referencing) => return Ok(newer),
             Err(e @ Refused::NonFinite(_)) => {
                 // The verdict checks every value first, so this is a second line of defence.
                 tracing::error!("{e}: command refused");
@@ -398,7 +408,7 @@ where
         Ok(newer)
     }
 
-    /// Sends the heartbeat: degraded while holding or while a drive is faulty or silent.
+    /// Sends the heartbeat: degraded while holding or while a drive is faulty, silent, or not set up.
     pub fn beat(&mut self) {
         self.last_beat_ns = (self.clock)();
         let faulty = self
@@ -431,6 +441,8 @@ where
                 (counter::CYCLES, c.cycles),
                 (counter::BUS_BYTES, c.bus_bytes),
                 (counter::BUS_US, c.bus_ns / 1000),
+                (counter::RESETS, d.resets),
+                (counter::DRIVE_FAULTS, d.drive_faults),
             ],
         );
         if let Err(e) = self.health_out.publish(h) {
@@ -491,6 +503,8 @@ mod tests {
         WrittenLate(u64),
         /// The clock was past `fresh_until` just before the write.
         Stale,
+        /// A drive homes: the line is kept quiet.
+        Referencing,
     }
 
     /// The drives as a script: each cycle takes `now` from the shared clock and goes as `next` says.
@@ -504,6 +518,8 @@ mod tests {
         /// How long each cycle takes on the clock.
         cycle_ns: u64,
         status: u32,
+        watches: usize,
+        stats: DriverStats,
     }
 
     impl Drives for ScriptedDrives {
@@ -521,6 +537,7 @@ mod tests {
             let bytes = targets.iter().flatten().count() * 10;
             let written = match std::mem::take(&mut self.next) {
                 Outcome::Stale => return Ok(Err(Refused::Stale)),
+                Outcome::Referencing => return Ok(Err(Refused::Referencing)),
                 Outcome::WrittenLate(by) => fresh_until_ns + by,
                 Outcome::Written => start,
             };
@@ -541,6 +558,10 @@ mod tests {
                 ..CycleReport::default()
             }))
         }
+        fn watch(&mut self) -> Result<(), DriverError> {
+            self.watches += 1;
+            Ok(())
+        }
         fn joint_states(&self) -> [JointState; JOINTS] {
             [JointState {
                 status: self.status,
@@ -548,7 +569,7 @@ mod tests {
             }; JOINTS]
         }
         fn stats(&self) -> DriverStats {
-            DriverStats::default()
+            self.stats
         }
         fn garbage_lines(&self) -> u64 {
             0
@@ -575,6 +596,8 @@ mod tests {
                 inbox: inbox.clone(),
                 cycle_ns: 2 * MS,
                 status: joint_status::ENABLED,
+                watches: 0,
+                stats: DriverStats::default(),
             };
             let clock = now.clone();
             let clock: Box<dyn Fn() -> u64> = Box::new(move || clock.get());
@@ -723,6 +746,7 @@ mod tests {
         r.svc.missed_deadline().unwrap();
         r.svc.missed_deadline().unwrap();
         assert_eq!(r.asked().len(), 1, "holding runs no cycle");
+        assert_eq!(r.svc.driver.watches, 2, "but the drives are watched");
         let h = r.beat();
         assert_eq!(h.state, ProcState::Degraded as u32);
         assert_eq!(count(&h, counter::DEADLINE_MISS), 2);
@@ -847,5 +871,34 @@ mod tests {
         let mut r = Rig::new();
         r.svc.driver.status = joint_status::NO_REPLY;
         assert_eq!(r.beat().state, ProcState::Degraded as u32);
+        r.svc.driver.status = joint_status::FAULT;
+        assert_eq!(r.beat().state, ProcState::Degraded as u32);
+    }
+
+    #[test]
+    fn resets_and_drive_faults_are_in_the_heartbeat() {
+        let mut r = Rig::new();
+        r.svc.driver.stats.resets = 2;
+        r.svc.driver.stats.drive_faults = 3;
+        let h = r.beat();
+        assert_eq!(
+            (count(&h, counter::RESETS), count(&h, counter::DRIVE_FAULTS)),
+            (2, 3)
+        );
+    }
+
+    #[test]
+    fn while_a_drive_homes_a_command_is_neither_written_nor_published() {
+        let mut r = Rig::new();
+        r.svc.driver.next = Outcome::Referencing;
+        r.eye(eye(1, r.now(), 0.1));
+        assert!(r.states().is_empty());
+        let h = r.beat();
+        assert_eq!(
+            (count(&h, counter::CYCLES), count(&h, counter::STALE)),
+            (0, 0)
+        );
+        r.eye(eye(2, r.now(), 0.1));
+        assert_eq!(r.states().len(), 1, "published again once it is done");
     }
 }

@@ -11,6 +11,9 @@ use gaze_plant::imu::ImuModel;
 use gaze_plant::{Plant, PlantConfig};
 
 /// The motor bus of `motors`, with the plant's servo bandwidth and each eye drive at the plant's eye angle.
+/// The simulated robot was powered up with every joint at its zero and its eyes were turned onto the target
+/// since: each counter (`counter_zero_rad` 0) reads the plant's angle, which is what gaze-motor's `home =
+/// "current"` takes as the reference.
 pub fn motor_bus(motors: &MotorConfig, plant_cfg: &PlantConfig, plant: &Plant) -> EmuConfig {
     let mut cfg = EmuConfig::from_motor_config(motors);
     cfg.bandwidth_hz = plant_cfg.servo.bandwidth_hz;
@@ -95,7 +98,10 @@ mod tests {
     #[test]
     fn the_imu_at_rest_before_the_stimulus_feels_gravity_and_no_turn() {
         let cfg = plant_cfg();
-        let model = ImuModel::new(cfg.imu.without_noise(), rand_chacha::ChaCha8Rng::seed_from_u64(1));
+        let model = ImuModel::new(
+            cfg.imu.without_noise(),
+            rand_chacha::ChaCha8Rng::seed_from_u64(1),
+        );
         let plant = Plant::new(cfg, Stimulus::new(&[], 0.5, 1.0, 0.0, 0.0, 10.0), 1.0);
         let mut source = imu_source(plant, model, StimulusClock::default(), 5);
         let m = source(2.0);

@@ -1,7 +1,7 @@
 //! gaze-emu-faulhaber: an emulated Faulhaber MCDC 3003 bus on a pseudo-terminal, with the drives a motor
-//! configuration expects. Faults on demand, one per line on stdin:
-//! `garbage [TEXT]`, `silence N`, `answer N`, `overtemp N`, `cool N` (N = node number).
-//! Runs until SIGTERM or SIGINT, then removes its link.
+//! configuration expects (just powered up: every counter at 0). Faults on demand, one per line on stdin:
+//! `garbage [TEXT]`, `silence N`, `answer N`, `overtemp N`, `cool N`, `power-cycle N`, `current-limit N`,
+//! `current-ok N` (N = node number). Runs until SIGTERM or SIGINT, then removes its link.
 
 use anyhow::Context;
 use clap::Parser;
@@ -45,6 +45,9 @@ fn parse_fault(line: &str) -> Option<Fault> {
         "answer" => Some(Fault::Answer(node)),
         "overtemp" => Some(Fault::Overtemperature(node)),
         "cool" => Some(Fault::Cool(node)),
+        "power-cycle" => Some(Fault::PowerCycle(node)),
+        "current-limit" => Some(Fault::CurrentLimit(node)),
+        "current-ok" => Some(Fault::CurrentNormal(node)),
         _ => None,
     }
 }
@@ -101,7 +104,8 @@ fn main() -> anyhow::Result<()> {
                 None if line.trim().is_empty() => {}
                 None => tracing::warn!(
                     line,
-                    "unknown fault; use garbage/silence/answer/overtemp/cool"
+                    "unknown fault; use garbage, silence, answer, overtemp, cool, power-cycle, \
+                     current-limit or current-ok"
                 ),
             }
         }
@@ -112,4 +116,27 @@ fn main() -> anyhow::Result<()> {
     // Dropping the bus stops its thread and removes the link; the stdin thread ends with the process.
     drop(bus);
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_fault_has_its_line() {
+        for (line, fault) in [
+            ("silence 2", Fault::Silence(2)),
+            ("answer 2", Fault::Answer(2)),
+            ("overtemp 3", Fault::Overtemperature(3)),
+            ("cool 3", Fault::Cool(3)),
+            ("power-cycle 4", Fault::PowerCycle(4)),
+            ("current-limit 5", Fault::CurrentLimit(5)),
+            ("current-ok 5", Fault::CurrentNormal(5)),
+            ("garbage 12 x", Fault::Garbage(b"12 x".to_vec())),
+        ] {
+            assert_eq!(parse_fault(line), Some(fault), "{line}");
+        }
+        assert_eq!(parse_fault("power-cycle"), None, "a node is needed");
+        assert_eq!(parse_fault("explode 1"), None);
+    }
 }
