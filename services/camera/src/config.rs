@@ -53,8 +53,8 @@ pub struct ReopenConfig {
 }
 
 /// What `device` may be.
-const DEVICES: &str = "/dev/videoN, /dev/v4l/by-path/…-video-index0 or /dev/v4l/by-id/…-video-index0 \
-                       (see `ls -l /dev/v4l/by-path/`)";
+const DEVICES: &str = "/dev/videoN, /dev/v4l/by-path/…-video-index0, /dev/v4l/by-id/…-video-index0 \
+                       (see `ls -l /dev/v4l/by-path/`) or a udev link of your own under /dev/";
 
 fn check_device(path: &Path) -> Result<(), Invalid> {
     let bad = |why: String| Err(Invalid::new("device", why));
@@ -70,7 +70,17 @@ fn check_device(path: &Path) -> Result<(), Invalid> {
     let link = s
         .strip_prefix("/dev/v4l/by-path/")
         .or_else(|| s.strip_prefix("/dev/v4l/by-id/"));
-    match link.and_then(|l| l.rsplit_once("-video-index")) {
+    let Some(link) = link else {
+        // A robot's own udev rule (`/dev/cam-left`): whether it names a capture node is checked when it is
+        // opened (QUERYCAP), as for every other name.
+        let own_link = s.starts_with("/dev/") && !s.ends_with('/') && !s.contains("/../");
+        return if own_link {
+            Ok(())
+        } else {
+            bad(format!("{s}: allowed {DEVICES}"))
+        };
+    };
+    match link.rsplit_once("-video-index") {
         Some((name, "0")) if !name.is_empty() && !name.contains('/') => Ok(()),
         Some((_, n)) if digits(n) => bad(format!(
             "{s}: index {n} is not the camera's video node (a UVC camera's index 1 is its metadata \
@@ -168,6 +178,7 @@ mod tests {
             "/dev/video12",
             "/dev/v4l/by-path/pci-0000:00:14.0-usb-0:1:1.0-video-index0",
             "/dev/v4l/by-id/usb-046d_0825_ABCD-video-index0",
+            "/dev/cam-left",
         ] {
             let c = parse(&with_left_device(ok)).unwrap();
             assert_eq!(c.left.device, Path::new(ok));
@@ -183,7 +194,13 @@ mod tests {
             "{msg}"
         );
         assert!(msg.contains("cameras.toml"), "names the file: {msg}");
-        for bad in ["/dev/videoX", "/dev/cam", "video0", "/dev/v4l/by-path/x"] {
+        for bad in [
+            "/dev/videoX",
+            "video0",
+            "/tmp/cam",
+            "/dev/",
+            "/dev/v4l/by-path/x",
+        ] {
             let e = parse(&with_left_device(bad)).unwrap_err();
             assert_eq!(e.key(), Some("left.device"), "{bad}: {e}");
             assert!(e.to_string().contains("allowed /dev/videoN"), "{e}");
