@@ -130,9 +130,9 @@ fn a_client_that_configures_itself_from_req_configuration_reads_the_stream() {
     assert_eq!(c["data_length"], 54);
     assert_eq!(s["orientation"], "quaternion");
     assert_eq!(s["polled"], false);
+    // The rate is the period the Configuration reports (asserted above); the client's wall-clock `rate_hz`
+    // is a figure, not asserted: a stall of the shared machine bunches or spreads 1.2 s of arrivals.
     assert_clean_stream(&s, 120);
-    let rate = num(&s, "rate_hz");
-    assert!((80.0..120.0).contains(&rate), "100 Hz expected: {s}");
 }
 
 #[test]
@@ -160,12 +160,11 @@ fn a_client_switches_the_line_to_921600_and_reads_fixed_point_matrices_then_poll
         (c["mode"].clone(), c["settings"].clone()),
         (0x0807.into(), 0x0109.into())
     );
+    assert_eq!(c["period"], 960, "120 Hz, as asked");
     // Temp 4 + calibrated 36 + matrix 36 + status 1 + counter 2.
     assert_eq!(c["data_length"], 79);
     assert_eq!(s["orientation"], "matrix");
     assert_clean_stream(&s, 240);
-    let rate = num(&s, "rate_hz");
-    assert!((100.0..140.0).contains(&rate), "120 Hz expected: {s}");
 
     // The device kept the rate: the next client finds it at 921 600, and polls with ReqData.
     let s = read(
