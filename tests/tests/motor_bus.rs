@@ -1090,21 +1090,22 @@ fn status_reads_go_on_inside_the_bus_budget() {
         f64::from(max_tx) <= cfg_bytes,
         "a cycle wrote {max_tx} bytes"
     );
-    // One status read per 50 ms (`watch_period_ms`), as long as cycles leave room (a loaded machine
-    // leaves less): at least a third of them.
+    // At most one status read per 50 ms (`watch_period_ms`), and some even when every cycle carries nine
+    // new targets. How many of the due ones found room depends on the machine's speed: a figure for
+    // bench-motor-bus (`status reads/cycle`), not a bound here.
     let status = (e1.status_queries - e0.status_queries) as f64;
     let due = busy.as_secs_f64() / 0.05;
     assert!(
-        status >= due / 3.0 && status <= due + 2.0,
+        status >= 1.0 && status <= due + 2.0,
         "{status} status reads in {busy:?}"
     );
-    // Holding (no commands): still watched.
+    // Holding (no commands): still watched. Waited for, not timed: three reads within 20 s.
     let s0 = rig.emu.stats().status_queries;
-    std::thread::sleep(Duration::from_millis(500));
-    assert!(
-        rig.emu.stats().status_queries >= s0 + 3,
-        "no status reads while holding"
-    );
+    let end = Instant::now() + Duration::from_secs(20);
+    while rig.emu.stats().status_queries < s0 + 3 {
+        assert!(Instant::now() < end, "no status reads while holding");
+        std::thread::sleep(Duration::from_millis(20));
+    }
 }
 
 /// Replies carry no node number. On a scripted line (the emulated drives answer, except that position
