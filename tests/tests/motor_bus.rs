@@ -191,6 +191,7 @@ impl Rig {
         let end = Instant::now() + WAIT;
         // Seqs unique across the test.
         cmd.seq = now_ns();
+        let mut last = None;
         while Instant::now() < end {
             before_each();
             cmd.seq += 1;
@@ -206,11 +207,16 @@ impl Rig {
                     if s.outcome == outcome && f(&s, &self.emu) {
                         return s;
                     }
+                    last = Some(s);
                     break;
                 }
             }
         }
-        panic!("no motor state with outcome {outcome} satisfying the condition within {WAIT:?}");
+        panic!(
+            "no motor state with outcome {outcome} satisfying the condition within {WAIT:?}; the last \
+             one: {last:?}; the drives: {:?}",
+            self.emu.drives()
+        );
     }
 
     /// Publishes commands with new targets (`make(k)` for attempt k = 1, 2, ...), each once, until one is
@@ -885,15 +891,21 @@ fn each_joint_is_referenced_by_its_method() {
 /// it stood (`current`: its last position read before the reset). Until then it does not move, though
 /// commands with new targets flow all along; afterwards it follows them in its old frame.
 #[test]
-#[ignore = "fails about one run in two under load (never reaches its target after the re-reference): a race in \
-            the reset handling, issue 14; run with --ignored"]
 fn a_power_cycled_drive_is_set_up_and_referenced_again_and_moves_only_then() {
     let mut rig = Rig::start("power", EYES);
     let at = |a: f64| eyes([a, -a, a], [-a, a, -a]);
-    rig.command_until(at(0.1), None, motor_outcome::EXECUTED, |_, emu| {
+    // A `current` joint is referenced again at its last position read before the reset: where it stood only
+    // if that read came after it had stopped (reads are round-robin and a loaded host skips some, so the
+    // last one may be from mid-move). So the power goes only once the driver has read drive 2 at rest.
+    rig.command_until(at(0.1), None, motor_outcome::EXECUTED, |s, emu| {
+        let d = emu.drive(2).unwrap();
+        let read = &s.joints[4];
         emu.drives()
             .iter()
             .all(|d| (d.angle.abs() - 0.1).abs() < 20.0 / CPR)
+            && (d.position - d.loaded).abs() <= 3
+            && read.status & joint_status::FRESH != 0
+            && (counts(read.angle) - d.position).abs() <= 3
     });
     let before = rig.emu.drive(2).unwrap();
     rig.emu.inject(Fault::PowerCycle(2));

@@ -7,6 +7,10 @@
 //! restore is the last read before the trailing run of equal reads, if that run began after the last
 //! `CST` that showed the drive as it was set up; if the run began before, the counter read the same
 //! across the reset, and the run's value is the answer.
+//!
+//! That is where the joint stood only if it was at rest when read: reads go round the drives and a loaded
+//! host skips some, so a joint reset mid-move, or soon after one before it was read again, is referenced
+//! off by as far as it moved since its last read. A joint that must not be off uses `limit` or `index`.
 
 /// Reads within this many counts are the same value (encoder jitter at rest).
 const SAME_COUNTS: i64 = 3;

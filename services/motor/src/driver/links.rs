@@ -141,6 +141,13 @@ impl Driver {
             } else if self.homing[i].method == Home::Current {
                 // Its counter restarted at 0 where the joint stood when the power went.
                 let at = self.histories[i].before_reset();
+                let (address, joint) = self.node(i);
+                tracing::info!(
+                    address,
+                    joint,
+                    counts = at,
+                    "referencing the reset drive at its last position read before the reset"
+                );
                 Reference::Set(at.clamp(i32::MIN.into(), i32::MAX.into()) as i32)
             } else {
                 Reference::Home
