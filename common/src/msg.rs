@@ -398,12 +398,12 @@ impl ProcState {
     }
 }
 
-/// Counters a heartbeat can carry (the busiest process, gaze-motor, sends 13).
-pub const HEALTH_COUNTERS: usize = 16;
+/// Counters a heartbeat can carry (the busiest process, gaze-motor, sends 19).
+pub const HEALTH_COUNTERS: usize = 24;
 
 /// Per-process heartbeat, published on `health` by every process.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("gaze.Health.v2")]
+#[type_name("gaze.Health.v3")]
 #[repr(C)]
 pub struct Health {
     pub seq: u64,

@@ -264,6 +264,8 @@ pub mod heartbeat {
         pub const RESETS: &str = "resets";
         /// Overtemperature or current-limiting episodes the drives reported in `OST`.
         pub const DRIVE_FAULTS: &str = "drive_faults";
+        /// Targets a drive's `TPOS` showed it had not taken (lost on the line), each sent again.
+        pub const TARGETS_LOST: &str = "targets_lost";
     }
 
     /// gaze-imu's counters.

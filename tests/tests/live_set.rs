@@ -6,8 +6,8 @@
 //! The binaries must be built (`scripts/test` runs `cargo build --workspace --bins` first).
 
 use gaze_common::bus::{Bus, leftover_resources};
-use gaze_common::msg::{Mode, TargetObs};
-use gaze_common::topics::{EYE_COMMAND, HEALTH, TARGET, heartbeat};
+use gaze_common::msg::{Health, Mode, MotorState, TargetObs, Truth};
+use gaze_common::topics::{EYE_COMMAND, HEALTH, MOTOR_STATE, TARGET, TRUTH, heartbeat};
 use gaze_eval::metrics::{self, MetricsSpec};
 use gaze_eval::percentiles::Percentiles;
 use gaze_fusion::{FusionConfig, Scheme};
@@ -496,4 +496,160 @@ fn a_tracker_restart_inside_the_vision_deadline_does_not_degrade_fusion() {
     wait_for_mode(&cmds, Mode::Full, Duration::from_secs(5));
     drop((cmds, target, health, bus));
     set.shut_down_clean();
+}
+
+/// Types one fault line into gaze-sim's fault pipe, as a user would with `echo LINE > PIPE`.
+fn type_fault(pipe: &Path, line: &str) {
+    use std::io::Write as _;
+    wait_for("gaze-sim's fault pipe", Duration::from_secs(30), || {
+        pipe.exists()
+    });
+    let mut w = std::fs::OpenOptions::new().write(true).open(pipe).unwrap();
+    writeln!(w, "{line}").unwrap();
+}
+
+/// The next motor state in which joint `joint`'s status satisfies `f`.
+fn wait_for_joint(
+    states: &gaze_common::bus::Sub<MotorState>,
+    joint: usize,
+    f: impl Fn(u32) -> bool,
+) -> MotorState {
+    let mut found = None;
+    wait_for(
+        &format!("joint {joint}'s status"),
+        Duration::from_secs(30),
+        || {
+            states
+                .drain(|s| {
+                    if found.is_none() && f(s.joints[joint].status) {
+                        found = Some(s);
+                    }
+                })
+                .unwrap();
+            found.is_some()
+        },
+    );
+    found.unwrap()
+}
+
+/// The next heartbeat of gaze-motor that satisfies `f`.
+fn motor_beat_until(health: &Heartbeats, what: &str, f: impl Fn(&Health) -> bool) -> Health {
+    let mut found = None;
+    wait_for(what, Duration::from_secs(30), || {
+        health
+            .drain(|h| {
+                if found.is_none() && h.name.as_str() == gaze_motor::service::PROCESS && f(&h) {
+                    found = Some(h);
+                }
+            })
+            .unwrap();
+        found.is_some()
+    });
+    found.unwrap()
+}
+
+/// The RMS gaze error of both eyes over the next `span` of truth, degrees.
+fn gaze_error_rms_deg(truth: &gaze_common::bus::Sub<Truth>, span: Duration) -> f64 {
+    truth.drain(|_| {}).unwrap();
+    let (mut sum, mut n) = (0.0, 0);
+    let start = Instant::now();
+    while start.elapsed() < span {
+        std::thread::sleep(Duration::from_millis(50));
+        truth
+            .drain(|t| {
+                for e in t.gaze_error {
+                    sum += e.to_degrees().powi(2);
+                    n += 1;
+                }
+            })
+            .unwrap();
+    }
+    assert!(n > 0, "no truth in {span:?}");
+    (sum / f64::from(n)).sqrt()
+}
+
+/// Drive faults typed into gaze-sim's fault pipe while the set runs: a power-cycled eye drive and an
+/// overheating one. gaze-motor finds each at a status read, says so in its heartbeat (degraded, `resets`,
+/// `drive_faults`), holds the joint (no target, power stage off), sets the reset drive up and references
+/// it again, enables the cooled one again, and goes on, without a restart; the eyes are stabilized after it.
+#[test]
+fn a_power_cycled_and_an_overheated_drive_in_the_live_set_are_held_and_brought_back() {
+    use gaze_common::msg::{
+        ProcState,
+        joint_status::{ENABLED, FAULT},
+    };
+    use heartbeat::motor::{DRIVE_FAULTS, RESETS};
+    let _one = ONE_SET.lock().unwrap_or_else(|e| e.into_inner());
+    let pipe = std::env::temp_dir().join(format!("gaze-motor-faults-{}", std::process::id()));
+    let set = Running::start("df", &[("GAZE_SIM_FAULTS", pipe.to_str().unwrap())]);
+    let bus = Bus::open(&set.inst, "live-test").unwrap();
+    let cmds = bus.subscriber(&EYE_COMMAND).unwrap();
+    let health = bus.subscriber(&HEALTH).unwrap();
+    let states = bus.subscriber(&MOTOR_STATE).unwrap();
+    let truth = bus.subscriber(&TRUTH).unwrap();
+    wait_for_mode(&cmds, Mode::Full, Duration::from_secs(30));
+    let motor = set.process("motor");
+    let running = |h: &Health| h.state == ProcState::Running as u32;
+    motor_beat_until(&health, "motor running", running);
+    let steady = gaze_error_rms_deg(&truth, Duration::from_secs(3));
+
+    // Node 5 is the left eye's joint 4 (config/devices/motors.toml).
+    type_fault(&pipe, "power-cycle 5");
+    let held = wait_for_joint(&states, 4, |s| s & FAULT != 0 && s & ENABLED == 0);
+    let beat = motor_beat_until(&health, "the reset counted", |h| {
+        h.counter(RESETS).is_some_and(|n| n >= 1)
+    });
+    assert_eq!(beat.counter(RESETS), Some(1), "one reset: {beat:?}");
+    let back = wait_for_joint(&states, 4, |s| s & ENABLED != 0 && s & FAULT == 0);
+    assert!(back.seq > held.seq);
+    motor_beat_until(&health, "motor running after the reset", running);
+
+    // Node 8 is the right eye's joint 7: held while hot, whatever the commands say.
+    type_fault(&pipe, "overtemp 8");
+    let hot = wait_for_joint(&states, 7, |s| s & FAULT != 0 && s & ENABLED == 0);
+    let beat = motor_beat_until(&health, "the overtemperature counted", |h| {
+        h.counter(DRIVE_FAULTS).is_some_and(|n| n >= 1)
+    });
+    assert_eq!(beat.counter(DRIVE_FAULTS), Some(1), "{beat:?}");
+    assert_eq!(beat.state, ProcState::Degraded as u32, "{beat:?}");
+    // Well past many status reads and commands: still held, its target unchanged.
+    let mut while_hot = Vec::new();
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(1) {
+        states.wait(Duration::from_millis(50));
+        states.drain(|s| while_hot.push(s.joints[7])).unwrap();
+    }
+    assert!(!while_hot.is_empty());
+    for j in &while_hot {
+        assert!(j.status & FAULT != 0 && j.status & ENABLED == 0, "{j:?}");
+        assert_eq!(
+            j.target, hot.joints[7].target,
+            "a hot joint got a target: {j:?}"
+        );
+    }
+    type_fault(&pipe, "cool 8");
+    wait_for_joint(&states, 7, |s| s & ENABLED != 0 && s & FAULT == 0);
+    motor_beat_until(&health, "motor running after cooling", running);
+
+    let after = set.process("motor");
+    assert_eq!(
+        (after["pid"].clone(), after["restarts"].clone()),
+        (motor["pid"].clone(), motor["restarts"].clone()),
+        "gaze-motor recovered by itself"
+    );
+    // Stabilized again: the re-referenced joint's counter may be off by its motion since its last read, and
+    // vision corrects that. The best of four 2-s windows (a loaded host stalls the live set at times), far
+    // under the ~9° of the unstabilized eyes; quiet runs give about 0.2°, as before the faults.
+    let windows: Vec<f64> = (0..4)
+        .map(|_| gaze_error_rms_deg(&truth, Duration::from_secs(2)))
+        .collect();
+    let recovered = windows.iter().copied().fold(f64::INFINITY, f64::min);
+    eprintln!("gaze error rms: {steady:.3}° before the faults, after: {windows:.3?}");
+    assert!(
+        recovered < 1.0,
+        "not stabilized after the faults: {windows:.3?}° (before: {steady:.3}°)"
+    );
+    drop((cmds, health, states, truth, bus));
+    set.shut_down_clean();
+    assert!(!pipe.exists(), "gaze-sim removes its fault pipe");
 }

@@ -948,6 +948,32 @@ fn a_power_cycled_drive_is_set_up_and_referenced_again_and_moves_only_then() {
     assert_eq!(rig.emu.drive(2).unwrap().power_cycles, 1);
 }
 
+/// A target lost on the line (in answer mode 0 a drive that never saw its command says nothing) is found
+/// at the drive's next `TPOS` read, counted, and sent again: the joint gets there anyway. The command is
+/// sent unchanged meanwhile, so only the driver's own resend can move it.
+#[test]
+fn a_target_lost_on_the_line_is_found_by_its_tpos_read_and_sent_again() {
+    let mut rig = Rig::start("lost", EYES);
+    let at = |a: f64| eyes([a, -a, a], [-a, a, -a]);
+    rig.command_until(at(0.1), None, motor_outcome::EXECUTED, |_, emu| {
+        emu.drives()
+            .iter()
+            .all(|d| (d.angle.abs() - 0.1).abs() < 20.0 / CPR)
+    });
+    rig.emu.inject(Fault::LoseTarget(2));
+    let want = -0.12;
+    rig.command_until(at(0.12), None, motor_outcome::EXECUTED, |_, emu| {
+        (emu.drive(2).unwrap().angle - want).abs() < 20.0 / CPR
+    });
+    assert_eq!(
+        rig.emu.stats().targets_lost,
+        1,
+        "the emulator lost one target"
+    );
+    let h = rig.health_until(|h| h.counter(motor::TARGETS_LOST).unwrap_or(0) >= 1);
+    assert_eq!(h.counter(motor::TARGETS_LOST), Some(1));
+}
+
 /// A reset `limit` joint is homed again while the bus runs, and the line is kept quiet for its `p`
 /// meanwhile: the other drive gets no target until the homing has ended. Then both follow, each counter in
 /// its joint's frame.

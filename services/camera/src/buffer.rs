@@ -62,8 +62,12 @@ pub enum SoeStamp {
 }
 
 impl SoeStamp {
-    pub fn of_driver(driver: &str) -> Self {
-        if driver == "uvcvideo" {
+    /// From the driver's name and, for uvcvideo, its `hwtimestamps` module parameter as sysfs shows it
+    /// (`Y`/`1` on; missing or anything else off): on, it stamps from the camera's own clock at the start
+    /// of the frame's capture, as the flag says.
+    pub fn of_driver(driver: &str, uvc_hwtimestamps: Option<&str>) -> Self {
+        let hw = uvc_hwtimestamps.is_some_and(|v| matches!(v.trim(), "1" | "Y" | "y"));
+        if driver == "uvcvideo" && !hw {
             SoeStamp::FirstPacket
         } else {
             SoeStamp::StartOfExposure
@@ -169,12 +173,20 @@ mod tests {
     fn timestamps_move_to_the_middle_of_the_exposure() {
         let mono = flags::TIMESTAMP_MONOTONIC;
         let soe = mono | flags::TSTAMP_SRC_SOE;
-        let honest = SoeStamp::of_driver("vivid");
-        let uvc = SoeStamp::of_driver("uvcvideo");
+        let honest = SoeStamp::of_driver("vivid", None);
+        let uvc = SoeStamp::of_driver("uvcvideo", Some("N\n"));
         assert_eq!(
             (honest, uvc),
             (SoeStamp::StartOfExposure, SoeStamp::FirstPacket)
         );
+        assert_eq!(SoeStamp::of_driver("uvcvideo", None), uvc);
+        for on in ["Y\n", "1"] {
+            assert_eq!(
+                SoeStamp::of_driver("uvcvideo", Some(on)),
+                SoeStamp::StartOfExposure,
+                "hwtimestamps={on:?}"
+            );
+        }
         // End of frame (the default source): half an exposure earlier, whatever the driver.
         for d in [honest, uvc] {
             assert_eq!(

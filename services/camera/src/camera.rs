@@ -31,7 +31,10 @@ impl<'d, D: V4l2> Camera<'d, D> {
     ) -> Result<Self, OpenError> {
         match setup::open(dev, cfg, bus_info) {
             Ok(s) => Ok(Self {
-                soe: SoeStamp::of_driver(&s.caps.driver),
+                soe: SoeStamp::of_driver(
+                    &s.caps.driver,
+                    dev.module_param("uvcvideo", "hwtimestamps").as_deref(),
+                ),
                 dev,
                 caps: s.caps,
                 format: s.format,

@@ -50,6 +50,9 @@ pub struct CameraConfig {
 pub struct ReopenConfig {
     pub min_backoff_ms: u64,
     pub max_backoff_ms: u64,
+    /// A stream that gives no frame for this long is closed and the device reopened: a camera whose
+    /// firmware hangs streams nothing until it is (a stall of the host, or a slow first frame, is shorter).
+    pub after_silence_ms: u64,
 }
 
 /// What `device` may be.
@@ -127,6 +130,14 @@ impl Validate for CamerasConfig {
             "reopen.max_backoff_ms",
             self.reopen.max_backoff_ms,
             self.reopen.min_backoff_ms,
+            600_000,
+        )?;
+        // Longer than a timeout: a first frame may take that long, and is no hang.
+        let longest_timeout = self.left.timeout_ms.max(self.right.timeout_ms);
+        in_range_u(
+            "reopen.after_silence_ms",
+            self.reopen.after_silence_ms,
+            2 * longest_timeout,
             600_000,
         )
     }

@@ -2,8 +2,9 @@
 //! its counters; a file is replayed once, a V4L2 device is reopened when it goes away.
 //!
 //! Capture: open the device (`Camera::open`) and stream. No frame for `timeout_ms` is counted as a timeout
-//! and the stream kept (a first frame can take longer); a stream that broke and was restarted in place is
-//! counted; a lost device is closed and reopened after a backoff that doubles from `min_backoff_ms` to
+//! and the stream kept (a first frame can take longer), up to `after_silence_ms` without one, when the
+//! device is closed and reopened as if lost (a camera whose firmware hung); a stream that broke and was
+//! restarted in place is counted; a lost device is closed and reopened after a backoff that doubles from `min_backoff_ms` to
 //! `max_backoff_ms` and starts over only once a frame has been published since the last open, so a device
 //! that opens but cannot stream (ENOSPC) is retried ever more slowly. Health says degraded whenever frames
 //! are not flowing: before the first frame, after a timeout, while reopening. A device that cannot be this
@@ -80,7 +81,7 @@ impl<F: FrameSink, H: Publish<Health>, C: Fn() -> u64> CameraService<F, H, C> {
     /// Streams a file of frames until its end or a termination request.
     pub fn replay(&mut self, source: &mut FileSource, pause: &mut impl Pause) -> Result<()> {
         let mut publisher = FramePublisher::new(self.eye, source.format());
-        match self.stream(source, &mut publisher, pause, u64::MAX)? {
+        match self.stream(source, &mut publisher, pause, u64::MAX, u64::MAX)? {
             None | Some(SourceError::End) => Ok(()),
             Some(e) => Err(e).context("frame file"),
         }
@@ -96,6 +97,7 @@ impl<F: FrameSink, H: Publish<Health>, C: Fn() -> u64> CameraService<F, H, C> {
     ) -> Result<()> {
         let path = cam.device.display();
         let timeout_ns = cam.timeout_ms * 1_000_000;
+        let silence_ns = reopen.after_silence_ms * 1_000_000;
         let mut backoff = Backoff::new(reopen.min_backoff_ms, reopen.max_backoff_ms);
         // This eye's camera: configured, or the one found at the first open.
         let mut bus_info = cam.bus_info.clone();
@@ -119,7 +121,8 @@ impl<F: FrameSink, H: Publish<Health>, C: Fn() -> u64> CameraService<F, H, C> {
                     let p = publisher.get_or_insert_with(|| FramePublisher::new(self.eye, format));
                     p.source_restarted(format);
                     let frames_before = self.counters.frames;
-                    let Some(e) = self.stream(&mut camera, p, pause, timeout_ns)? else {
+                    let Some(e) = self.stream(&mut camera, p, pause, timeout_ns, silence_ns)?
+                    else {
                         return Ok(());
                     };
                     self.counters.reopens += 1;
@@ -194,16 +197,20 @@ impl<F: FrameSink, H: Publish<Health>, C: Fn() -> u64> CameraService<F, H, C> {
         Ok(())
     }
 
-    /// Streams from one opened source until it fails (returned) or a termination request (Ok(None)). Waits
-    /// for a frame in slices of a heartbeat period, so heartbeats go on whatever `timeout_ns` is.
+    /// Streams from one opened source until it fails or gives no frame for `silence_ns` (returned), or a
+    /// termination request (Ok(None)). Waits for a frame in slices of a heartbeat period, so heartbeats go
+    /// on whatever `timeout_ns` is.
     fn stream(
         &mut self,
         source: &mut impl FrameSource,
         publisher: &mut FramePublisher,
         pause: &mut impl Pause,
         timeout_ns: u64,
+        silence_ns: u64,
     ) -> Result<Option<SourceError>> {
         let mut deadline = (self.clock)().saturating_add(timeout_ns);
+        // When the stream began, or its last frame came.
+        let mut heard_ns = (self.clock)();
         loop {
             if !pause.pause(Duration::ZERO) {
                 return Ok(None);
@@ -212,7 +219,8 @@ impl<F: FrameSink, H: Publish<Health>, C: Fn() -> u64> CameraService<F, H, C> {
             let wait = deadline.saturating_sub(now).min(HEARTBEAT_PERIOD_NS);
             match source.next_frame(Duration::from_nanos(wait)) {
                 Ok(Next::Frame(cap)) => {
-                    deadline = (self.clock)().saturating_add(timeout_ns);
+                    heard_ns = (self.clock)();
+                    deadline = heard_ns.saturating_add(timeout_ns);
                     match publisher.publish(&cap, &mut self.frames) {
                         Ok(_) => {
                             self.counters.frames += 1;
@@ -232,6 +240,9 @@ impl<F: FrameSink, H: Publish<Health>, C: Fn() -> u64> CameraService<F, H, C> {
                         self.counters.timeouts += 1;
                         self.set_flowing(false);
                         deadline = now.saturating_add(timeout_ns);
+                    }
+                    if now.saturating_sub(heard_ns) >= silence_ns {
+                        return Ok(Some(SourceError::Silent(silence_ns / 1_000_000)));
                     }
                 }
                 Ok(Next::Restarted(e)) => {

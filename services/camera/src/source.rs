@@ -80,6 +80,9 @@ pub enum SourceError {
     },
     #[error("end of the frame file")]
     End,
+    /// No frame for this many ms: the device is reopened.
+    #[error("no frame for {0} ms")]
+    Silent(u64),
     #[error("{0}")]
     File(String),
 }

@@ -33,15 +33,20 @@ fn worst_read_bytes(n: &NodeConfig) -> usize {
     Command::to(n.address, Cmd::Pos).to_bytes().len() + reply_digits + 2
 }
 
-/// Longest status read (`OST` or `CST` query + reply) for this node: a bit field of up to 10 digits.
+/// Longest status read for this node: `OST` or `CST` (query + a bit field of up to 10 digits), or `TPOS`
+/// (query + a target inside the limits).
 fn worst_status_bytes(n: &NodeConfig) -> usize {
-    [Cmd::Ost, Cmd::Cst]
+    let bits = [Cmd::Ost, Cmd::Cst]
         .map(|c| Command::to(n.address, c).to_bytes().len())
         .into_iter()
         .max()
         .unwrap_or(0)
         + STATUS_REPLY_DIGITS
-        + 2
+        + 2;
+    let (lo, hi) = n.limit_counts();
+    let target_digits = lo.to_string().len().max(hi.to_string().len());
+    let target = Command::to(n.address, Cmd::Tpos).to_bytes().len() + target_digits + 2;
+    bits.max(target)
 }
 
 /// `u32::MAX` has 10 digits.

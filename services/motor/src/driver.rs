@@ -107,6 +107,8 @@ pub struct DriverStats {
     pub resets: u64,
     /// Overtemperature or current-limiting episodes a drive reported in `OST`.
     pub drive_faults: u64,
+    /// Targets a drive's `TPOS` showed it had not taken (each sent again).
+    pub targets_lost: u64,
 }
 
 /// One cycle on the wire, as measured.
@@ -171,6 +173,8 @@ pub struct Driver {
     /// since a reply names no drive and would be taken for the next one's.
     reply_outstanding_until: Option<u64>,
     setup_log: LogLimit,
+    /// Lost targets: logged at most once a second, all counted.
+    target_log: LogLimit,
 }
 
 /// How long a reply that missed its timeout may still be on its way (a stalled host or adapter), at least:
@@ -242,6 +246,7 @@ impl Driver {
             read_ns: budget.wire_ns(budget.worst_read_bytes),
             reply_outstanding_until: None,
             setup_log: LogLimit::new(1_000_000_000),
+            target_log: LogLimit::new(1_000_000_000),
         }
     }
 
@@ -436,6 +441,7 @@ impl Driver {
         let cmd = match r {
             Register::Ost => Cmd::Ost,
             Register::Cst => Cmd::Cst,
+            Register::Tpos => Cmd::Tpos,
         };
         Command::to(self.plan.joints()[i].address, cmd)
     }
@@ -448,6 +454,7 @@ impl Driver {
         self.write(&c.to_bytes())?;
         let reply = self.await_value(now_ns() + self.reply_timeout_ns)?;
         match reply {
+            Awaited::Value(v) if r == Register::Tpos => self.target_read(i, v),
             Awaited::Value(v) => match self.watch.reading(i, r, v) {
                 Some(f) => self.found(i, f),
                 None => self.histories[i].confirmed(now_ns()),
@@ -460,6 +467,30 @@ impl Driver {
             }
         }
         Ok(true)
+    }
+
+    /// Drive `i`'s `TPOS` read `counts`: a target it was sent and does not have was lost on the line (in
+    /// answer mode 0 nothing else says so), and goes out again with the next command.
+    fn target_read(&mut self, i: usize, counts: i64) {
+        let Some(sent) = self.plan.last_sent(i) else {
+            return;
+        };
+        if i64::from(sent) == counts {
+            return;
+        }
+        self.stats.targets_lost += 1;
+        self.plan.resend(i);
+        if let Some(n) = self.target_log.hit(now_ns()) {
+            let (address, joint) = self.node(i);
+            tracing::warn!(
+                address,
+                joint,
+                sent,
+                has = counts,
+                since_last_log = n,
+                "drive did not take its last target: sending it again"
+            );
+        }
     }
 
     /// A drive answered a query with its overtemperature error.

@@ -443,6 +443,7 @@ where
                 (counter::BUS_US, c.bus_ns / 1000),
                 (counter::RESETS, d.resets),
                 (counter::DRIVE_FAULTS, d.drive_faults),
+                (counter::TARGETS_LOST, d.targets_lost),
             ],
         );
         if let Err(e) = self.health_out.publish(h) {

@@ -4,8 +4,10 @@
 //! A drive that gaze-motor set up runs with its power stage on, its position limits active and answer mode
 //! 0 (`Driver::init`). A reset (a brown-out, a power cycle) loses all of it, and its counter with it; an
 //! overheated drive turns its power stage off; a drive limiting its current says so. One register is read
-//! per period, `OST` then `CST` of each drive in turn, so each `CST` is judged with the `OST` read just
-//! before it: a power stage that is off without an overtemperature is a reset.
+//! per period, `OST`, `CST` then `TPOS` of each drive in turn, so each `CST` is judged with the `OST` read
+//! just before it: a power stage that is off without an overtemperature is a reset. `TPOS` shows whether
+//! the drive took the last target it was sent (a command a line fault garbled is lost without a word in
+//! answer mode 0); the driver compares it with what it sent.
 
 use crate::codec::{cst, ost};
 
@@ -13,7 +15,11 @@ use crate::codec::{cst, ost};
 pub enum Register {
     Ost,
     Cst,
+    Tpos,
 }
+
+/// The registers read of each drive, in turn.
+const ROTATION: [Register; 3] = [Register::Ost, Register::Cst, Register::Tpos];
 
 /// What a drive reports about itself in `OST`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -50,7 +56,7 @@ pub enum Finding {
 pub struct Watch {
     period_ns: u64,
     next_ns: u64,
-    /// Which read is next: drive `turn / 2`, `OST` on even turns, `CST` on odd ones.
+    /// Which read is next: drive `turn / 3`, register `ROTATION[turn % 3]`.
     turn: usize,
     last: Vec<Condition>,
 }
@@ -71,21 +77,18 @@ impl Watch {
         if now_ns < self.next_ns || self.last.is_empty() {
             return None;
         }
-        let register = if self.turn.is_multiple_of(2) {
-            Register::Ost
-        } else {
-            Register::Cst
-        };
-        Some((self.turn / 2, register))
+        let n = ROTATION.len();
+        Some((self.turn / n, ROTATION[self.turn % n]))
     }
 
     /// The due read was made (or its drive had nothing to read): the next is a period from now.
     pub fn done(&mut self, now_ns: u64) {
-        self.turn = (self.turn + 1) % (2 * self.last.len());
+        self.turn = (self.turn + 1) % (ROTATION.len() * self.last.len());
         self.next_ns = now_ns + self.period_ns;
     }
 
-    /// Judges drive `i`'s register `r` reading `value`; `None` when it says nothing new.
+    /// Judges drive `i`'s status register `r` reading `value`; `None` when it says nothing new (and for
+    /// `TPOS`, which the driver judges against the target it sent).
     pub fn reading(&mut self, i: usize, r: Register, value: i64) -> Option<Finding> {
         match r {
             Register::Ost => {
@@ -99,6 +102,7 @@ impl Watch {
                 let power_lost = value & cst::POWER == 0 && !self.last[i].overtemperature;
                 (lost_settings || power_lost).then_some(Finding::Reset)
             }
+            Register::Tpos => None,
         }
     }
 
@@ -121,19 +125,30 @@ mod tests {
     const SET_UP: i64 = cst::POWER | cst::LIMITS;
 
     #[test]
-    fn one_register_per_period_ost_then_cst_drive_after_drive() {
+    fn one_register_per_period_ost_cst_then_tpos_drive_after_drive() {
         let mut w = Watch::new(2, 50 * MS, 0);
         assert_eq!(w.due(49 * MS), None);
         let mut order = Vec::new();
         let mut t = 50 * MS;
-        for _ in 0..5 {
+        for _ in 0..7 {
             order.push(w.due(t).unwrap());
             w.done(t);
             assert_eq!(w.due(t + 49 * MS), None, "not before a period has passed");
             t += 50 * MS;
         }
         use Register::*;
-        assert_eq!(order, [(0, Ost), (0, Cst), (1, Ost), (1, Cst), (0, Ost)]);
+        assert_eq!(
+            order,
+            [
+                (0, Ost),
+                (0, Cst),
+                (0, Tpos),
+                (1, Ost),
+                (1, Cst),
+                (1, Tpos),
+                (0, Ost)
+            ]
+        );
         // A read that had to wait (no room in the cycles) stays due.
         assert_eq!(w.due(t + 500 * MS), Some((0, Cst)));
     }

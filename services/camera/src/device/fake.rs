@@ -39,6 +39,8 @@ impl Clock {
 pub enum Stamping {
     /// uvcvideo: the first packet's arrival, flagged start of exposure.
     Uvc,
+    /// uvcvideo with its `hwtimestamps` option on: the start of the exposure from the camera's clock.
+    UvcHardware,
     /// The start of the exposure, flagged so.
     StartOfExposure,
     /// The end of the frame (its last byte), flagged so.
@@ -291,6 +293,8 @@ pub struct FakeV4l2 {
     corrupt: Vec<u32>,
     short: Vec<u32>,
     node: Option<Node>,
+    /// Kernel module parameters, by (module, name).
+    module_params: BTreeMap<(String, String), String>,
     pub log: Log,
 }
 
@@ -300,6 +304,12 @@ impl FakeV4l2 {
             clock: clock.clone(),
             ..Self::default()
         }
+    }
+
+    /// What `/sys/module/MODULE/parameters/NAME` reads from now on.
+    pub fn set_module_param(&mut self, module: &str, name: &str, value: &str) {
+        self.module_params
+            .insert((module.into(), name.into()), value.into());
     }
 
     pub fn plug(&mut self, path: &str, cam: Camera) {
@@ -432,7 +442,9 @@ impl FakeV4l2 {
         let exposure = n.exposure_ns();
         let (stamp, source) = match n.cam.stamping {
             Stamping::Uvc => (first_packet, flags::TSTAMP_SRC_SOE),
-            Stamping::StartOfExposure => (exposure_end - exposure, flags::TSTAMP_SRC_SOE),
+            Stamping::StartOfExposure | Stamping::UvcHardware => {
+                (exposure_end - exposure, flags::TSTAMP_SRC_SOE)
+            }
             Stamping::EndOfFrame => (done, 0),
         };
         let sent = Sent {
@@ -807,6 +819,12 @@ impl V4l2 for FakeV4l2 {
             b.state = BufState::Ours;
         }
         Ok(())
+    }
+
+    fn module_param(&self, module: &str, name: &str) -> Option<String> {
+        self.module_params
+            .get(&(module.to_string(), name.to_string()))
+            .cloned()
     }
 
     fn poll(&mut self, timeout: Duration) -> io::Result<bool> {

@@ -87,6 +87,10 @@ impl KernelDevice {
 }
 
 impl V4l2 for KernelDevice {
+    fn module_param(&self, module: &str, name: &str) -> Option<String> {
+        std::fs::read_to_string(format!("/sys/module/{module}/parameters/{name}")).ok()
+    }
+
     fn open(&mut self, path: &Path) -> io::Result<()> {
         self.close();
         let c_path = CString::new(path.as_os_str().as_bytes())

@@ -127,4 +127,6 @@ pub trait V4l2 {
     /// Waits up to `timeout` for the node to be readable: true if it is, or if it reports an error or a
     /// hang-up (the next `dequeue` says which); false on a timeout.
     fn poll(&mut self, timeout: Duration) -> io::Result<bool>;
+    /// A kernel module's parameter as `/sys/module/MODULE/parameters/NAME` reads; None if it has none.
+    fn module_param(&self, module: &str, name: &str) -> Option<String>;
 }

@@ -20,6 +20,7 @@ const T0: u64 = 1_000 * MS;
 const REOPEN: ReopenConfig = ReopenConfig {
     min_backoff_ms: 100,
     max_backoff_ms: 5000,
+    after_silence_ms: 3000,
 };
 
 fn config() -> CameraConfig {
@@ -263,6 +264,22 @@ fn a_silent_camera_counts_timeouts_and_keeps_its_stream() {
     assert_eq!(r.state_at(T0 + 2000 * MS), ProcState::Degraded);
     assert_eq!(r.state_at(T0 + 3900 * MS), ProcState::Running);
     assert!(r.frames.iter().any(|f| f.0 > T0 + 3000 * MS));
+}
+
+#[test]
+fn a_camera_silent_past_after_silence_ms_is_closed_and_reopened() {
+    let (clock, mut dev) = rig();
+    dev.plug(PATH, Cam::uvc(BUS));
+    // A hung firmware: nothing from 1 s on; it streams again once reopened after 4.5 s.
+    dev.silence(T0 + 1000 * MS, T0 + 4500 * MS);
+    let r = run(&mut dev, &clock, 7000 * MS);
+    r.result.as_ref().unwrap();
+    // Closed 3 s after its last frame, reopened after the backoff (still silent), then frames again.
+    assert_eq!(r.counters.reopens, 1, "{:?}", r.counters);
+    assert_eq!((dev.log.opens.len(), dev.log.stream_ons.len()), (2, 2));
+    assert_eq!(r.state_at(T0 + 4200 * MS), ProcState::Degraded);
+    assert_eq!(r.state_at(T0 + 6900 * MS), ProcState::Running);
+    assert!(r.frames.iter().any(|f| f.0 > T0 + 4500 * MS));
 }
 
 #[test]
@@ -575,12 +592,20 @@ fn stamps_are_moved_to_mid_exposure_by_their_flags_and_driver() {
         (Stamping::Uvc, 2 * MS),
         // End-of-frame stamps: late by latency and transfer, which are not known.
         (Stamping::EndOfFrame, 12 * MS),
+        // uvcvideo with `hwtimestamps=1`: the camera's own start-of-capture clock, honest SOE.
+        (Stamping::UvcHardware, 0),
     ] {
         let (clock, mut dev) = rig();
         let driver = match stamping {
-            Stamping::Uvc => "uvcvideo",
+            Stamping::Uvc | Stamping::UvcHardware => "uvcvideo",
             _ => "fake_sensor",
         };
+        let hw = if stamping == Stamping::UvcHardware {
+            "Y\n"
+        } else {
+            "N\n"
+        };
+        dev.set_module_param("uvcvideo", "hwtimestamps", hw);
         dev.plug(
             PATH,
             Cam {

@@ -1,13 +1,12 @@
 //! gaze-emu-faulhaber: an emulated Faulhaber MCDC 3003 bus on a pseudo-terminal, with the drives a motor
-//! configuration expects (just powered up: every counter at 0). Faults on demand, one per line on stdin:
-//! `garbage [TEXT]`, `silence N`, `answer N`, `overtemp N`, `cool N`, `power-cycle N`, `current-limit N`,
-//! `current-ok N` (N = node number). Runs until SIGTERM or SIGINT, then removes its link.
+//! configuration expects (just powered up: every counter at 0). Faults on demand, one per line on stdin
+//! (`gaze_emu::faulhaber::fault_lines`: `power-cycle 2`, `overtemp 3`, ...). Runs until SIGTERM or SIGINT,
+//! then removes its link.
 
 use anyhow::Context;
 use clap::Parser;
-use gaze_emu::faulhaber::{EmuConfig, FaulhaberBus, Fault};
+use gaze_emu::faulhaber::{EmuConfig, FaulhaberBus, fault_lines};
 use gaze_motor::config::MotorConfig;
-use std::io::BufRead;
 use std::path::PathBuf;
 
 #[derive(Parser)]
@@ -25,31 +24,6 @@ struct Args {
     /// Stable path to the pty, e.g. RUN_DIR/motors.tty.
     #[arg(long)]
     link: Option<PathBuf>,
-}
-
-fn parse_fault(line: &str) -> Option<Fault> {
-    let mut words = line.split_whitespace();
-    let verb = words.next()?;
-    if verb == "garbage" {
-        let text: Vec<&str> = words.collect();
-        let bytes = if text.is_empty() {
-            b"\x00\xff#garbage\r\n".to_vec()
-        } else {
-            text.join(" ").into_bytes()
-        };
-        return Some(Fault::Garbage(bytes));
-    }
-    let node: u8 = words.next()?.parse().ok()?;
-    match verb {
-        "silence" => Some(Fault::Silence(node)),
-        "answer" => Some(Fault::Answer(node)),
-        "overtemp" => Some(Fault::Overtemperature(node)),
-        "cool" => Some(Fault::Cool(node)),
-        "power-cycle" => Some(Fault::PowerCycle(node)),
-        "current-limit" => Some(Fault::CurrentLimit(node)),
-        "current-ok" => Some(Fault::CurrentNormal(node)),
-        _ => None,
-    }
 }
 
 /// Blocks SIGTERM and SIGINT in every thread (call before spawning any) so `wait_for_stop` can take them.
@@ -92,51 +66,11 @@ fn main() -> anyhow::Result<()> {
     let bus = std::sync::Arc::new(bus);
     // Weak: the bus drops (and removes its link) when main lets go, while this thread still waits on stdin.
     let faults = std::sync::Arc::downgrade(&bus);
-    std::thread::spawn(move || {
-        for line in std::io::stdin().lock().lines().map_while(Result::ok) {
-            match parse_fault(&line) {
-                Some(f) => {
-                    tracing::info!(?f, "fault injected");
-                    if let Some(bus) = faults.upgrade() {
-                        bus.inject(f);
-                    }
-                }
-                None if line.trim().is_empty() => {}
-                None => tracing::warn!(
-                    line,
-                    "unknown fault; use garbage, silence, answer, overtemp, cool, power-cycle, \
-                     current-limit or current-ok"
-                ),
-            }
-        }
-    });
+    std::thread::spawn(move || fault_lines::serve(std::io::stdin().lock(), faults));
     let sig = wait_for_stop(&signals);
     let stats = bus.stats();
     tracing::info!(signal = sig, ?stats, "stopping");
     // Dropping the bus stops its thread and removes the link; the stdin thread ends with the process.
     drop(bus);
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn every_fault_has_its_line() {
-        for (line, fault) in [
-            ("silence 2", Fault::Silence(2)),
-            ("answer 2", Fault::Answer(2)),
-            ("overtemp 3", Fault::Overtemperature(3)),
-            ("cool 3", Fault::Cool(3)),
-            ("power-cycle 4", Fault::PowerCycle(4)),
-            ("current-limit 5", Fault::CurrentLimit(5)),
-            ("current-ok 5", Fault::CurrentNormal(5)),
-            ("garbage 12 x", Fault::Garbage(b"12 x".to_vec())),
-        ] {
-            assert_eq!(parse_fault(line), Some(fault), "{line}");
-        }
-        assert_eq!(parse_fault("power-cycle"), None, "a node is needed");
-        assert_eq!(parse_fault("explode 1"), None);
-    }
 }

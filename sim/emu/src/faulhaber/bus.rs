@@ -25,6 +25,8 @@ pub struct EmuStats {
     /// Status registers queried (`OST`, `CST`, `GST`).
     pub status_queries: u64,
     pub garbage_injected: u64,
+    /// Targets lost on their way to a drive (`Fault::LoseTarget`).
+    pub targets_lost: u64,
 }
 
 /// Faults on demand.
@@ -40,6 +42,9 @@ pub enum Fault {
     Overtemperature(u8),
     /// The drive has cooled down (it stays disabled until `EN`).
     Cool(u8),
+    /// The next target (`LA`, `LR`) addressed to the drive is lost on its way (a byte garbled on the line:
+    /// the drive sees no command, so even in answer mode 2 it says nothing).
+    LoseTarget(u8),
     /// The drive's supply drops out and comes back: it forgets its RAM settings and its position.
     PowerCycle(u8),
     /// The drive limits its current; `OST` shows it.
@@ -118,6 +123,11 @@ impl DriveBus {
                     .iter_mut()
                     .filter(|d| d.baud() == host_baud && r.node.is_none_or(|n| n == d.address()))
                 {
+                    if d.lose_target && r.node.is_some() && matches!(r.op, Op::La | Op::Lr) {
+                        d.lose_target = false;
+                        self.stats.targets_lost += 1;
+                        continue;
+                    }
                     let a = d.execute(&r);
                     if !d.silent {
                         answers.extend(a);
@@ -193,6 +203,7 @@ impl DriveBus {
             Fault::Answer(a) => with(self, a, &|d| d.silent = false),
             Fault::Overtemperature(a) => with(self, a, &|d| d.set_overtemperature(true)),
             Fault::Cool(a) => with(self, a, &|d| d.set_overtemperature(false)),
+            Fault::LoseTarget(a) => with(self, a, &|d| d.lose_target = true),
             Fault::PowerCycle(a) => with(self, a, &Drive::power_cycle),
             Fault::CurrentLimit(a) => with(self, a, &|d| d.set_current_limit(true)),
             Fault::CurrentNormal(a) => with(self, a, &|d| d.set_current_limit(false)),

@@ -163,6 +163,8 @@ pub struct Drive {
     current_limit: bool,
     /// Stops answering (it still executes, as a drive with a broken TX line would).
     pub silent: bool,
+    /// The next target addressed to it is lost on its way in (a byte garbled on the line).
+    pub lose_target: bool,
 }
 
 impl Drive {
@@ -208,6 +210,7 @@ impl Drive {
             overtemperature: false,
             current_limit: false,
             silent: false,
+            lose_target: false,
         };
         d.loaded = d.position();
         d

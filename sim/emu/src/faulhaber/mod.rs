@@ -5,6 +5,7 @@
 //! - `drive`: one drive (settings, counter, motion on `gaze_plant::servo::Servo`, notifications, faults);
 //! - `wiring`: what the bus is built from (node numbers, encoders, switches, what each drive says it is);
 //! - `bus`: the drives on one line without IO (`DriveBus`: bytes in, bytes out, `advance(dt)`);
+//! - `fault_lines`: faults typed as text, for the binaries' stdin and gaze-sim's fault pipe;
 //! - `line`: the bus on a pty in a thread, paced at the baud rate, with faults on demand (`FaulhaberBus`),
 //!   exposing the true shaft angles (`joint_positions`) for a simulator.
 //!
@@ -13,6 +14,7 @@
 
 mod bus;
 mod drive;
+pub mod fault_lines;
 mod line;
 mod protocol;
 mod wiring;

@@ -481,3 +481,25 @@ fn a_silent_drive_executes_but_does_not_answer() {
     b.inject(&Fault::Answer(1));
     assert_eq!(say(&mut b, "1POS\r"), "0\r\n");
 }
+
+#[test]
+fn a_lost_target_is_lost_without_a_word_and_only_the_next_one_to_that_drive() {
+    let mut b = bus(2);
+    b.inject(&Fault::LoseTarget(1));
+    // Other commands, other drives' targets and broadcasts pass; the next target addressed to drive 1 is
+    // lost, unconfirmed even in answer mode 2.
+    assert_eq!(say(&mut b, "1POS\r"), "0\r\n");
+    assert_eq!(say(&mut b, "2LA50\r"), "OK\r\n");
+    say(&mut b, "1ANSW0\r2ANSW0\r");
+    say(&mut b, "LA7\r");
+    assert_eq!(say(&mut b, "1LA100\r"), "");
+    assert_eq!(value(&mut b, "1TPOS\r"), 7, "LA100 never reached drive 1");
+    assert_eq!(
+        value(&mut b, "2TPOS\r"),
+        7,
+        "the broadcast LA7 came after 2LA50"
+    );
+    say(&mut b, "1LA100\r");
+    assert_eq!(value(&mut b, "1TPOS\r"), 100);
+    assert_eq!(b.stats().targets_lost, 1);
+}

@@ -3,7 +3,8 @@
 //! - an Xsens MTx emulator on a pty (`RUN_DIR/imu.tty`) streams the plant's IMU model to the real gaze-imu,
 //!   which configures it over the line as it would the device (so gaze-sim reads no Xsens file);
 //! - a Faulhaber bus emulator on a pty (`RUN_DIR/motors.tty`) takes the real gaze-motor's commands; its
-//!   drives are the eyes (their shafts are the eyes' true angles) and the neck;
+//!   drives are the eyes (their shafts are the eyes' true angles) and the neck; their faults are typed into
+//!   `RUN_DIR/motor-faults` (`echo "power-cycle 2" > …`);
 //! - the two cameras are rendered from the eyes' true poses and published on `camera/left|right` (V4L2 can't
 //!   be emulated here), a readout delay after their exposure;
 //! - the experiment's neck stimulus is sent as `neck_command`, so the neck goes over the motor bus as on the
@@ -29,6 +30,7 @@ use gaze_plant::stimulus::Stimulus;
 use gaze_plant::{Plant, PlantConfig};
 use gaze_sim::cycle::{Cycle, StimulusClock, Timing};
 use gaze_sim::devices::{imu_source, motor_bus};
+use gaze_sim::fault_pipe::FaultPipe;
 use gaze_sim::ports::{BusPorts, PROCESS};
 use iceoryx2::prelude::SignalHandlingMode;
 use rand::SeedableRng;
@@ -72,6 +74,9 @@ struct Args {
     /// Truth and neck commands, Hz.
     #[arg(long, default_value_t = 60.0)]
     truth_hz: f64,
+    /// The named pipe the drives' faults are typed into (default: RUN_DIR/motor-faults).
+    #[arg(long, env = "GAZE_SIM_FAULTS")]
+    faults: Option<PathBuf>,
 }
 
 fn main() -> Result<()> {
@@ -93,10 +98,15 @@ fn main() -> Result<()> {
     let clock = StimulusClock::default();
 
     // The motor bus: eye drives start where the plant's eyes look at the target.
-    let motors = FaulhaberBus::start(
+    let motors = Arc::new(FaulhaberBus::start(
         motor_bus(&motor_cfg, &plant_cfg, &plant),
         Some(&args.run_dir.join("motors.tty")),
-    )?;
+    )?);
+    let faults = args
+        .faults
+        .clone()
+        .unwrap_or_else(|| args.run_dir.join("motor-faults"));
+    let fault_pipe = FaultPipe::open(&faults, &motors)?;
     // The IMU: its own copy of the plant's head motion and the sensor model, on the emulator's thread.
     let imu = xsens::spawn(
         EmuOptions {
@@ -122,6 +132,7 @@ fn main() -> Result<()> {
     tracing::info!(
         experiment = %args.experiment.display(), freq, duration,
         imu = %args.run_dir.join("imu.tty").display(), motors = %motors.path().display(),
+        faults = %faults.display(),
         "sim running; the stimulus starts with the first eye command"
     );
     let timing = Timing::new(
@@ -140,6 +151,7 @@ fn main() -> Result<()> {
     tracing::info!("sim stopping");
     drop(ports);
     drop(imu);
+    drop(fault_pipe);
     drop(motors);
     Ok(())
 }
