@@ -2,9 +2,13 @@
 //! opened with the names and QoS of `crate::topics` (the catalogue).
 //!
 //! Instances are isolated twice: service names live under `<instance>/`, and the iceoryx2 file prefix is
-//! `gz_<instance>_`, so that the resources of one instance can be found (and proven gone) by name.
+//! `gz.<uid>.<instance>.`, so that the resources of one instance can be found (and proven gone) by name,
+//! and two users' instances of the same name never share a file in /dev/shm. iceoryx2's root is in the
+//! user's runtime directory (`crate::runtime_dir`), private to the user.
 
 use crate::msg::*;
+use crate::private_files::PrivateFileError;
+use crate::runtime_dir;
 use crate::topics::{CAMERA, CONTROL, CONTROL_QOS, EVENTS, MAX_NODES, Topic};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -13,6 +17,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use std::fmt::Debug;
+use std::os::unix::ffi::OsStrExt;
 use std::time::{Duration, Instant};
 
 /// The iceoryx2 service variant every gaze process uses.
@@ -23,6 +28,8 @@ pub type Ipc = ipc::Service;
 pub enum BusError {
     #[error("instance name {0:?} is invalid: use 1-24 of [A-Za-z0-9_-]")]
     BadInstance(String),
+    #[error("runtime directory: {0}")]
+    RuntimeDir(#[from] PrivateFileError),
     #[error("iceoryx2: {what} for service {service:?}: {detail}")]
     Iceoryx {
         what: &'static str,
@@ -82,18 +89,66 @@ impl Instance {
         format!("{}/{}", self.0, topic)
     }
 
-    /// The iceoryx2 file prefix of this instance (files in /dev/shm and the iceoryx2 root carry it).
+    /// The iceoryx2 file prefix of this instance (files in /dev/shm and the iceoryx2 root carry it): the
+    /// user's id and the instance's name, each ended by a `.`, which no instance name contains, so that no
+    /// instance's prefix begins another's.
     pub fn file_prefix(&self) -> String {
-        format!("gz_{}_", self.0)
+        format!("{}{}.", user_prefix(), self.0)
     }
 
-    /// The iceoryx2 configuration for this instance.
+    /// The iceoryx2 configuration for this instance: its prefix, the root in the runtime directory.
     pub fn iceoryx_config(&self) -> Result<Config, BusError> {
         let mut cfg = Config::default();
         let prefix = self.file_prefix();
         cfg.global.prefix =
             FileName::new(prefix.as_bytes()).map_err(iox("file prefix", &prefix))?;
+        let root = format!("{}/", runtime_dir::iceoryx2_root().display());
+        let root_path = Path::new(root.as_bytes()).map_err(iox("root path", &root))?;
+        cfg.global.set_root_path(&root_path);
         Ok(cfg)
+    }
+
+    /// How many of the instance's nodes are alive (a process holds them). Reads the iceoryx2 root only:
+    /// creates nothing, not even the root.
+    pub fn live_nodes(&self) -> Result<usize, BusError> {
+        let cfg = self.iceoryx_config()?;
+        if !has_node_dir(&cfg) {
+            return Ok(0);
+        }
+        let mut alive = 0;
+        Node::<Ipc>::list(&cfg, |state| {
+            if matches!(state, NodeState::Alive(_)) {
+                alive += 1;
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(iox("list nodes", self.name()))?;
+        Ok(alive)
+    }
+}
+
+/// Whether the root of `cfg` has its node directory (iceoryx2 logs an error listing nodes without one).
+pub(crate) fn has_node_dir(cfg: &Config) -> bool {
+    let dir = std::ffi::OsStr::from_bytes(cfg.global.node_dir().as_bytes()).to_owned();
+    std::path::Path::new(&dir).is_dir()
+}
+
+/// The start of every iceoryx2 file name of this user's instances (`Instance::file_prefix`).
+pub fn user_prefix() -> String {
+    format!("gz.{}.", runtime_dir::euid())
+}
+
+/// Removes the segment iceoryx2 keeps its node counter in, just after a node was created.
+///
+/// iceoryx2 opens that segment (`<prefix>…_node.<version>.global_mgmt` in /dev/shm, 16 bytes, mode 0666,
+/// its `global_management_segment.rs`) only to create a node, and never removes it: every instance ever
+/// touched would leave one. The counter only tells apart node ids of one process made in the same
+/// nanosecond (an id is creation time, pid and counter), so a fresh segment at 0 for the next node is as
+/// good, and a process that has it open keeps its own mapping after the unlink.
+fn remove_node_counter(cfg: &Config) {
+    // SAFETY: see above: no process relies on the segment outliving its own node creation.
+    if let Err(e) = unsafe { iceoryx2::testing::remove_global_mgmt_segment::<Ipc>(cfg) } {
+        tracing::warn!("removing the iceoryx2 node counter segment: {e:?}");
     }
 }
 
@@ -135,6 +190,7 @@ impl Bus {
         signals: SignalHandlingMode,
     ) -> Result<Self, BusError> {
         let cfg = instance.iceoryx_config()?;
+        runtime_dir::ensure()?;
         let node_name = format!("{}.{}", instance.name(), process);
         let name = NodeName::new(&node_name).map_err(iox("node name", &node_name))?;
         let node = NodeBuilder::new()
@@ -143,6 +199,7 @@ impl Bus {
             .signal_handling_mode(signals)
             .create::<Ipc>()
             .map_err(iox("create node", &node_name))?;
+        remove_node_counter(&cfg);
         Ok(Self {
             node,
             instance: instance.clone(),
@@ -207,13 +264,46 @@ impl Bus {
         topic: &Topic<T>,
     ) -> Result<Pub<T>, BusError> {
         let (full, name, svc) = self.pubsub_service(topic)?;
+        self.publisher_on(full, &name, &svc)
+    }
+
+    /// The only publisher of a topic whose QoS allows one: fails if another process publishes it already,
+    /// or created the service to allow more (opening accepts a service with more room than asked for).
+    pub fn sole_publisher<T: Debug + ZeroCopySend + Copy + 'static>(
+        &self,
+        topic: &Topic<T>,
+    ) -> Result<Pub<T>, BusError> {
+        let (full, name, svc) = self.pubsub_service(topic)?;
+        let allowed = svc.static_config().max_publishers();
+        let sole = |detail: String| BusError::Iceoryx {
+            what: "take the only publisher",
+            service: full.clone(),
+            detail,
+        };
+        if topic.qos.max_publishers != 1 || allowed != 1 {
+            return Err(sole(format!(
+                "the service allows {allowed} publishers, the catalogue {}: another process created \
+                 it otherwise",
+                topic.qos.max_publishers
+            )));
+        }
+        self.publisher_on(full.clone(), &name, &svc)
+            .map_err(|e| sole(format!("another process publishes it already ({e})")))
+    }
+
+    fn publisher_on<T: Debug + ZeroCopySend + Copy + 'static>(
+        &self,
+        full: String,
+        name: &ServiceName,
+        svc: &PubSubFactory<T, ()>,
+    ) -> Result<Pub<T>, BusError> {
         let publisher = svc
             .publisher_builder()
             .backpressure_strategy(BackpressureStrategy::DiscardData)
             .create()
             .map_err(iox("create publisher", &full))?;
         let notifier = self
-            .event_service(&full, &name)?
+            .event_service(&full, name)?
             .notifier_builder()
             .create()
             .map_err(iox("create notifier", &full))?;
@@ -262,6 +352,7 @@ impl Bus {
             .map_err(iox("create subscriber", &service))?;
         Ok(PolledSub {
             subscriber,
+            factory: svc,
             service,
         })
     }
@@ -435,22 +526,67 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Pub<T> {
     }
 }
 
+/// The system-wide unique id of an iceoryx2 publisher port (`UniquePublisherId::value`).
+pub type PublisherId = u128;
+
+/// A sample with the publisher it came from. Both come from the sample's header, which iceoryx2 writes in
+/// the sending port: a payload cannot claim to be another publisher's.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Received<T> {
+    pub publisher: PublisherId,
+    /// The pid of the process whose node sent it (for logs; `None` if iceoryx2 cannot tell).
+    pub pid: Option<u32>,
+    pub value: T,
+}
+
 /// A typed subscriber without a listener, for observers that poll on their own schedule (the recorder,
 /// tools): a publisher notifies each listener with a syscall on its own hot path, so observers must not
 /// add listeners to the control path's topics.
 pub struct PolledSub<T: Debug + ZeroCopySend + 'static> {
     subscriber: Subscriber<Ipc, T, ()>,
+    /// The service, to ask who publishes on it.
+    factory: PubSubFactory<T, ()>,
     service: String,
 }
 
 impl<T: Debug + ZeroCopySend + Copy + 'static> PolledSub<T> {
     /// The next sample, copied out.
     pub fn receive(&self) -> Result<Option<T>, BusError> {
+        Ok(self.receive_from()?.map(|r| r.value))
+    }
+
+    /// The next sample, copied out, with its publisher.
+    pub fn receive_from(&self) -> Result<Option<Received<T>>, BusError> {
         Ok(self
             .subscriber
             .receive()
             .map_err(iox("receive", &self.service))?
-            .map(|s| *s.payload()))
+            .map(|s| Received {
+                publisher: s.header().publisher_id().value(),
+                pid: s
+                    .header()
+                    .node_id()
+                    .pid::<Ipc>()
+                    .ok()
+                    .and_then(|p| u32::try_from(p.value()).ok()),
+                value: *s.payload(),
+            }))
+    }
+
+    /// Whether `publisher` is still a publisher of this service: false once its port was dropped, or its
+    /// process died and iceoryx2 removed the dead node's ports (this call first removes those it finds).
+    pub fn has_publisher(&self, publisher: PublisherId) -> bool {
+        self.factory.try_cleanup_dead_nodes();
+        let mut found = false;
+        self.factory.dynamic_config().list_publishers(|p| {
+            found = p.publisher_id.value() == publisher;
+            if found {
+                CallbackProgression::Stop
+            } else {
+                CallbackProgression::Continue
+            }
+        });
+        found
     }
 
     /// Hands every queued sample to `f`, oldest first. Returns how many.
@@ -491,10 +627,31 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Sub<T> {
         self.polled.receive()
     }
 
+    /// The next sample, copied out, with its publisher.
+    pub fn receive_from(&self) -> Result<Option<Received<T>>, BusError> {
+        self.polled.receive_from()
+    }
+
     /// Clears wake-ups and hands every queued sample to `f`, oldest first. Returns how many.
     pub fn drain(&self, f: impl FnMut(T)) -> Result<usize, BusError> {
         self.clear_events();
         self.polled.drain(f)
+    }
+
+    /// As `drain`, with each sample's publisher.
+    pub fn drain_from(&self, mut f: impl FnMut(Received<T>)) -> Result<usize, BusError> {
+        self.clear_events();
+        let mut n = 0;
+        while let Some(r) = self.receive_from()? {
+            f(r);
+            n += 1;
+        }
+        Ok(n)
+    }
+
+    /// See `PolledSub::has_publisher`.
+    pub fn has_publisher(&self, publisher: PublisherId) -> bool {
+        self.polled.has_publisher(publisher)
     }
 
     /// Sleeps until a publisher notifies or `timeout` passes, consuming no sample (for tools; services use a
@@ -670,27 +827,30 @@ pub fn run_waitset<E: From<BusError>>(
     })
 }
 
-/// Names of iceoryx2 files of an instance that still exist (shared memory and the iceoryx2 root).
-/// Empty after a clean shutdown. The domain's global management segment (one node counter, kept by
-/// iceoryx2 on purpose across node lifetimes) is not a per-process resource and is not listed; see
-/// `remove_domain_segment`.
+/// Names of iceoryx2 files of an instance that still exist (shared memory and the iceoryx2 root), the node
+/// counter segment included (`remove_node_counter`). Empty after a clean shutdown.
 pub fn leftover_resources(instance: &Instance) -> Vec<std::path::PathBuf> {
+    leftover_resources_in(&runtime_dir::iceoryx2_root(), instance)
+}
+
+/// As `leftover_resources`, with the iceoryx2 root `root` (another process's, whose runtime directory
+/// differs from this one's).
+pub fn leftover_resources_in(
+    root: &std::path::Path,
+    instance: &Instance,
+) -> Vec<std::path::PathBuf> {
     let prefix = instance.file_prefix();
-    let domain_segment = ".global_mgmt";
     let mut found = Vec::new();
-    let root = std::path::PathBuf::from("/tmp/iceoryx2");
-    let mut stack = vec![std::path::PathBuf::from("/dev/shm"), root];
+    let mut stack = vec![std::path::PathBuf::from(SHM_DIR), root.to_path_buf()];
     while let Some(dir) = stack.pop() {
         let Ok(entries) = std::fs::read_dir(&dir) else {
             continue;
         };
         for e in entries.flatten() {
             let path = e.path();
-            if path.is_dir() {
+            if e.file_type().is_ok_and(|t| t.is_dir()) {
                 stack.push(path);
-            } else if e.file_name().to_string_lossy().starts_with(&prefix)
-                && !e.file_name().to_string_lossy().ends_with(domain_segment)
-            {
+            } else if e.file_name().to_string_lossy().starts_with(&prefix) {
                 found.push(path);
             }
         }
@@ -699,10 +859,15 @@ pub fn leftover_resources(instance: &Instance) -> Vec<std::path::PathBuf> {
     found
 }
 
-/// Removes the instance's global management segment, the last file of an iceoryx2 domain.
+/// Where POSIX shared memory lives (iceoryx2's segments; no path hint moves them).
+pub const SHM_DIR: &str = "/dev/shm";
+
+/// Removes the instance's node counter segment, should one be left (a process killed while it created its
+/// node; `Bus::open` removes it otherwise, see `remove_node_counter`).
 ///
 /// # Safety
-/// No process of this instance may be running (the supervisor calls it after its last child exited).
+/// iceoryx2's contract: no process of this instance may be running (the supervisor calls it after its last
+/// child exited).
 pub unsafe fn remove_domain_segment(instance: &Instance) -> Result<bool, BusError> {
     let cfg = instance.iceoryx_config()?;
     // SAFETY: the caller guarantees no process uses the domain.
@@ -713,6 +878,7 @@ pub unsafe fn remove_domain_segment(instance: &Instance) -> Result<bool, BusErro
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::os::unix::fs::PermissionsExt;
 
     #[test]
     fn instance_names_are_validated() {
@@ -723,6 +889,40 @@ mod tests {
         assert!(Instance::new(&"x".repeat(25)).is_err());
         let i = Instance::new("abc").unwrap();
         assert_eq!(i.service(crate::topics::IMU.name), "abc/imu");
-        assert_eq!(i.file_prefix(), "gz_abc_");
+        let uid = runtime_dir::euid();
+        assert_eq!(i.file_prefix(), format!("gz.{uid}.abc."));
+        let longer = Instance::new("abc_d").unwrap();
+        assert!(!longer.file_prefix().starts_with(&i.file_prefix()));
+        assert!(i.file_prefix().starts_with(&user_prefix()));
+    }
+
+    #[test]
+    fn a_node_leaves_no_counter_segment_its_files_are_private_and_it_ends_without_a_trace() {
+        let inst = Instance::new(&format!("bu{}", std::process::id())).unwrap();
+        let bus = Bus::open(&inst, "unit").unwrap();
+        let publisher = bus.publisher(&crate::topics::IMU).unwrap();
+        let files = leftover_resources(&inst);
+        let shm: Vec<_> = files.iter().filter(|f| f.starts_with(SHM_DIR)).collect();
+        assert!(!shm.is_empty(), "{files:?}");
+        assert!(
+            !files
+                .iter()
+                .any(|f| f.to_string_lossy().ends_with(".global_mgmt")),
+            "{files:?}"
+        );
+        for f in shm {
+            let mode = std::fs::metadata(f).unwrap().permissions().mode() & 0o777;
+            assert_eq!(mode, 0o600, "{}", f.display());
+        }
+        let root = runtime_dir::iceoryx2_root();
+        for dir in [runtime_dir::base(), root.as_path()] {
+            let mode = std::fs::metadata(dir).unwrap().permissions().mode() & 0o777;
+            assert_eq!(mode, 0o700, "{}", dir.display());
+        }
+        assert!(files.iter().any(|f| f.starts_with(&root)), "{files:?}");
+        assert_eq!(inst.live_nodes().unwrap(), 1);
+        drop((publisher, bus));
+        assert_eq!(leftover_resources(&inst), Vec::<std::path::PathBuf>::new());
+        assert_eq!(inst.live_nodes().unwrap(), 0);
     }
 }

@@ -457,6 +457,21 @@ impl Serialize for Health {
     }
 }
 
+/// The tracker whose observations fusion uses, on `active_tracker`: published by the supervisor alone (the
+/// topic allows one publisher, and the supervisor takes it before it starts any process).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize)]
+#[type_name("gaze.ActiveTracker.v1")]
+#[repr(C)]
+pub struct ActiveTracker {
+    pub seq: u64,
+    /// When the supervisor published it.
+    pub t_ns: u64,
+    /// `TargetObs::tracker_id` of the active tracker.
+    pub tracker_id: u32,
+    #[serde(skip)]
+    pub _pad: u32,
+}
+
 /// Ground truth from the simulator, on `truth`. Metrics only: no controller may read it.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize)]
 #[type_name("gaze.Truth.v1")]
@@ -509,28 +524,21 @@ impl ControlKind {
     }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("gaze.ControlRequest.v1")]
+/// `ControlRequest::flags`: a stop or restart of a process its set marks `stop_request = "with-force"`.
+pub const CONTROL_FORCE: u32 = 1;
+
+/// A request carries names only, never a command line: what a name starts is in the set file.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("gaze.ControlRequest.v2")]
 #[repr(C)]
 pub struct ControlRequest {
     /// `ControlKind` as u32.
     pub kind: u32,
-    pub _pad: u32,
-    /// Process name (start/stop/restart), or tracker algorithm (swap).
+    /// `CONTROL_FORCE` or 0; any other bit is refused.
+    pub flags: u32,
+    /// Process name (start/stop/restart), or a tracker algorithm the set's `[swap.algos]` lists (swap);
+    /// empty for status and shutdown.
     pub name: Name32,
-    /// Optional command line for a swap (`--cmd`), NUL-padded.
-    pub arg: [u8; 256],
-}
-
-impl Default for ControlRequest {
-    fn default() -> Self {
-        Self {
-            kind: 0,
-            _pad: 0,
-            name: Name32::default(),
-            arg: [0; 256],
-        }
-    }
 }
 
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]

@@ -125,8 +125,23 @@ pub const TRUTH: Topic<Truth> = Topic::new(
     },
 );
 
+/// The tracker fusion follows. One publisher: the supervisor takes it before it starts any process, so no
+/// other process can name the active tracker (`crate::bus::Bus::sole_publisher`). History 1: a fusion that
+/// starts late is told at once.
+pub const ACTIVE_TRACKER: Topic<ActiveTracker> = Topic::new(
+    "active_tracker",
+    Qos {
+        history: 1,
+        subscriber_buffer: 4,
+        max_publishers: 1,
+        max_subscribers: SUBSCRIBERS,
+    },
+);
+
 // The old and the new tracker publish together during a hot swap.
 const _: () = assert!(TARGET.qos.max_publishers >= 2);
+// Only the supervisor names the active tracker.
+const _: () = assert!(ACTIVE_TRACKER.qos.max_publishers == 1);
 
 /// Camera frame topics: `[u8]` payload with a `FrameHeader` user header.
 #[derive(Debug, Clone, Copy)]
@@ -202,6 +217,7 @@ macro_rules! for_each_message {
             MotorState: MotorState = MOTOR_STATE, "gaze.MotorState";
             Health: Health = HEALTH, "gaze.Health";
             Truth: Truth = TRUTH, "gaze.Truth";
+            ActiveTracker: ActiveTracker = ACTIVE_TRACKER, "gaze.ActiveTracker";
         }
     };
 }
@@ -229,9 +245,10 @@ for_each_message!(impl_message);
 /// publishes them from here and the reader looks them up from here, so a rename cannot silently read nothing.
 /// A service's counters are all here, in the order of its heartbeat.
 pub mod heartbeat {
-    /// The supervisor's heartbeat name. Fusion takes the active tracker from it.
+    /// The supervisor's heartbeat name.
     pub const SUPERVISOR: &str = "supervisor";
-    /// Counter in the supervisor's heartbeat: the tracker id whose `TargetObs` fusion must use.
+    /// Counter in the supervisor's heartbeat, for observers: the tracker id it publishes on the
+    /// `active_tracker` topic (fusion reads the topic, not the heartbeat, which any process can send).
     pub const ACTIVE_TRACKER: &str = "active_tracker";
 
     /// gaze-motor's counters (read by the benches, the soak and the tests).
@@ -248,6 +265,13 @@ pub mod heartbeat {
         pub const CLAMPED: &str = "clamped";
         /// Eye-command deadlines that passed without a command.
         pub const DEADLINE_MISS: &str = "deadline_miss";
+        /// Eye commands of a publisher other than the one followed (the current fusion): ignored.
+        pub const FOREIGN: &str = "foreign";
+        /// Eye commands of the followed publisher whose `seq` did not increase (old or repeated): ignored.
+        pub const OUT_OF_ORDER: &str = "out_of_order";
+        /// Commands stamped more than 1 ms ahead of the motor's clock (`gaze_motor::command::MAX_AHEAD_NS`):
+        /// held.
+        pub const FUTURE: &str = "future";
         pub const NO_REPLY: &str = "no_reply";
         pub const FAULTS: &str = "faults";
         /// Reply lines that did not parse, and replies of the wrong kind.
@@ -300,6 +324,10 @@ pub mod heartbeat {
         /// Times the IMU, or vision, missed its deadline after being up.
         pub const IMU_LOSSES: &str = "imu_losses";
         pub const VISION_LOSSES: &str = "vision_losses";
+        /// 1 once its commands started from the drives' targets in the motor's state (a restart under
+        /// motion takes over where the eyes are), 0 while it waits for one or after it started from the
+        /// home pose because none came.
+        pub const STARTED_FROM_MOTOR: &str = "started_from_motor";
     }
 
     /// gaze-tracker's counters.

@@ -202,7 +202,7 @@ fn status_line(t: f64, so_far: &LiveRun, swapped: bool) {
 /// `gaze-recorder report` of the live run's recording into `OUT/report`; the recording is copied to
 /// `OUT/run.mcap`. Returns the report's directory.
 fn report(o: &DemoOptions, instance: &Instance) -> Result<PathBuf, LabError> {
-    let recording = PathBuf::from(format!("/tmp/gaze-{}/run.mcap", instance.name()));
+    let recording = gaze_common::runtime_dir::run_dir(instance).join("run.mcap");
     let report_dir = o.out.join("report");
     let recorder = gaze_common::bin_dir::bin_dir().join("gaze-recorder");
     let status = Command::new(&recorder)

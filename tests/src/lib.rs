@@ -164,16 +164,11 @@ pub fn truth(i: u64) -> Truth {
 }
 
 pub fn control_request(i: u64) -> ControlRequest {
-    let mut r = ControlRequest {
+    ControlRequest {
         kind: (i % 6) as u32,
-        name: Name32::new("tracker"),
-        ..ControlRequest::default()
-    };
-    write_text(
-        &mut r.arg,
-        &format!("gaze-tracker --algo triangle --id {i}"),
-    );
-    r
+        flags: (i % 2) as u32,
+        name: Name32::new(&format!("tracker-{i}")),
+    }
 }
 
 /// The response a server gives to `control_request(i)`.
@@ -192,7 +187,7 @@ pub fn control_response(req: &ControlRequest) -> ControlResponse {
         cpu_percent: 1.5,
         heartbeat_age_ms: 12.25,
     };
-    write_text(&mut r.message, read_text(&req.arg));
+    write_text(&mut r.message, req.name.as_str());
     r
 }
 

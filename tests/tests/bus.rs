@@ -1,5 +1,5 @@
 //! The bus within one process, on a scratch instance: what is sent arrives, and an instance whose ports are
-//! gone leaves nothing in shared memory.
+//! gone leaves nothing in shared memory, not even iceoryx2's node counter segment.
 
 use gaze_common::bus::{Bus, Instance, leftover_resources};
 use gaze_common::msg::{Eye, FrameHeader, ImuSample};
@@ -41,16 +41,15 @@ fn in_process_round_trip_with_wakeup() {
     assert_eq!(p.send(sample).unwrap(), 1);
     let got = s.receive_timeout(Duration::from_secs(2)).unwrap();
     assert_eq!(got, Some(sample));
+    // The node counter segment went as soon as the node was made (`bus::remove_node_counter`).
+    let segment = domain_segment_files(&inst);
+    assert!(segment.is_empty(), "{segment:?}");
     drop((p, s, bus));
     assert!(
         leftover_resources(&inst).is_empty(),
         "{:?}",
         leftover_resources(&inst)
     );
-    let segment = domain_segment_files(&inst);
-    assert_eq!(segment.len(), 1, "the domain segment while the guard lives");
-    drop(inst);
-    assert!(segment.iter().all(|f| !f.exists()), "{segment:?}");
 }
 
 /// The instance's domain segment files in /dev/shm.

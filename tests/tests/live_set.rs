@@ -16,43 +16,28 @@ use gaze_lab::runner::{self, RunOptions};
 use gaze_plant::PlantConfig;
 use gaze_plant::camera::ObservationModel;
 use gaze_plant::experiment::Experiment;
-use gaze_test_support::{ChildGuard, ScratchInstance, bin_dir, binary};
+use gaze_test_support::live_set::{LiveSet, SIM_SET_BINARIES, config_file, repo_root, wait_for};
+use gaze_test_support::{ScratchInstance, bin_dir, binary};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 /// One live set at a time: two at once on two shared cores would measure the machine, not the system.
 static ONE_SET: Mutex<()> = Mutex::new(());
 
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
 /// target/<profile>, with the supervisor and every binary of the simulated set in it.
 fn set_bin_dir() -> PathBuf {
-    for b in [
-        "gaze-supervisor",
-        "gaze-sim",
-        "gaze-imu",
-        "gaze-motor",
-        "gaze-tracker",
-        "gaze-fusion",
-        "gaze-recorder",
-    ] {
+    for b in SIM_SET_BINARIES {
         binary(b);
     }
     bin_dir()
 }
 
-fn instance(tag: &str) -> ScratchInstance {
-    ScratchInstance::new(tag).unwrap()
-}
-
 fn load_configs(exp: &str) -> (PlantConfig, FusionConfig, Experiment) {
-    let c = root().join("config");
+    let c = repo_root().join("config");
     (
         gaze_common::config::load(&c.join("plant.toml")).unwrap(),
         gaze_common::config::load(&c.join("fusion.toml")).unwrap(),
@@ -67,14 +52,14 @@ fn spec(plant: &PlantConfig, exp: &Experiment, freq: f64) -> MetricsSpec {
 /// Residual RMS (deg) of a live run and of the offline runner on the same experiment and seed.
 fn live_and_offline(scheme: Scheme, exp_name: &str, freq: f64, duration: f64) -> (f64, f64) {
     let (plant, fusion, exp) = load_configs(exp_name);
-    let inst = instance(&format!("lv{}", scheme.name()));
+    let inst = ScratchInstance::new(&format!("lv{}", scheme.name())).unwrap();
     let out = std::env::temp_dir().join(format!("{}.log", inst.name()));
     let run = live::run(
         &inst,
         &LiveOptions {
             bin_dir: set_bin_dir(),
-            set: root().join("config/sim.toml"),
-            experiment: root().join(format!("config/experiments/{exp_name}.toml")),
+            set: config_file("sim.toml"),
+            experiment: config_file(&format!("experiments/{exp_name}.toml")),
             freq_hz: freq,
             duration_s: duration,
             seed: 1,
@@ -114,7 +99,8 @@ fn live_and_offline(scheme: Scheme, exp_name: &str, freq: f64, duration: f64) ->
         truth_period_s: 1.0 / 60.0,
     };
     let mut vision = ObservationModel::new(plant.camera.clone(), ChaCha8Rng::seed_from_u64(1));
-    let offline = runner::run(&plant, &fusion, &exp, &opts, scheme, &mut vision);
+    // gaze-sim plays the robot exactly as drawn (no unit errors, no jitter): the offline runner the same.
+    let offline = runner::run(&plant.as_drawn(), &fusion, &exp, &opts, scheme, &mut vision);
     let offline_m = metrics::compute(&offline, &s);
     eprintln!("offline {}: {offline_m:?}", scheme.name());
     let offline_rms = offline_m.residual_rms_deg;
@@ -150,143 +136,6 @@ fn live_set_stabilizes_and_agrees_with_the_offline_runner() {
     let agree = (live_ratio - offline_ratio).abs() <= 0.01
         || (live_ratio / offline_ratio - 1.0).abs() <= 0.25;
     assert!(agree, "live ratio {live_ratio} vs offline {offline_ratio}");
-}
-
-/// The supervisor of a running set, killed and reaped on drop.
-struct Running {
-    sup: ChildGuard,
-    /// Dropped after the supervisor was reaped.
-    inst: ScratchInstance,
-    log: PathBuf,
-}
-
-impl Running {
-    /// The simulated set on the combined stimulus; `env` is passed to every process of the set.
-    fn start(tag: &str, env: &[(&str, &str)]) -> Self {
-        let inst = instance(tag);
-        let log = std::env::temp_dir().join(format!("{}.log", inst.name()));
-        let sup = Command::new(set_bin_dir().join("gaze-supervisor"))
-            .args(["run", "--config"])
-            .arg(root().join("config/sim.toml"))
-            .env("GAZE_INSTANCE", inst.name())
-            .env(
-                "GAZE_EXPERIMENT",
-                root().join("config/experiments/combined.toml"),
-            )
-            .env("GAZE_DURATION", "600")
-            .envs(env.iter().copied())
-            .stdin(Stdio::null())
-            .stdout(std::fs::File::create(&log).unwrap())
-            .stderr(std::fs::File::create(log.with_extension("err")).unwrap())
-            .spawn()
-            .unwrap();
-        let set = Self {
-            sup: ChildGuard::new(sup),
-            inst,
-            log,
-        };
-        wait_for("every process running", Duration::from_secs(90), || {
-            set.all_running()
-        });
-        set
-    }
-
-    fn ctl(&self, args: &[&str]) -> String {
-        let out = Command::new(binary("gaze-supervisor"))
-            .arg("ctl")
-            .args(args)
-            .env("GAZE_INSTANCE", self.inst.name())
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "ctl {args:?}: {}{}",
-            String::from_utf8_lossy(&out.stdout),
-            String::from_utf8_lossy(&out.stderr)
-        );
-        String::from_utf8_lossy(&out.stdout).into_owned()
-    }
-
-    fn status(&self) -> Vec<serde_json::Value> {
-        serde_json::from_str(&self.ctl(&["status", "--json"])).unwrap()
-    }
-
-    fn process(&self, name: &str) -> serde_json::Value {
-        let s = self.status();
-        s.iter()
-            .find(|p| p["name"] == name)
-            .unwrap_or_else(|| panic!("{name} in {s:?}"))
-            .clone()
-    }
-
-    fn pid(&self, name: &str) -> i32 {
-        self.process(name)["pid"].as_i64().unwrap() as i32
-    }
-
-    /// True once the supervisor answers and every process of the set runs.
-    fn all_running(&self) -> bool {
-        let out = Command::new(binary("gaze-supervisor"))
-            .args(["ctl", "status", "--json"])
-            .env("GAZE_INSTANCE", self.inst.name())
-            .output()
-            .unwrap();
-        let s: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap_or_default();
-        out.status.success() && s.len() == 6 && s.iter().all(|p| p["state"] == "running")
-    }
-
-    /// kill -9 of `name`; returns once the supervisor runs it again under another pid.
-    fn kill_and_wait_for_restart(&self, name: &str) {
-        let before = self.process(name);
-        let pid = before["pid"].as_i64().unwrap() as i32;
-        let restarts = before["restarts"].as_u64().unwrap();
-        // SAFETY: a pid of the set this test started.
-        assert_eq!(unsafe { libc::kill(pid, libc::SIGKILL) }, 0, "kill {name}");
-        wait_for(
-            &format!("{name} restarted"),
-            Duration::from_secs(60),
-            || {
-                let p = self.process(name);
-                p["state"] == "running"
-                    && p["restarts"].as_u64() > Some(restarts)
-                    && p["pid"].as_i64() != Some(i64::from(pid))
-            },
-        );
-    }
-
-    /// `ctl shutdown`; every process of the set stops and nothing is left in shared memory.
-    fn shut_down_clean(mut self) {
-        let pids: Vec<i32> = self
-            .status()
-            .iter()
-            .map(|p| p["pid"].as_i64().unwrap() as i32)
-            .collect();
-        self.ctl(&["shutdown"]);
-        wait_for("supervisor exit", Duration::from_secs(60), || {
-            self.sup.try_wait().unwrap().is_some()
-        });
-        for p in pids {
-            // SAFETY: probing a pid.
-            assert_ne!(
-                unsafe { libc::kill(p, 0) },
-                0,
-                "process {p} still alive after down"
-            );
-        }
-        let left = leftover_resources(&self.inst);
-        assert!(
-            left.is_empty(),
-            "left behind: {left:?}\n{}",
-            std::fs::read_to_string(&self.log).unwrap_or_default()
-        );
-    }
-}
-
-fn wait_for(what: &str, limit: Duration, mut f: impl FnMut() -> bool) {
-    let start = Instant::now();
-    while !f() {
-        assert!(start.elapsed() < limit, "timed out waiting for {what}");
-        std::thread::sleep(Duration::from_millis(50));
-    }
 }
 
 type Commands = gaze_common::bus::Sub<gaze_common::msg::EyeCommand>;
@@ -331,8 +180,9 @@ fn wait_for_mode(cmds: &Commands, want: Mode, limit: Duration) {
 /// Holds `name` away through the supervisor (no restart while stopped), sees fusion enter `degraded`,
 /// starts it again and sees full mode return. The hold lasts as long as it takes to see the mode: longer
 /// than any deadline, whatever the machine's speed.
-fn held_away_degrades_then_recovers(set: &Running, cmds: &Commands, name: &str, degraded: Mode) {
-    set.ctl(&["stop", name]);
+fn held_away_degrades_then_recovers(set: &LiveSet, cmds: &Commands, name: &str, degraded: Mode) {
+    // imu is on the critical path: sim.toml lets a request stop it only with --force.
+    set.ctl(&["stop", name, "--force"]);
     assert_eq!(set.process(name)["state"], "stopped", "{name} after stop");
     wait_for_mode(cmds, degraded, Duration::from_secs(30));
     set.ctl(&["start", name]);
@@ -343,7 +193,7 @@ fn held_away_degrades_then_recovers(set: &Running, cmds: &Commands, name: &str, 
 #[test]
 fn inputs_held_away_degrade_fusion_and_the_set_survives_kills_a_swap_and_down() {
     let _one = ONE_SET.lock().unwrap_or_else(|e| e.into_inner());
-    let set = Running::start("lk", &[]);
+    let set = LiveSet::sim("lk", &[]);
     let bus = Bus::open(&set.inst, "live-test").unwrap();
     let cmds = bus.subscriber(&EYE_COMMAND).unwrap();
     wait_for_mode(&cmds, Mode::Full, Duration::from_secs(30));
@@ -461,7 +311,7 @@ fn a_tracker_restart_inside_the_vision_deadline_does_not_degrade_fusion() {
     let _one = ONE_SET.lock().unwrap_or_else(|e| e.into_inner());
     let deadline = Duration::from_secs(10);
     let ms = deadline.as_millis().to_string();
-    let set = Running::start("lr", &[("GAZE_VISION_DEADLINE_MS", &ms)]);
+    let set = LiveSet::sim("lr", &[("GAZE_VISION_DEADLINE_MS", &ms)]);
     let bus = Bus::open(&set.inst, "live-test").unwrap();
     let cmds = bus.subscriber(&EYE_COMMAND).unwrap();
     let target = bus.subscriber(&TARGET).unwrap();
@@ -581,7 +431,7 @@ fn a_power_cycled_and_an_overheated_drive_in_the_live_set_are_held_and_brought_b
     use heartbeat::motor::{DRIVE_FAULTS, RESETS};
     let _one = ONE_SET.lock().unwrap_or_else(|e| e.into_inner());
     let pipe = std::env::temp_dir().join(format!("gaze-motor-faults-{}", std::process::id()));
-    let set = Running::start("df", &[("GAZE_SIM_FAULTS", pipe.to_str().unwrap())]);
+    let set = LiveSet::sim("df", &[("GAZE_SIM_FAULTS", pipe.to_str().unwrap())]);
     let bus = Bus::open(&set.inst, "live-test").unwrap();
     let cmds = bus.subscriber(&EYE_COMMAND).unwrap();
     let health = bus.subscriber(&HEALTH).unwrap();

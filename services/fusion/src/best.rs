@@ -58,6 +58,11 @@ pub struct Best {
     history: VecDeque<(ImuStep, State)>,
     startup: Startup,
     vision: bool,
+    /// The gyro bias is held, not learnt (`hold_bias`).
+    bias_held: bool,
+    /// After a seed: the torsion observations applied since (see `observe`); `None` once their gain is
+    /// down to `torsion_gain`.
+    torsion_relearned: Option<u32>,
     last_gyr: Option<Vec3>,
     angular_accel: Vec3,
     /// Observations older than the history (dropped).
@@ -70,7 +75,6 @@ struct Startup {
     n: f64,
     gyr_sum: Vec3,
     acc_sum: Vec3,
-    max_rate: f64,
     done: bool,
 }
 
@@ -95,10 +99,54 @@ impl Best {
             history: VecDeque::new(),
             startup: Startup::default(),
             vision: true,
+            bias_held: false,
+            torsion_relearned: None,
             last_gyr: None,
             angular_accel: Vec3::zeros(),
             stale_observations: 0,
         }
+    }
+
+    /// Starts from eyes that look along `eyes` (eye-in-head orientations: the drives' targets) instead of at
+    /// the configured target: the target where their lines of sight meet (`sight_crossing`), at rest
+    /// relative to the head; the world's up in the plane of each eye's line of sight and image up (an
+    /// upright image holds it there: that is the eye's torsion), at the angle to the line of sight that
+    /// `specific_force` (an IMU sample's, head frame) gives when it is about 1 g, else perpendicular to it.
+    /// The start-up average still runs if the head is still (it ends at the first sample that is not). The
+    /// gyro bias is what it was (zero, or learnt before). The eyes held the images upright as they were when
+    /// the drives last moved: the torsion observations that follow are applied as an average, not by
+    /// `torsion_gain`, until their weight is down to it.
+    pub fn seed(&mut self, eyes: &[Rot; 2], specific_force: Option<Vec3>) {
+        let p = sight_crossing(self.eyes, eyes, self.depth);
+        let gravity_up = specific_force
+            .filter(|f| f.norm() > 0.5 * G && f.norm() < 1.5 * G)
+            .map(|f| f.normalize());
+        let up: Vec3 = eyes
+            .iter()
+            .map(|r| {
+                let (sight, image_up) = (r * Vec3::x(), r * Vec3::z());
+                let along = gravity_up.map_or(0.0, |g| g.dot(&sight).clamp(-0.9, 0.9));
+                along * sight + (1.0 - along * along).sqrt() * image_up
+            })
+            .sum();
+        self.state = State {
+            p,
+            anchor: p,
+            v: Vec3::zeros(),
+            up: up.normalize(),
+            bias: self.state.bias,
+        };
+        self.history.clear();
+        self.torsion_relearned = Some(0);
+        self.last_gyr = None;
+        self.angular_accel = Vec3::zeros();
+    }
+
+    /// Holds the gyro bias (its integrators learn nothing) while `held`: after a seed, the first corrections
+    /// are of the eyes' stale pose, which an integrator would take for a bias and unlearn only over tens of
+    /// seconds.
+    pub fn hold_bias(&mut self, held: bool) {
+        self.bias_held = held;
     }
 
     /// Vision available: the velocity leak is off and the bias is learnt; without it the bias is held.
@@ -112,9 +160,8 @@ impl Best {
 
     /// Propagates by one IMU step and returns the eye angles to command now.
     pub fn step(&mut self, s: &ImuStep) -> [[f64; 3]; 2] {
-        if !self.startup.done && self.cfg.startup_s > 0.0 {
-            self.accumulate_startup(s);
-        } else {
+        let still = !self.startup.done && self.cfg.startup_s > 0.0 && self.accumulate_startup(s);
+        if !still {
             self.state = self.propagate(&self.state, s);
         }
         self.history.push_back((*s, self.state));
@@ -129,22 +176,27 @@ impl Best {
         self.command(s)
     }
 
-    fn accumulate_startup(&mut self, s: &ImuStep) {
+    /// Averages the gyro and the accelerometer over the start-up window, holding the state still; true
+    /// while it does. A sample that turns faster than `startup_max_rate_deg_s` ends it unlearnt at once: the
+    /// head moves, and a law that starts under motion (a restart) must follow it from the first sample.
+    fn accumulate_startup(&mut self, s: &ImuStep) -> bool {
         let st = &mut self.startup;
+        if s.gyr.amax().to_degrees() > self.cfg.startup_max_rate_deg_s {
+            st.done = true;
+            return false;
+        }
         st.elapsed += s.dt;
         st.n += 1.0;
         st.gyr_sum += s.gyr;
         st.acc_sum += s.acc;
-        st.max_rate = st.max_rate.max(s.gyr.amax());
         if st.elapsed >= self.cfg.startup_s {
             st.done = true;
-            if st.max_rate.to_degrees() <= self.cfg.startup_max_rate_deg_s {
-                self.state.bias = st.gyr_sum / st.n;
-                self.state.up = (st.acc_sum / st.n).normalize();
-                // Older states know nothing of this: an observation must not re-propagate from them.
-                self.history.clear();
-            }
+            self.state.bias = st.gyr_sum / st.n;
+            self.state.up = (st.acc_sum / st.n).normalize();
+            // Older states know nothing of this: an observation must not re-propagate from them.
+            self.history.clear();
         }
+        true
     }
 
     fn propagate(&self, x: &State, s: &ImuStep) -> State {
@@ -189,7 +241,9 @@ impl Best {
                 1.0 / self.cfg.tilt_time_constant_s,
                 1.0 / self.cfg.tilt_roll_time_constant_s,
             );
-            bias += s.dt / 4.0 * (kp * kp * e_other + kr * kr * e_sight);
+            if !self.bias_held {
+                bias += s.dt / 4.0 * (kp * kp * e_other + kr * kr * e_sight);
+            }
             up = Rot::new(s.dt * (kp * e_other + kr * e_sight)) * up;
         }
         State {
@@ -276,10 +330,21 @@ impl Best {
                 .decompose(&(predicted.inverse() * measured))
                 .angles[2];
             let axis = u.normalize();
-            x.up =
-                Rot::from_axis_angle(&nalgebra::Unit::new_unchecked(axis), c.torsion_gain * roll)
-                    * x.up;
-            if self.vision {
+            // After a seed, the k-th observation weighs 1/(k + 1) against the seeded torsion (a running
+            // average: the seed is off by the head's roll while the drives held), until that is down to
+            // the steady gain, which is set for the triangle's noise.
+            let gain = match self.torsion_relearned {
+                Some(k) if 1.0 / f64::from(k + 2) > c.torsion_gain => {
+                    self.torsion_relearned = Some(k + 1);
+                    1.0 / f64::from(k + 2)
+                }
+                _ => {
+                    self.torsion_relearned = None;
+                    c.torsion_gain
+                }
+            };
+            x.up = Rot::from_axis_angle(&nalgebra::Unit::new_unchecked(axis), gain * roll) * x.up;
+            if self.vision && !self.bias_held {
                 // A bias b turns the estimate by −b·t against the truth: the measurement appears turned by +b·t.
                 x.bias += c.bias_gain * c.frame_period_s * roll * axis;
             }
@@ -293,6 +358,31 @@ impl Best {
     }
 }
 
+/// Where two eyes centred at `centres` and oriented `eyes` look (their +x): the middle of the shortest
+/// segment between their lines of sight; `depth` ahead of the centres' midpoint along their mean sight when
+/// the lines are (nearly) parallel, or meet behind the eyes or beyond ten times `depth`, where vergence
+/// says nothing.
+fn sight_crossing(centres: [Vec3; 2], eyes: &[Rot; 2], depth: f64) -> Vec3 {
+    let (d0, d1) = (eyes[0] * Vec3::x(), eyes[1] * Vec3::x());
+    let mid = (centres[0] + centres[1]) / 2.0;
+    let prior = mid + depth * (d0 + d1).normalize();
+    let w = centres[0] - centres[1];
+    let b = d0.dot(&d1);
+    let det = 1.0 - b * b;
+    if det < 1e-12 {
+        return prior;
+    }
+    let (t0, t1) = (
+        (b * d1.dot(&w) - d0.dot(&w)) / det,
+        (d1.dot(&w) - b * d0.dot(&w)) / det,
+    );
+    let range = (t0 + t1) / 2.0;
+    if !(range > 0.1 * depth && range < 10.0 * depth) {
+        return prior;
+    }
+    (centres[0] + t0 * d0 + centres[1] + t1 * d1) / 2.0
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -304,6 +394,99 @@ mod tests {
         ))
         .unwrap();
         gaze_common::config::parse(&text, std::path::Path::new("config/fusion.toml")).unwrap()
+    }
+
+    #[test]
+    fn lines_of_sight_meet_at_the_point_both_eyes_look_at() {
+        let cfg = config();
+        let centres = [cfg.eye_offset(0), cfg.eye_offset(1)];
+        let at = |p: Vec3| centres.map(|c| upright_look(&(p - c), &Vec3::z()));
+        for p in [
+            Vec3::new(1.0, 0.0, 0.0),
+            Vec3::new(0.4, 0.15, -0.1),
+            Vec3::new(3.0, -0.5, 0.4),
+        ] {
+            let got = sight_crossing(centres, &at(p), cfg.target_depth_m);
+            assert!((got - p).norm() < 1e-9, "{p:?}: {got:?}");
+        }
+        // Parallel, or diverging: the configured depth along the mean sight.
+        let ahead = [Rot::identity(); 2];
+        let mid = (centres[0] + centres[1]) / 2.0;
+        let got = sight_crossing(centres, &ahead, 1.5);
+        assert!((got - (mid + Vec3::new(1.5, 0.0, 0.0))).norm() < 1e-9);
+        let apart = [
+            Rot::from_scaled_axis(Vec3::new(0.0, 0.0, 0.05)),
+            Rot::identity(),
+        ];
+        let got = sight_crossing(centres, &apart, 1.5);
+        assert!(((got - mid).norm() - 1.5).abs() < 1e-9, "{got:?}");
+    }
+
+    /// Seeded with eyes that look at a point with a rolled head, the law commands those eyes again: its
+    /// target, up and velocity start where the eyes are, so nothing of it jumps.
+    #[test]
+    fn a_seeded_law_commands_the_eyes_it_was_seeded_with() {
+        let cfg = config();
+        // At the configured range, which the range prior keeps while vision is on.
+        let mid = (cfg.eye_offset(0) + cfg.eye_offset(1)) / 2.0;
+        let target = mid + cfg.target_depth_m * Vec3::new(0.9, 0.12, -0.05).normalize();
+        let up = Rot::from_scaled_axis(Vec3::new(0.15, -0.05, 0.0)) * Vec3::z();
+        let eyes = [0, 1].map(|e| upright_look(&(target - cfg.eye_offset(e)), &up));
+        let mut b = Best::new(&cfg);
+        b.seed(&eyes, Some(G * up));
+        assert!((b.state.p - target).norm() < 1e-9, "{:?}", b.state.p);
+        assert!((b.state.up - up).norm() < 1e-9, "{:?}", b.state.up);
+        let dt = cfg.imu_period_s;
+        for k in 1..20 {
+            let got = b.step(&ImuStep {
+                t: k as f64 * dt,
+                dt,
+                delay: 0.0,
+                gyr: Vec3::zeros(),
+                acc: G * up,
+            });
+            for e in 0..2 {
+                let want = cfg.joint_order.decompose(&eyes[e]).angles;
+                for j in 0..3 {
+                    assert!(
+                        (got[e][j] - want[j]).abs() < 1e-6,
+                        "step {k} eye {e}: {got:?}"
+                    );
+                }
+            }
+        }
+        // The head is still: the start-up average runs, holding the state.
+        assert!(!b.startup.done && b.startup.n == 19.0);
+    }
+
+    /// A head that turns during the start-up window ends it at once: the law follows from that sample on
+    /// (a fusion restarted under motion must not hold the eyes for the window).
+    #[test]
+    fn the_start_up_average_ends_at_the_first_sample_that_turns() {
+        let cfg = config();
+        let mut b = Best::new(&cfg);
+        let dt = cfg.imu_period_s;
+        let still = |k: u32| ImuStep {
+            t: f64::from(k) * dt,
+            dt,
+            delay: 0.0,
+            gyr: Vec3::zeros(),
+            acc: Vec3::new(0.0, 0.0, G),
+        };
+        for k in 1..10 {
+            b.step(&still(k));
+        }
+        assert!(!b.startup.done);
+        let p0 = b.state.p;
+        let w = (2.0 * cfg.best.startup_max_rate_deg_s).to_radians();
+        b.step(&ImuStep {
+            gyr: Vec3::new(0.0, 0.0, w),
+            ..still(10)
+        });
+        assert!(b.startup.done);
+        assert_eq!(b.gyro_bias(), Vec3::zeros(), "nothing learnt");
+        let turned = (p0.y.atan2(p0.x) - b.state.p.y.atan2(b.state.p.x)).abs();
+        assert!((turned - w * dt).abs() < 1e-9, "{turned} rad");
     }
 
     #[test]

@@ -27,6 +27,20 @@ pub struct FusionConfig {
     pub limit_deg: [f64; 3],
     pub paper: PaperConfig,
     pub best: BestConfig,
+    pub takeover: TakeoverConfig,
+}
+
+/// A fusion that starts while the drives hold the eyes (a restart) starts from their targets: how its
+/// commands then join the law's.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TakeoverConfig {
+    /// Per joint, how fast the commands may move towards the law's, deg/s (per command: this × the IMU
+    /// period).
+    pub rate_deg_s: f64,
+    /// For at least this long, s, and after it until they have caught up: the law's first estimates, from
+    /// where the eyes were held, are corrected by the first frames.
+    pub min_s: f64,
 }
 
 /// The paper's scheme (section V): aVOR + lVOR integrators, each frame resets the lVOR.
@@ -84,6 +98,9 @@ impl Validate for FusionConfig {
         }
         in_range("velocity_leak_s", self.paper.velocity_leak_s, 0.05, 1e4)
             .map_err(|e| e.within("paper"))?;
+        let t = &self.takeover;
+        in_range("rate_deg_s", t.rate_deg_s, 1.0, 1000.0).map_err(|e| e.within("takeover"))?;
+        in_range("min_s", t.min_s, 0.0, 10.0).map_err(|e| e.within("takeover"))?;
         let b = &self.best;
         let checks = [
             ("history_s", b.history_s, 0.05, 5.0),

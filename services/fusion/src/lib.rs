@@ -5,6 +5,10 @@
 //! Schemes (`Scheme`): `off` (eyes fixed in the head), `okr` (vision alone), `vor` (aVOR + lVOR, no vision),
 //! `paper` (Labutov et al. 2008 as written, `paper.rs`) and `best` (our estimator, `best.rs`). The service decides
 //! from deadlines whether the IMU and vision are alive (`set_inputs`); the law degrades accordingly.
+//!
+//! A law starts with the eyes at the home pose (looking at the configured target), or, taking over eyes the
+//! drives hold (`Fusion::seed`: a restart), from where they are, its commands joining the law's at a bounded
+//! rate.
 
 pub mod aim;
 pub mod best;
@@ -112,6 +116,12 @@ pub struct Fusion {
     waiting: VecDeque<(usize, TargetObs)>,
     /// Observations that waited longer than `MAX_WAITING_OBSERVATIONS` frames for an encoder reading.
     observations_waited_out: u64,
+    /// The most a joint's command moves per command during a takeover, rad.
+    takeover_step: f64,
+    /// Commands of a takeover's minimum length.
+    takeover_commands: u32,
+    /// During a takeover: the commands left of its minimum.
+    takeover: Option<u32>,
     seq: u64,
     counters: FusionCounters,
 }
@@ -139,6 +149,9 @@ impl Fusion {
             clock: SampleClock::new(cfg.imu_period_s),
             waiting: VecDeque::new(),
             observations_waited_out: 0,
+            takeover_step: cfg.takeover.rate_deg_s.to_radians() * cfg.imu_period_s,
+            takeover_commands: (cfg.takeover.min_s / cfg.imu_period_s).ceil() as u32,
+            takeover: None,
             seq: 0,
             counters: FusionCounters::default(),
         }
@@ -158,6 +171,23 @@ impl Fusion {
     /// The gyro bias `best` has estimated, rad/s (head frame).
     pub fn gyro_bias(&self) -> [f64; 3] {
         self.best.gyro_bias().into()
+    }
+
+    /// Takes over eyes that the drives hold at `angles` (per eye, in joint order) instead of starting at
+    /// the home pose. Every law starts from them (`Best::seed`, `Paper::seed`, `Okr::seed`), and the
+    /// commands start there: for `takeover.min_s`, and after it until they have caught up, each joint's
+    /// command moves at most `takeover.rate_deg_s` towards the law's; meanwhile the gyro bias is held
+    /// (`Best::hold_bias`). `specific_force`: an IMU sample's (head frame), when one is at hand.
+    pub fn seed(&mut self, angles: [[f64; 3]; 2], specific_force: Option<[f64; 3]>) {
+        let angles =
+            angles.map(|a| std::array::from_fn(|j| a[j].clamp(-self.limits[j], self.limits[j])));
+        let eyes = angles.map(|a| self.order.compose(a));
+        self.best.seed(&eyes, specific_force.map(Vec3::from));
+        self.best.hold_bias(true);
+        self.paper.seed(&eyes);
+        self.okr.seed(&eyes);
+        self.last = angles;
+        self.takeover = Some(self.takeover_commands);
     }
 
     pub fn set_inputs(&mut self, imu_ok: bool, vision_ok: bool) {
@@ -305,6 +335,18 @@ impl Fusion {
             self.counters.commands_held_invalid += 1;
             out = self.last;
         }
+        if let Some(left) = self.takeover {
+            let mut caught_up = true;
+            for (o, last) in out.iter_mut().flatten().zip(self.last.iter().flatten()) {
+                let d = *o - last;
+                if d.abs() > self.takeover_step {
+                    *o = last + self.takeover_step.copysign(d);
+                    caught_up = false;
+                }
+            }
+            self.takeover = (left > 1 || !caught_up).then(|| left.saturating_sub(1));
+            self.best.hold_bias(self.takeover.is_some());
+        }
         let eyes = std::array::from_fn(|e| EyeAngles {
             angles: out[e],
             rates: std::array::from_fn(|j| (out[e][j] - self.last[e][j]) / dt),
@@ -404,6 +446,84 @@ mod tests {
         let want = cfg.joint_order.compose(last.eyes[1].angles)
             * JointOrder::Zyx.compose([0.05, -0.02, 0.0]);
         assert!(geodesic(&cfg.joint_order.compose(okr.eyes[1].angles), &want) < 1e-12);
+    }
+
+    /// Seeded away from what the law commands (`off` holds the home pose), the commands start at the seed and
+    /// move to the law's at the takeover rate, each joint on its own, none overshooting.
+    #[test]
+    fn a_takeover_starts_at_the_seed_and_joins_the_law_at_the_takeover_rate() {
+        let cfg = config();
+        let step = cfg.takeover.rate_deg_s.to_radians() * cfg.imu_period_s;
+        let mut f = Fusion::new(&cfg, Scheme::Off);
+        let home = f.home;
+        let seed = [
+            [home[0][0] + 0.1, home[0][1] - 0.04, 0.02],
+            [home[1][0] + 0.1, home[1][1] - 0.04, 0.0],
+        ];
+        f.seed(seed, None);
+        let mut prev = seed;
+        let mut n = 0;
+        while prev != home {
+            let c = f.step_without_imu(1_000_000_000 + n * 16_666_667);
+            let now = c.eyes.map(|e| e.angles);
+            for e in 0..2 {
+                for j in 0..3 {
+                    let d = now[e][j] - prev[e][j];
+                    assert!(
+                        d.abs() <= step + 1e-12,
+                        "command {n}: {d} rad on eye {e} joint {j}"
+                    );
+                    assert!((now[e][j] - home[e][j]).abs() <= (prev[e][j] - home[e][j]).abs());
+                }
+            }
+            prev = now;
+            n += 1;
+            assert!(n < 100, "never reached the law's command");
+        }
+        assert_eq!(
+            n,
+            (0.1 / step).ceil() as u64,
+            "the largest gap at full rate"
+        );
+    }
+
+    /// For its minimum length a takeover also slows what the law's first frames correct; after it, once
+    /// caught up, the law's commands go out as they are.
+    #[test]
+    fn a_takeover_lasts_its_minimum_then_ends_once_caught_up() {
+        let cfg = config();
+        let step = cfg.takeover.rate_deg_s.to_radians() * cfg.imu_period_s;
+        let min_commands = (cfg.takeover.min_s / cfg.imu_period_s).ceil() as u64;
+        let mut f = Fusion::new(&cfg, Scheme::Okr);
+        let start = f.okr.command();
+        f.seed(start, None);
+        let seen = |f: &mut Fusion, yaw: f64, t_ns: u64| {
+            f.observe(&TargetObs {
+                t_ns,
+                camera: 1,
+                found: true,
+                direction: [yaw, 0.0, 0.0],
+                ..TargetObs::default()
+            })
+        };
+        seen(&mut f, 0.1, 1_000_000_000);
+        let mut prev = start[1][0];
+        for k in 0..min_commands {
+            let yaw = f.step_without_imu(1_000_000_000 + k * 16_666_667).eyes[1].angles[0];
+            assert!((yaw - prev).abs() <= step + 1e-12, "command {k}");
+            prev = yaw;
+        }
+        assert!(
+            (prev - (start[1][0] + 0.1)).abs() < 1e-9,
+            "caught up: {prev}"
+        );
+        seen(&mut f, 0.1, 2_000_000_000);
+        let yaw = f.step_without_imu(2_010_000_000).eyes[1].angles[0];
+        assert!(
+            (yaw - prev - 0.1).abs() < 1e-9,
+            "the law's own step: {}",
+            yaw - prev
+        );
     }
 
     /// A frame newer than the last encoder reading is not matched with that reading: it waits, and is applied

@@ -1,15 +1,15 @@
 //! gaze-fusion: the 60 Hz service around the control law.
 //!
-//! Sleeps in a WaitSet on the `imu` and `target` events, each with a deadline, the `health` events (for the
-//! supervisor's active tracker) and a tick at the idle rate; what each wake-up does is
-//! `gaze_fusion::service`.
+//! Sleeps in a WaitSet on the `imu` and `target` events, each with a deadline, and a tick at the idle rate;
+//! `motor_state` and the supervisor's `active_tracker` are polled at every wake-up. What each wake-up does
+//! is `gaze_fusion::service`.
 
 use anyhow::{Context, Result};
 use clap::Parser;
 use gaze_common::bus::{Bus, Instance, Ipc};
 use gaze_common::clock::now_ns;
 use gaze_common::service_loop;
-use gaze_common::topics::{EYE_COMMAND, HEALTH, IMU, MOTOR_STATE, TARGET};
+use gaze_common::topics::{ACTIVE_TRACKER, EYE_COMMAND, HEALTH, IMU, MOTOR_STATE, TARGET};
 use gaze_fusion::service::{FusionService, PROCESS};
 use gaze_fusion::{Fusion, FusionConfig, Scheme};
 use iceoryx2::prelude::*;
@@ -35,6 +35,11 @@ struct Args {
     /// Commands in OKR-only and hold modes (no IMU to pace them) are issued at this rate.
     #[arg(long, default_value_t = 60.0)]
     idle_rate_hz: f64,
+    /// No command goes out until a motor state tells where the drives hold the eyes, or for this long
+    /// (10 of the motor's heartbeat periods: a running motor is heard from long before); then the first
+    /// command starts from the home pose.
+    #[arg(long, env = "GAZE_MOTOR_WAIT_MS", default_value_t = 1000)]
+    motor_wait_ms: u64,
 }
 
 fn main() -> Result<()> {
@@ -48,11 +53,13 @@ fn main() -> Result<()> {
     // Polled before every step (no listener): a listener would cost gaze-motor a notification per bus cycle
     // and wake fusion after each one for nothing.
     let motor = bus.polled_subscriber(&MOTOR_STATE)?;
-    let health_in = bus.subscriber(&HEALTH)?;
+    // Changes a few times a run: polled as well.
+    let active_tracker = bus.polled_subscriber(&ACTIVE_TRACKER)?;
     let commands = bus.publisher(&EYE_COMMAND)?;
     let health_out = bus.publisher(&HEALTH)?;
     let fusion = Fusion::new(&cfg, args.scheme);
-    let mut svc = FusionService::new(fusion, &commands, &health_out, now_ns);
+    let motor_wait_ns = args.motor_wait_ms.saturating_mul(1_000_000);
+    let mut svc = FusionService::new(fusion, &commands, &health_out, now_ns, motor_wait_ns);
 
     let ws = WaitSetBuilder::new().create::<Ipc>()?;
     let imu_guard =
@@ -61,12 +68,12 @@ fn main() -> Result<()> {
         target.listener(),
         Duration::from_millis(args.vision_deadline_ms),
     )?;
-    let health_guard = ws.attach_notification(health_in.listener())?;
     let idle_period = Duration::from_secs_f64(1.0 / args.idle_rate_hz.clamp(1.0, 1000.0));
     tracing::info!(scheme = ?args.scheme, instance = instance.name(), "fusion running");
 
     let result = service_loop::run(&ws, idle_period, &[&commands], |wake| {
         motor.drain(|st| svc.motor_state(&st))?;
+        active_tracker.drain(|a| svc.active_tracker(&a))?;
         if wake.has_event_from(&imu_guard) {
             imu.drain(|s| svc.imu_sample(&s))?;
         } else if wake.has_missed_deadline(&imu_guard) {
@@ -76,9 +83,6 @@ fn main() -> Result<()> {
             target.drain(|obs| svc.observation(&obs))?;
         } else if wake.has_missed_deadline(&target_guard) {
             svc.vision_lost();
-        }
-        if wake.has_event_from(&health_guard) {
-            health_in.drain(|h| svc.health(&h))?;
         }
         if let Some(tick) = wake.tick() {
             svc.tick(tick.now_ns);

@@ -64,6 +64,16 @@ impl Paper {
         })
     }
 
+    /// Starts from eyes oriented `eyes` (eye-in-head), each looking at a target at the configured depth.
+    pub fn seed(&mut self, eyes: &[Rot; 2]) {
+        for (e, r) in eyes.iter().enumerate() {
+            self.eye[e] = *r;
+            self.anchor[e] = self.depth * (r * Vec3::x());
+        }
+        self.vel = Vec3::zeros();
+        self.disp = Vec3::zeros();
+    }
+
     /// A camera's `measured` = R_osm · R_pix: the eye is reset to it and the displacement to zero.
     pub fn observe(&mut self, eye: usize, measured: &Rot, depth: Option<f64>) {
         self.eye[eye] = *measured;
@@ -90,6 +100,11 @@ impl Okr {
 
     pub fn observe(&mut self, eye: usize, measured: &Rot) {
         self.eye[eye] = *measured;
+    }
+
+    /// Starts from eyes oriented `eyes` (eye-in-head).
+    pub fn seed(&mut self, eyes: &[Rot; 2]) {
+        self.eye = *eyes;
     }
 
     pub fn command(&self) -> [[f64; 3]; 2] {

@@ -8,8 +8,15 @@
 //! (one that did not still counts, and still keeps the vision deadline from passing). Without the IMU to
 //! pace them, commands are issued at the loop's tick.
 //!
-//! The active tracker: the supervisor publishes it as the `ACTIVE_TRACKER` counter of its heartbeat (see
+//! The active tracker: the supervisor publishes it on `active_tracker`, a topic only it can publish (see
 //! gaze-supervisor's docs). Until a supervisor says so, observations from any tracker are accepted.
+//!
+//! Starting: no command goes out before a `MotorState` has come whose eye drives are all enabled, so that
+//! a fusion that starts while the drives hold the eyes (a restart, under motion or not) takes over where
+//! they are (`Fusion::seed`) instead of at the home pose. The motor publishes a state per bus cycle and the
+//! topic keeps the last one for a late subscriber, so on a restart one comes at once. Where nothing has
+//! moved the drives yet (the robot's first start: it sends no neck commands, and the motor runs cycles only
+//! for commands) no state comes: after `motor_wait_ns` fusion starts from the home pose, as before.
 //!
 //! The deadlines are the binary's WaitSet; this module is told when one passed, and is generic over where
 //! commands and heartbeats go and over the clock, so that it is tested without a bus.
@@ -17,7 +24,10 @@
 use crate::Fusion;
 use gaze_common::bus::BusError;
 use gaze_common::health::Heartbeat;
-use gaze_common::msg::{EyeCommand, Health, ImuSample, Mode, MotorState, ProcState, TargetObs};
+use gaze_common::msg::{
+    ActiveTracker, EYE_JOINT_BASE, EyeCommand, Health, ImuSample, Mode, MotorState, ProcState,
+    TargetObs, joint_status,
+};
 use gaze_common::service_loop::Publish;
 use gaze_common::topics::heartbeat::{self, fusion as counter};
 
@@ -36,6 +46,18 @@ struct Counters {
     vision_losses: u64,
 }
 
+/// Whether commands go out yet.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Start {
+    /// Until `until_ns`, for a motor state to start from: `held`, the eye drives' targets, once one came.
+    Waiting {
+        until_ns: u64,
+        held: Option<[[f64; 3]; 2]>,
+    },
+    /// Commanding, from the drives' targets (`true`) or from the home pose.
+    Commanding { from_motor: bool },
+}
+
 /// The fusion service: `E` where eye commands go, `H` where heartbeats go, `C` the clock (CLOCK_MONOTONIC
 /// ns) that stamps each command's `published_ns`.
 pub struct FusionService<E, H, C> {
@@ -44,6 +66,8 @@ pub struct FusionService<E, H, C> {
     health: H,
     clock: C,
     heartbeat: Heartbeat,
+    start: Start,
+    motor_wait_ns: u64,
     imu_ok: bool,
     vision_ok: bool,
     last_imu_seq: Option<u64>,
@@ -57,15 +81,23 @@ where
     H: Publish<Health>,
     C: Fn() -> u64,
 {
-    /// Starts degraded: nothing has been seen yet; the first sample of each stream brings it in.
-    pub fn new(mut fusion: Fusion, commands: E, health: H, clock: C) -> Self {
+    /// Starts degraded: nothing has been seen yet; the first sample of each stream brings it in. Commands
+    /// start from the first motor state with the eye drives enabled, or from the home pose if none came
+    /// within `motor_wait_ns`.
+    pub fn new(mut fusion: Fusion, commands: E, health: H, clock: C, motor_wait_ns: u64) -> Self {
         fusion.set_inputs(false, false);
+        let until_ns = clock().saturating_add(motor_wait_ns);
         Self {
             fusion,
             commands,
             health,
             clock,
             heartbeat: Heartbeat::new(PROCESS),
+            start: Start::Waiting {
+                until_ns,
+                held: None,
+            },
+            motor_wait_ns,
             imu_ok: false,
             vision_ok: false,
             last_imu_seq: None,
@@ -80,6 +112,11 @@ where
 
     pub fn motor_state(&mut self, st: &MotorState) {
         self.fusion.motor_state(st);
+        if let Start::Waiting { held, .. } = &mut self.start
+            && let Some(targets) = held_targets(st)
+        {
+            *held = Some(targets);
+        }
     }
 
     pub fn imu_sample(&mut self, s: &ImuSample) {
@@ -92,6 +129,9 @@ where
         self.counters.imu_samples += 1;
         if !self.imu_ok {
             self.set_inputs(true, self.vision_ok);
+        }
+        if !self.commanding(Some(s.acc)) {
+            return;
         }
         let mut cmd = self.fusion.step_imu(s);
         cmd.published_ns = (self.clock)();
@@ -120,30 +160,28 @@ where
         self.set_inputs(self.imu_ok, false);
     }
 
-    /// A heartbeat on `health`: the supervisor's names the active tracker.
-    pub fn health(&mut self, h: &Health) {
-        if h.name.as_str() == heartbeat::SUPERVISOR
-            && let Some(a) = h.counter(heartbeat::ACTIVE_TRACKER)
-        {
-            self.active_tracker = Some(a as u32);
-        }
+    /// The supervisor names the active tracker.
+    pub fn active_tracker(&mut self, a: &ActiveTracker) {
+        self.active_tracker = Some(a.tracker_id);
     }
 
     /// The loop's tick at `now_ns`: without the IMU, it paces the commands.
     pub fn tick(&mut self, now_ns: u64) {
-        if !self.imu_ok {
+        if !self.imu_ok && self.commanding(None) {
             let mut cmd = self.fusion.step_without_imu(now_ns);
             cmd.published_ns = now_ns;
             self.send(cmd);
         }
     }
 
-    /// Sends the heartbeat, with the mode: running only with both inputs.
+    /// Sends the heartbeat, with the mode: starting until it commands, then running only with both inputs.
     pub fn beat(&mut self) -> Result<(), BusError> {
-        let state = if self.imu_ok && self.vision_ok {
-            ProcState::Running
-        } else {
-            ProcState::Degraded
+        let (state, from_motor) = match self.start {
+            Start::Waiting { .. } => (ProcState::Starting, false),
+            Start::Commanding { from_motor } if self.imu_ok && self.vision_ok => {
+                (ProcState::Running, from_motor)
+            }
+            Start::Commanding { from_motor } => (ProcState::Degraded, from_motor),
         };
         let c = &self.counters;
         let beat = self.heartbeat.beat(
@@ -161,9 +199,33 @@ where
                     heartbeat::ACTIVE_TRACKER,
                     self.active_tracker.map_or(u64::MAX, u64::from),
                 ),
+                (counter::STARTED_FROM_MOTOR, u64::from(from_motor)),
             ],
         );
         self.health.publish(beat)
+    }
+
+    /// Whether commands may go out: once a motor state came (the law is seeded from it, with the specific
+    /// force of the IMU sample at hand), or the wait for one is over.
+    fn commanding(&mut self, specific_force: Option<[f64; 3]>) -> bool {
+        let Start::Waiting { until_ns, held } = self.start else {
+            return true;
+        };
+        if let Some(targets) = held {
+            self.fusion.seed(targets, specific_force);
+            tracing::info!(?targets, "taking over the eyes where the drives hold them");
+        } else if (self.clock)() >= until_ns {
+            tracing::warn!(
+                wait_ms = self.motor_wait_ns / 1_000_000,
+                "no motor state with the eye drives enabled: starting from the home pose"
+            );
+        } else {
+            return false;
+        }
+        self.start = Start::Commanding {
+            from_motor: held.is_some(),
+        };
+        true
     }
 
     fn send(&mut self, cmd: EyeCommand) {
@@ -194,10 +256,28 @@ where
     }
 }
 
+/// What the eye drives of `st` hold, per eye in joint order: their targets, if every one is enabled. Not
+/// the encoder angles: under motion those lag the targets by the servo's error and the read's age, most of
+/// a degree at the stimuli's rates, and the drives go to the targets whatever was read.
+fn held_targets(st: &MotorState) -> Option<[[f64; 3]; 2]> {
+    let mut held = [[0.0; 3]; 2];
+    for (eye, base) in held.iter_mut().zip(EYE_JOINT_BASE) {
+        for (k, a) in eye.iter_mut().enumerate() {
+            let j = &st.joints[base + k];
+            if j.status & joint_status::ENABLED == 0 || !j.target.is_finite() {
+                return None;
+            }
+            *a = j.target;
+        }
+    }
+    Some(held)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::{FusionConfig, Scheme};
+    use gaze_common::geometry::Vec3;
     use std::cell::Cell;
     use std::rc::Rc;
 
@@ -205,18 +285,27 @@ mod tests {
 
     const MS: u64 = 1_000_000;
 
-    fn service() -> (Service, Rc<Cell<u64>>) {
+    fn config() -> FusionConfig {
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/fusion.toml");
         let text = std::fs::read_to_string(path).unwrap();
-        let cfg: FusionConfig =
-            gaze_common::config::parse(&text, std::path::Path::new("config/fusion.toml")).unwrap();
+        gaze_common::config::parse(&text, std::path::Path::new("config/fusion.toml")).unwrap()
+    }
+
+    /// A service that does not wait for the motor's state: it commands from the home pose at once.
+    fn service() -> (Service, Rc<Cell<u64>>) {
+        service_waiting(0)
+    }
+
+    /// A service that waits up to `wait_ns` for the motor's state before it commands.
+    fn service_waiting(wait_ns: u64) -> (Service, Rc<Cell<u64>>) {
         let now = Rc::new(Cell::new(1_000 * MS));
         let clock = now.clone();
         let svc = FusionService::new(
-            Fusion::new(&cfg, Scheme::Best),
+            Fusion::new(&config(), Scheme::Best),
             Vec::new(),
             Vec::new(),
             Box::new(move || clock.get()) as Box<dyn Fn() -> u64>,
+            wait_ns,
         );
         (svc, now)
     }
@@ -240,12 +329,11 @@ mod tests {
         }
     }
 
-    fn supervisor_says(active: u64) -> Health {
-        Heartbeat::new(heartbeat::SUPERVISOR).beat(
-            ProcState::Running,
-            0,
-            &[(heartbeat::ACTIVE_TRACKER, active)],
-        )
+    fn supervisor_says(tracker_id: u32) -> ActiveTracker {
+        ActiveTracker {
+            tracker_id,
+            ..Default::default()
+        }
     }
 
     /// The heartbeat the service sends now.
@@ -265,7 +353,7 @@ mod tests {
         let h = beat(&mut svc);
         assert_eq!(
             (h.state, h.mode),
-            (ProcState::Degraded as u32, Mode::Hold as u32)
+            (ProcState::Starting as u32, Mode::Hold as u32)
         );
         svc.imu_sample(&imu(1));
         assert_eq!(svc.mode(), Mode::VorOnly);
@@ -366,11 +454,7 @@ mod tests {
         assert_eq!(count(&beat(&mut svc), heartbeat::ACTIVE_TRACKER), u64::MAX);
         svc.observation(&obs(1, true));
         svc.vision_lost();
-        svc.health(&supervisor_says(2));
-        // Only the supervisor's heartbeat names it.
-        let mut other = supervisor_says(1);
-        other.name = gaze_common::msg::Name32::new("tracker");
-        svc.health(&other);
+        svc.active_tracker(&supervisor_says(2));
         svc.observation(&obs(1, true));
         assert_eq!(
             svc.mode(),
@@ -383,6 +467,106 @@ mod tests {
         assert_eq!(count(&h, counter::FOREIGN_OBS), 1);
         assert_eq!(count(&h, counter::OBSERVATIONS), 2);
         assert_eq!(count(&h, heartbeat::ACTIVE_TRACKER), 2);
+    }
+
+    /// A motor state whose eye drives hold `targets` with `status`.
+    fn holding(targets: [[f64; 3]; 2], status: u32) -> MotorState {
+        let mut st = MotorState::default();
+        for (eye, base) in targets.iter().zip(EYE_JOINT_BASE) {
+            for (k, a) in eye.iter().enumerate() {
+                st.joints[base + k] = gaze_common::msg::JointState {
+                    angle: *a,
+                    target: *a,
+                    read_ns: 950 * MS,
+                    status,
+                    _pad: 0,
+                };
+            }
+        }
+        st
+    }
+
+    #[test]
+    fn no_command_goes_out_before_a_motor_state_and_the_first_starts_where_the_drives_hold() {
+        let (mut svc, now) = service_waiting(1_000 * MS);
+        svc.imu_sample(&imu(1));
+        svc.imu_lost();
+        svc.tick(now.get());
+        assert!(svc.commands.is_empty());
+        let h = beat(&mut svc);
+        assert_eq!(h.state, ProcState::Starting as u32);
+        assert_eq!(count(&h, counter::STARTED_FROM_MOTOR), 0);
+        // A stub's state (no drive enabled) is no pose to start from.
+        // Eyes that look at a point 0.8 m away, up and to the left (as a law would have sent them).
+        let cfg = config();
+        let point = Vec3::new(0.8, 0.2, -0.1);
+        let held: [[f64; 3]; 2] = std::array::from_fn(|e| {
+            let look = crate::aim::upright_look(&(point - cfg.eye_offset(e)), &Vec3::z());
+            cfg.joint_order.decompose(&look).angles
+        });
+        svc.motor_state(&holding(held, 0));
+        svc.imu_sample(&imu(2));
+        assert!(svc.commands.is_empty());
+        svc.motor_state(&holding(held, joint_status::ENABLED));
+        for seq in 3..40 {
+            svc.imu_sample(&imu(seq));
+        }
+        // The law starts from the drives' targets (the head is still): the first command is there, and the
+        // law moves on from there without a jump.
+        let angles: Vec<[[f64; 3]; 2]> = svc
+            .commands
+            .iter()
+            .map(|c| c.eyes.map(|e| e.angles))
+            .collect();
+        let apart = |a: &[[f64; 3]; 2], b: &[[f64; 3]; 2]| {
+            a.iter()
+                .flatten()
+                .zip(b.iter().flatten())
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0, f64::max)
+        };
+        assert!(
+            apart(&angles[0], &held) < 1e-4,
+            "{:?} vs {held:?}",
+            angles[0]
+        );
+        for w in angles.windows(2) {
+            assert!(apart(&w[0], &w[1]) < 1e-4, "{w:?}");
+        }
+        let h = beat(&mut svc);
+        assert_eq!(
+            (h.state, count(&h, counter::STARTED_FROM_MOTOR)),
+            (ProcState::Degraded as u32, 1)
+        );
+        assert_eq!(count(&h, counter::COMMANDS), 37);
+    }
+
+    #[test]
+    fn without_a_motor_state_it_starts_from_the_home_pose_once_the_wait_is_over() {
+        let (mut svc, now) = service_waiting(1_000 * MS);
+        let home = Fusion::new(&config(), Scheme::Okr).step_without_imu(0).eyes;
+        svc.tick(now.get());
+        now.set(now.get() + 999 * MS);
+        svc.tick(now.get());
+        assert!(svc.commands.is_empty());
+        now.set(now.get() + MS);
+        svc.tick(now.get());
+        assert_eq!(
+            svc.commands[0].eyes.map(|e| e.angles),
+            home.map(|e| e.angles)
+        );
+        let h = beat(&mut svc);
+        assert_eq!(
+            (h.state, count(&h, counter::STARTED_FROM_MOTOR)),
+            (ProcState::Degraded as u32, 0)
+        );
+        // A state that comes later changes nothing of how it started.
+        svc.motor_state(&holding([[0.3; 3]; 2], joint_status::ENABLED));
+        svc.tick(now.get() + 20 * MS);
+        assert_eq!(
+            svc.commands[1].eyes.map(|e| e.angles),
+            home.map(|e| e.angles)
+        );
     }
 
     #[test]

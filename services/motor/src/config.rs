@@ -325,4 +325,45 @@ pub(crate) mod tests {
             (-35f64.to_radians() * 85398.6).round() as i32
         );
     }
+
+    proptest::proptest! {
+        /// Every configuration that loads is safe to run: its limits are apart and in counts of either
+        /// sign, and the plan takes any target (far outside, at, between the limits) into them without a
+        /// panic. Values are drawn well past what the checks allow, so refusals are exercised too.
+        #[test]
+        fn every_motor_config_that_loads_plans_any_target_inside_its_limits(
+            log_cpr in -3.0f64..8.0,
+            min_deg in -200.0f64..200.0,
+            max_deg in -200.0f64..200.0,
+            home_deg in -200.0f64..200.0,
+            speed in 0u32..40_000,
+            accel in 0u32..40_000,
+            home in 0usize..3,
+            target in -1e9f64..1e9,
+        ) {
+            let t = toml(1, 115200)
+                .replace("counts_per_rad = 85398.6", &format!("counts_per_rad = {}", 10f64.powf(log_cpr)))
+                .replace("min_deg = -30", &format!("min_deg = {min_deg}"))
+                .replace("max_deg = 30", &format!("max_deg = {max_deg}"))
+                .replace("speed_rpm = 8000", &format!("speed_rpm = {speed}"))
+                .replace("accel_rev_s2 = 500", &format!("accel_rev_s2 = {accel}"))
+                + &format!("home = \"{}\"\nhome_deg = {home_deg}\n", ["current", "limit", "index"][home]);
+            let Ok(cfg) = parse::<MotorConfig>(&t, Path::new("m.toml")) else {
+                return Ok(());
+            };
+            let (lo, hi) = cfg.nodes[0].limit_counts();
+            proptest::prop_assert!(lo < 0 && hi > 0, "{lo} {hi}");
+            let _ = cfg.nodes[0].home_counts();
+            let mut plan = crate::plan::BusPlan::new(&cfg, BusBudget::new(&cfg).unwrap());
+            plan.set_movable(0, true);
+            for rad in [target, -target, 0.0, f64::MAX, f64::MIN, 1e-300] {
+                let mut targets = [None; JOINTS];
+                targets[0] = Some(rad);
+                let c = plan.cycle(&targets).unwrap();
+                for &(_, counts) in &c.sent {
+                    proptest::prop_assert!((lo..=hi).contains(&counts), "{rad} -> {counts}");
+                }
+            }
+        }
+    }
 }

@@ -2,7 +2,8 @@
 //!
 //! Sleeps in a WaitSet on the command listeners (with a deadline on the eye commands) and a heartbeat
 //! interval; what each wake-up does is `gaze_motor::service`. On SIGTERM it leaves the drives enabled,
-//! holding their last target.
+//! holding their last target. With `--safe-state` it only leaves every drive in that state and exits
+//! (`gaze_motor::safe_state`).
 
 use anyhow::Context;
 use clap::Parser;
@@ -13,6 +14,7 @@ use gaze_common::service_loop;
 use gaze_common::topics::{EYE_COMMAND, HEALTH, MOTOR_STATE, NECK_COMMAND};
 use gaze_motor::config::MotorConfig;
 use gaze_motor::driver::Driver;
+use gaze_motor::safe_state::{self, SafeState};
 use gaze_motor::service::{Inbox, MotorService, PROCESS};
 use iceoryx2::prelude::*;
 use std::path::PathBuf;
@@ -27,6 +29,9 @@ struct Args {
     /// Serial device, overriding the configuration's `port` (e.g. the emulator's RUN_DIR/motors.tty).
     #[arg(long)]
     port: Option<PathBuf>,
+    /// Leaves every drive in this state and exits (0 when each confirmed it); the bus must be free.
+    #[arg(long, value_enum)]
+    safe_state: Option<SafeState>,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -35,6 +40,9 @@ fn main() -> anyhow::Result<()> {
     let mut cfg: MotorConfig = gaze_common::config::load(&args.config)?;
     if let Some(p) = args.port {
         cfg.port = p;
+    }
+    if let Some(state) = args.safe_state {
+        return safe_state::run(&cfg, state);
     }
     let instance = Instance::from_env()?;
     let mut driver = Driver::open(&cfg)?;
@@ -64,16 +72,14 @@ fn main() -> anyhow::Result<()> {
     let beat_period = Duration::from_nanos(HEARTBEAT_PERIOD_NS);
     let run = service_loop::run(&ws, beat_period, &[&state_pub], |wake| {
         if wake.has_event_from(&g_eye) {
-            if let Some(c) = eye.newest()? {
-                svc.eye_commands(c, &mut eye)?;
-            }
+            svc.eye_commands(&mut eye)?;
         } else if wake.has_missed_deadline(&g_eye) {
             svc.missed_deadline()?;
         }
         if wake.has_event_from(&g_neck)
             && let Some(c) = neck.newest()?
         {
-            svc.neck_command(c)?;
+            svc.neck_command(c.value)?;
         }
         if wake.tick().is_some_and(|t| t.heartbeat) {
             svc.beat();

@@ -1,7 +1,9 @@
 //! The motor service's rules, between the bus and the drives: which command moves the motors, when they
 //! hold, how neck commands ride on eye cycles, and what is counted.
 //!
-//! Each eye command is one bus cycle. A neck command rides along with the next eye command while those flow,
+//! Eye commands are followed from one publisher, the current fusion, in increasing `seq`
+//! (`command::Gate`): the others are taken off the topic, counted and ignored, and do not keep the
+//! deadline from passing. Each eye command is one bus cycle. A neck command rides along with the next eye command while those flow,
 //! and gets a cycle of its own when they do not. A command is executed only while fresh: one that is stale
 //! on arrival, waited too long to ride along, or went stale before its bytes could be written is held and
 //! counted `stale`; one that was fresh when its write started but whose last byte went out past its
@@ -11,10 +13,12 @@
 //! Generic over the drives (`Drives`), the ports and the clock, so that the rules are tested without a
 //! serial line or a bus; the binary wires `Driver` and the bus to it.
 
-use crate::command::{Verdict, eye_targets, eye_verdict, neck_targets, neck_verdict};
+use crate::command::{
+    Admission, Gate, Verdict, eye_targets, eye_verdict, neck_targets, neck_verdict,
+};
 use crate::driver::{CycleReport, Driver, DriverError, DriverStats, Refused};
 use crate::log_limit::LogLimit;
-use gaze_common::bus::{BusError, Sub};
+use gaze_common::bus::{BusError, PublisherId, Received, Sub};
 use gaze_common::health::{HEARTBEAT_PERIOD_NS, Heartbeat};
 use gaze_common::msg::{
     EyeCommand, Health, JOINTS, JointState, MotorState, NeckCommand, ProcState, joint_status,
@@ -67,22 +71,35 @@ impl Drives for Driver {
     }
 }
 
-/// Commands waiting for the service: the eye commands are looked at again while a cycle reads positions.
+/// Commands waiting for the service, with their publishers: the eye commands are looked at again while a
+/// cycle reads positions.
 pub trait Inbox<T> {
     /// The next waiting command.
-    fn next(&mut self) -> Result<Option<T>, BusError>;
+    fn next(&mut self) -> Result<Option<Received<T>>, BusError>;
+    /// Consumes the wake-ups of the commands waiting (before taking them all).
+    fn clear_wakeups(&mut self);
+    /// Whether `publisher` still publishes on the topic (`Sub::has_publisher`).
+    fn has_publisher(&self, publisher: PublisherId) -> bool;
     /// The newest waiting command; the older ones (and their wake-ups) are dropped.
-    fn newest(&mut self) -> Result<Option<T>, BusError>;
+    fn newest(&mut self) -> Result<Option<Received<T>>, BusError> {
+        self.clear_wakeups();
+        let mut latest = None;
+        while let Some(c) = self.next()? {
+            latest = Some(c);
+        }
+        Ok(latest)
+    }
 }
 
 impl<T: Debug + ZeroCopySend + Copy + 'static> Inbox<T> for &Sub<T> {
-    fn next(&mut self) -> Result<Option<T>, BusError> {
-        self.receive()
+    fn next(&mut self) -> Result<Option<Received<T>>, BusError> {
+        self.receive_from()
     }
-    fn newest(&mut self) -> Result<Option<T>, BusError> {
-        let mut latest = None;
-        self.drain(|c| latest = Some(c))?;
-        Ok(latest)
+    fn clear_wakeups(&mut self) {
+        self.clear_events();
+    }
+    fn has_publisher(&self, publisher: PublisherId) -> bool {
+        Sub::has_publisher(self, publisher)
     }
 }
 
@@ -101,6 +118,7 @@ struct Counters {
     stale: u64,
     late_writes: u64,
     invalid: u64,
+    future: u64,
     clamped: u64,
     deadline_miss: u64,
     cycles: u64,
@@ -113,6 +131,7 @@ struct Counters {
 enum Hold {
     Stale,
     Invalid,
+    Future,
     NoCommands,
 }
 
@@ -137,14 +156,20 @@ pub struct MotorService<D, S, H, C> {
     clock: C,
     heartbeat: Heartbeat,
     counters: Counters,
+    /// Whose eye commands are followed.
+    gate: Gate,
     seq: u64,
     /// The latest fresh neck command, waiting for the next eye cycle.
     pending_neck: Option<NeckCommand>,
+    /// When the last eye command the gate admitted came.
     last_eye_ns: Option<u64>,
+    /// When the eye-command deadline last passed.
+    last_miss_ns: u64,
     hold: Option<Hold>,
     last_beat_ns: u64,
     stale_before_write_log: LogLimit,
     late_write_log: LogLimit,
+    ignored_log: LogLimit,
 }
 
 impl<D, S, H, C> MotorService<D, S, H, C>
@@ -164,23 +189,27 @@ where
             clock,
             heartbeat: Heartbeat::new(PROCESS),
             counters: Counters::default(),
+            // A fusion that has not commanded for a deadline is asked whether it is still there.
+            gate: Gate::new(deadline_ns),
             seq: 0,
             pending_neck: None,
             last_eye_ns: None,
+            last_miss_ns: 0,
             hold: None,
             last_beat_ns: 0,
             stale_before_write_log: LogLimit::new(LOG_PERIOD_NS),
             late_write_log: LogLimit::new(LOG_PERIOD_NS),
+            ignored_log: LogLimit::new(LOG_PERIOD_NS),
         }
     }
 
-    /// Runs the cycle for `c`, then for any newer command that arrived during its reads.
-    pub fn eye_commands(
-        &mut self,
-        c: EyeCommand,
-        eye: &mut impl Inbox<EyeCommand>,
-    ) -> Result<(), ServiceError> {
-        let mut next = Some(c);
+    /// Runs the cycle for the newest waiting eye command the gate admits, then for any newer one that
+    /// arrived during its reads.
+    pub fn eye_commands(&mut self, eye: &mut impl Inbox<EyeCommand>) -> Result<(), ServiceError> {
+        let mut next = self.newest_admitted(eye)?;
+        if next.is_none() {
+            self.hold_if_quiet()?;
+        }
         while let Some(c) = next.take() {
             next = self.eye_command(c, eye)?;
             // Commands faster than a bus cycle keep this loop busy: the heartbeat must not wait for it.
@@ -188,10 +217,35 @@ where
                 self.beat();
             }
             if next.is_some()
-                && let Some(newer) = eye.newest()?
+                && let Some(newer) = self.newest_admitted(eye)?
             {
                 next = Some(newer);
             }
+        }
+        Ok(())
+    }
+
+    /// Takes every waiting eye command off; returns the newest the gate admits.
+    fn newest_admitted(
+        &mut self,
+        eye: &mut impl Inbox<EyeCommand>,
+    ) -> Result<Option<EyeCommand>, BusError> {
+        eye.clear_wakeups();
+        let mut latest = None;
+        while let Some(c) =
+            next_admitted(&mut self.gate, &mut self.ignored_log, (self.clock)(), eye)?
+        {
+            latest = Some(c);
+        }
+        Ok(latest)
+    }
+
+    /// Only ignored eye commands came: they wake the service as commands do, so the WaitSet's deadline does
+    /// not pass; hold as if none had come once a deadline has passed since the last admitted one.
+    fn hold_if_quiet(&mut self) -> Result<(), DriverError> {
+        let since = self.last_eye_ns.unwrap_or(0).max(self.last_miss_ns);
+        if (self.clock)().saturating_sub(since) >= self.deadline_ns {
+            self.missed_deadline()?;
         }
         Ok(())
     }
@@ -233,6 +287,18 @@ where
                 self.set_hold(Some(Hold::Invalid));
                 motor_outcome::INVALID_HELD
             }
+            Verdict::Future(ahead) => {
+                self.counters.future += 1;
+                if self.hold != Some(Hold::Future) {
+                    tracing::warn!(
+                        seq = c.seq,
+                        ahead_ms = ahead as f64 / 1e6,
+                        "eye command stamped ahead of the clock: holding"
+                    );
+                }
+                self.set_hold(Some(Hold::Future));
+                motor_outcome::INVALID_HELD
+            }
         };
         let origin = Origin {
             t_ns: c.t_ns,
@@ -255,7 +321,7 @@ where
                 n.t_ns.saturating_add(self.deadline_ns)
             }
             // It was checked on arrival, so only its age can have changed: it waited too long.
-            Verdict::Stale(_) | Verdict::Invalid => {
+            Verdict::Stale(_) | Verdict::Future(_) | Verdict::Invalid => {
                 self.counters.stale += 1;
                 u64::MAX
             }
@@ -278,6 +344,10 @@ where
             }
             Verdict::Invalid => {
                 self.counters.invalid += 1;
+                motor_outcome::INVALID_HELD
+            }
+            Verdict::Future(_) => {
+                self.counters.future += 1;
                 motor_outcome::INVALID_HELD
             }
         };
@@ -303,6 +373,7 @@ where
     /// for an eye cycle.
     pub fn missed_deadline(&mut self) -> Result<(), DriverError> {
         self.counters.deadline_miss += 1;
+        self.last_miss_ns = (self.clock)();
         self.driver.watch()?;
         if self.hold.is_none() {
             tracing::warn!(
@@ -343,9 +414,12 @@ where
         mut eye: Option<&mut E>,
     ) -> Result<Option<EyeCommand>, DriverError> {
         let mut newer = None;
+        let (gate, ignored_log, clock) = (&mut self.gate, &mut self.ignored_log, &self.clock);
         let newer_command = || {
-            if newer.is_none() {
-                newer = eye.as_mut().and_then(|e| e.next().ok().flatten());
+            if newer.is_none()
+                && let Some(e) = eye.as_mut()
+            {
+                newer = next_admitted(gate, ignored_log, clock(), *e).ok().flatten();
             }
             newer.is_some()
         };
@@ -433,6 +507,9 @@ where
                 (counter::INVALID, c.invalid),
                 (counter::CLAMPED, c.clamped),
                 (counter::DEADLINE_MISS, c.deadline_miss),
+                (counter::FOREIGN, self.gate.foreign),
+                (counter::OUT_OF_ORDER, self.gate.out_of_order),
+                (counter::FUTURE, c.future),
                 (counter::NO_REPLY, d.no_reply),
                 (counter::FAULTS, d.faults),
                 (counter::GARBAGE, self.driver.garbage_lines() + d.unexpected),
@@ -452,14 +529,56 @@ where
     }
 }
 
+/// Takes eye commands off `eye` until one that `gate` admits, which it returns; the ignored are logged at
+/// most once per `LOG_PERIOD_NS` (they are counted by the gate).
+fn next_admitted(
+    gate: &mut Gate,
+    ignored_log: &mut LogLimit,
+    now: u64,
+    eye: &mut impl Inbox<EyeCommand>,
+) -> Result<Option<EyeCommand>, BusError> {
+    while let Some(r) = eye.next()? {
+        let seq = r.value.seq;
+        match gate.admit(r.publisher, seq, now, |p| eye.has_publisher(p)) {
+            Admission::Admit => return Ok(Some(r.value)),
+            Admission::Switch => {
+                tracing::info!(pid = ?r.pid, seq, "following the eye commands of a new publisher");
+                return Ok(Some(r.value));
+            }
+            Admission::Foreign => {
+                if let Some(n) = ignored_log.hit(now) {
+                    tracing::warn!(
+                        pid = ?r.pid,
+                        since_last_log = n,
+                        "eye command of a second publisher: ignored"
+                    );
+                }
+            }
+            Admission::OutOfOrder => {
+                if let Some(n) = ignored_log.hit(now) {
+                    tracing::warn!(
+                        seq,
+                        since_last_log = n,
+                        "eye command whose seq did not increase: ignored"
+                    );
+                }
+            }
+        }
+    }
+    Ok(None)
+}
+
 /// The inbox of a cycle that no eye command may cut short (a neck command's own cycle).
 enum NoInbox {}
 
 impl Inbox<EyeCommand> for NoInbox {
-    fn next(&mut self) -> Result<Option<EyeCommand>, BusError> {
+    fn next(&mut self) -> Result<Option<Received<EyeCommand>>, BusError> {
         match *self {}
     }
-    fn newest(&mut self) -> Result<Option<EyeCommand>, BusError> {
+    fn clear_wakeups(&mut self) {
+        match *self {}
+    }
+    fn has_publisher(&self, _: PublisherId) -> bool {
         match *self {}
     }
 }
@@ -475,16 +594,43 @@ mod tests {
     const DEADLINE: u64 = 40_000_000;
     const MS: u64 = 1_000_000;
 
-    /// Eye commands waiting, shared with the script so that it can deliver one during a cycle's reads.
-    #[derive(Clone, Default)]
-    struct Queue(Rc<RefCell<VecDeque<EyeCommand>>>);
+    /// The publisher of the tests' eye commands, unless one says otherwise.
+    const FUSION: PublisherId = 1;
+
+    /// Eye commands waiting, shared with the script so that it can deliver one during a cycle's reads; and
+    /// the publishers still on the topic.
+    #[derive(Clone)]
+    struct Queue {
+        waiting: Rc<RefCell<VecDeque<Received<EyeCommand>>>>,
+        publishers: Rc<RefCell<Vec<PublisherId>>>,
+    }
+
+    impl Default for Queue {
+        fn default() -> Self {
+            Self {
+                waiting: Rc::default(),
+                publishers: Rc::new(RefCell::new(vec![FUSION])),
+            }
+        }
+    }
+
+    impl Queue {
+        fn push(&self, publisher: PublisherId, c: EyeCommand) {
+            self.waiting.borrow_mut().push_back(Received {
+                publisher,
+                pid: None,
+                value: c,
+            });
+        }
+    }
 
     impl Inbox<EyeCommand> for Queue {
-        fn next(&mut self) -> Result<Option<EyeCommand>, BusError> {
-            Ok(self.0.borrow_mut().pop_front())
+        fn next(&mut self) -> Result<Option<Received<EyeCommand>>, BusError> {
+            Ok(self.waiting.borrow_mut().pop_front())
         }
-        fn newest(&mut self) -> Result<Option<EyeCommand>, BusError> {
-            Ok(self.0.borrow_mut().drain(..).next_back())
+        fn clear_wakeups(&mut self) {}
+        fn has_publisher(&self, publisher: PublisherId) -> bool {
+            self.publishers.borrow().contains(&publisher)
         }
     }
 
@@ -542,8 +688,8 @@ mod tests {
                 Outcome::WrittenLate(by) => fresh_until_ns + by,
                 Outcome::Written => start,
             };
-            if let Some(batch) = self.arriving.pop_front() {
-                self.inbox.0.borrow_mut().extend(batch);
+            for c in self.arriving.pop_front().into_iter().flatten() {
+                self.inbox.push(FUSION, c);
             }
             let cut_short = newer_command();
             self.now.set(start + self.cycle_ns);
@@ -618,8 +764,14 @@ mod tests {
         }
 
         fn eye(&mut self, c: EyeCommand) {
+            self.eye_from(FUSION, c);
+        }
+
+        /// `c` arrives from `publisher`.
+        fn eye_from(&mut self, publisher: PublisherId, c: EyeCommand) {
+            self.inbox.push(publisher, c);
             let mut inbox = self.inbox.clone();
-            self.svc.eye_commands(c, &mut inbox).unwrap();
+            self.svc.eye_commands(&mut inbox).unwrap();
         }
 
         fn asked(&self) -> &[Asked] {
@@ -901,5 +1053,103 @@ mod tests {
         );
         r.eye(eye(2, r.now(), 0.1));
         assert_eq!(r.states().len(), 1, "published again once it is done");
+    }
+
+    const SPOOF: PublisherId = 2;
+
+    #[test]
+    fn a_second_publishers_commands_never_reach_the_drives_and_are_counted() {
+        let mut r = Rig::new();
+        r.inbox.publishers.borrow_mut().push(SPOOF);
+        r.eye(eye(1, r.now(), 0.1));
+        r.eye_from(SPOOF, eye(2, r.now(), 0.5));
+        // Both waiting at once: only the followed publisher's runs, even when the other's is newer.
+        r.inbox.push(FUSION, eye(2, r.now(), 0.2));
+        r.eye_from(SPOOF, eye(3, r.now(), 0.5));
+        assert_eq!(r.asked().len(), 2);
+        assert!(r.asked().iter().all(|a| a.targets[3] != Some(0.5)));
+        assert_eq!(r.asked()[1].targets[3], Some(0.2));
+        let seqs: Vec<u64> = r.states().iter().map(|s| s.command_seq).collect();
+        assert_eq!(seqs, [1, 2]);
+        let h = r.beat();
+        assert_eq!(
+            (count(&h, counter::FOREIGN), count(&h, counter::COMMANDS)),
+            (2, 2)
+        );
+        assert_eq!(h.state, ProcState::Running as u32);
+    }
+
+    #[test]
+    fn an_old_or_repeated_seq_is_not_written_and_is_counted() {
+        let mut r = Rig::new();
+        r.eye(eye(5, r.now(), 0.1));
+        r.eye(eye(5, r.now(), 0.3));
+        r.eye(eye(4, r.now(), 0.3));
+        assert_eq!(r.asked().len(), 1, "no cycle for either");
+        r.eye(eye(6, r.now(), 0.2));
+        assert_eq!(r.asked()[1].targets[3], Some(0.2));
+        assert_eq!(count(&r.beat(), counter::OUT_OF_ORDER), 2);
+    }
+
+    #[test]
+    fn a_command_stamped_ahead_of_the_clock_is_held_and_counted() {
+        let mut r = Rig::new();
+        r.eye(eye(1, r.now() + 2 * MS, 0.1));
+        assert!(r.asked()[0].targets.iter().all(Option::is_none));
+        assert_eq!(r.states()[0].outcome, motor_outcome::INVALID_HELD);
+        r.svc.neck_command(neck(1, r.now() + 2 * MS, 0.3)).unwrap();
+        assert!(r.asked().iter().all(|a| a.targets[0].is_none()));
+        let h = r.beat();
+        assert_eq!(
+            (count(&h, counter::FUTURE), count(&h, counter::INVALID)),
+            (2, 0)
+        );
+        assert_eq!(h.state, ProcState::Degraded as u32);
+        // A millisecond ahead is the same clock read a moment apart: executed.
+        r.eye(eye(2, r.now() + MS, 0.2));
+        assert_eq!(r.asked().last().unwrap().targets[3], Some(0.2));
+    }
+
+    #[test]
+    fn commands_of_a_second_publisher_alone_do_not_keep_the_motors_from_holding() {
+        let mut r = Rig::new();
+        r.inbox.publishers.borrow_mut().push(SPOOF);
+        r.eye(eye(1, r.now(), 0.1));
+        // Fusion stops; another publisher keeps waking the service every 10 ms for 200 ms.
+        for k in 0..20 {
+            r.advance(10 * MS);
+            r.eye_from(SPOOF, eye(100 + k, r.now(), 0.5));
+        }
+        assert_eq!(r.asked().len(), 1, "nothing of it ran");
+        let h = r.beat();
+        assert_eq!(h.state, ProcState::Degraded as u32, "holding");
+        // One miss per deadline without a command, as the WaitSet's deadline would count them.
+        assert_eq!(count(&h, counter::DEADLINE_MISS), 200 / 40);
+        assert_eq!(
+            r.svc.driver.watches, 5,
+            "the drives are watched while holding"
+        );
+    }
+
+    #[test]
+    fn once_the_followed_publisher_is_gone_the_next_one_is_followed() {
+        let mut r = Rig::new();
+        r.eye(eye(900, r.now(), 0.1));
+        // It dies (its node cleaned up) and a new fusion starts, counting from 1.
+        r.inbox.publishers.borrow_mut().retain(|&p| p != FUSION);
+        r.inbox.publishers.borrow_mut().push(SPOOF);
+        r.advance(DEADLINE);
+        r.eye_from(SPOOF, eye(1, r.now(), 0.2));
+        assert_eq!(r.asked()[1].targets[3], Some(0.2));
+        r.eye_from(SPOOF, eye(2, r.now(), 0.3));
+        assert_eq!(r.asked()[2].targets[3], Some(0.3));
+        let h = r.beat();
+        assert_eq!(
+            (
+                count(&h, counter::FOREIGN),
+                count(&h, counter::OUT_OF_ORDER)
+            ),
+            (0, 0)
+        );
     }
 }

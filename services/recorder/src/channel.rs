@@ -112,6 +112,19 @@ macro_rules! channels {
 }
 gaze_common::for_each_message!(channels);
 
+impl Record {
+    /// Which publisher's `seq` this message continues (`crate::loss::SeqGaps`): every process heartbeats
+    /// with its own, and two trackers publish observations during a swap; other topics have one publisher
+    /// at a time.
+    pub fn stream(&self) -> u64 {
+        match self {
+            Record::Health(h) => u64::from(h.pid),
+            Record::Target(t) => u64::from(t.tracker_id),
+            _ => 0,
+        }
+    }
+}
+
 impl Channel {
     pub fn index(self) -> usize {
         self as usize

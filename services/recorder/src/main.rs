@@ -1,5 +1,6 @@
 //! `gaze-recorder [record] [--out FILE]` records the instance named by `GAZE_INSTANCE` until SIGTERM;
-//! `gaze-recorder report RUN.mcap [--out DIR]` writes metrics.json and plots from a recording.
+//! `gaze-recorder report RUN.mcap… | RUN_DIR [--out DIR]` writes metrics.json and plots from the
+//! recordings of a run.
 
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
@@ -7,7 +8,9 @@ use gaze_common::bus::Instance;
 use gaze_recorder::recorder::{RecordOptions, record};
 use gaze_recorder::report::{StabilizationSpec, write_report};
 use gaze_recorder::summary;
+use gaze_recorder::writer::Durability;
 use std::path::PathBuf;
+use std::time::Duration;
 
 #[derive(Parser)]
 #[command(
@@ -25,11 +28,13 @@ struct Cli {
 enum Command {
     /// Record until SIGTERM/SIGINT (the default).
     Record(RecordArgs),
-    /// Write metrics.json and PNG plots from a recording.
+    /// Write metrics.json and PNG plots from the recordings of a run.
     Report {
-        /// The recording (.mcap).
-        recording: PathBuf,
-        /// Output directory (default: the recording's directory).
+        /// The run's recordings (.mcap, a restarted recorder writes a new one), or its run directory (the
+        /// recordings of its latest run are taken).
+        #[arg(required = true)]
+        recordings: Vec<PathBuf>,
+        /// Output directory (default: the run directory, or the first recording's directory).
         #[arg(long)]
         out: Option<PathBuf>,
         /// Simulated seconds of transient before the stabilization figures count.
@@ -72,6 +77,14 @@ struct RecordArgs {
     /// Records the writer may fall behind by before the recorder drops (and counts) them.
     #[arg(long, default_value_t = 4096)]
     queue: usize,
+    /// A record is handed to the kernel (its chunk closed) at most this long after it is written: what a
+    /// kill -9 can lose.
+    #[arg(long, default_value_t = 1000)]
+    flush_ms: u64,
+    /// Flushed data is put on the disk (sync_data) at most this long after the flush: what a power cut
+    /// can lose beyond that.
+    #[arg(long, default_value_t = 5000)]
+    sync_ms: u64,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -81,7 +94,7 @@ fn main() -> anyhow::Result<()> {
         None => run_record(cli.record),
         Some(Command::Record(args)) => run_record(args),
         Some(Command::Report {
-            recording,
+            recordings,
             out,
             steady_from,
             freq,
@@ -89,10 +102,15 @@ fn main() -> anyhow::Result<()> {
             baseline_rms_deg,
         }) => {
             let out = out.unwrap_or_else(|| {
-                recording
-                    .parent()
-                    .map(PathBuf::from)
-                    .unwrap_or_else(|| PathBuf::from("."))
+                let first = &recordings[0];
+                if first.is_dir() {
+                    first.clone()
+                } else {
+                    first
+                        .parent()
+                        .filter(|d| !d.as_os_str().is_empty())
+                        .map_or_else(|| PathBuf::from("."), PathBuf::from)
+                }
             });
             let spec = StabilizationSpec {
                 steady_from_s: steady_from,
@@ -100,7 +118,7 @@ fn main() -> anyhow::Result<()> {
                 axis: axis.joint(),
                 baseline_rms_deg,
             };
-            let m = write_report(&recording, &out, &spec)?;
+            let m = write_report(&recordings, &out, &spec)?;
             summary::print(&m, &out);
             Ok(())
         }
@@ -114,6 +132,13 @@ fn run_record(args: RecordArgs) -> anyhow::Result<()> {
         args.frame_hz >= 0.0 && args.frame_hz.is_finite(),
         "--frame-hz must be ≥ 0"
     );
+    anyhow::ensure!(args.flush_ms > 0, "--flush-ms must be at least 1 (got 0)");
+    anyhow::ensure!(
+        args.sync_ms >= args.flush_ms,
+        "--sync-ms must be at least --flush-ms (got {} < {}): only flushed data can be synced",
+        args.sync_ms,
+        args.flush_ms
+    );
     let out = args.out.unwrap_or_else(|| {
         let secs = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
@@ -124,8 +149,19 @@ fn run_record(args: RecordArgs) -> anyhow::Result<()> {
         out: out.clone(),
         frame_hz: args.frame_hz,
         queue_capacity: args.queue,
+        durability: Durability {
+            flush_every: Duration::from_millis(args.flush_ms),
+            sync_every: Duration::from_millis(args.sync_ms),
+        },
     };
     let s = record(&instance, &opts).with_context(|| format!("recording to {}", out.display()))?;
-    tracing::info!(received = s.received, written = s.written, dropped = s.dropped, out = %s.path.display(), "recording finished");
+    tracing::info!(
+        received = s.received,
+        written = s.written,
+        seq_gaps = s.loss.seq_gaps,
+        dropped = s.loss.queue_dropped,
+        out = %s.path.display(),
+        "recording finished"
+    );
     Ok(())
 }

@@ -1,8 +1,9 @@
 //! The bounded hand-off from the receiving thread to the writer thread.
 //!
 //! The receiving thread must keep up with the bus whatever the disk does, so it never waits here: when the
-//! writer falls behind and the queue is full, the record is dropped and counted. Only the recording loses
-//! data; the publishers never see the recorder (it is one more subscriber with safe overflow).
+//! writer falls behind and the queue is full, the record is dropped (the caller counts it, per channel:
+//! `crate::loss`). Only the recording loses data; the publishers never see the recorder (it is one more
+//! subscriber with safe overflow).
 
 use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
 
@@ -10,7 +11,6 @@ use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
 #[derive(Debug)]
 pub struct DropQueue<T> {
     tx: SyncSender<T>,
-    dropped: u64,
     writer_gone: bool,
 }
 
@@ -20,7 +20,6 @@ pub fn drop_queue<T>(capacity: usize) -> (DropQueue<T>, Receiver<T>) {
     (
         DropQueue {
             tx,
-            dropped: 0,
             writer_gone: false,
         },
         rx,
@@ -28,25 +27,17 @@ pub fn drop_queue<T>(capacity: usize) -> (DropQueue<T>, Receiver<T>) {
 }
 
 impl<T> DropQueue<T> {
-    /// Queues `item` without waiting; returns false (and counts a drop) when full or when the writer is gone.
+    /// Queues `item` without waiting; returns false (the item is dropped) when full or when the writer is
+    /// gone.
     pub fn push(&mut self, item: T) -> bool {
         match self.tx.try_send(item) {
             Ok(()) => true,
-            Err(TrySendError::Full(_)) => {
-                self.dropped += 1;
-                false
-            }
+            Err(TrySendError::Full(_)) => false,
             Err(TrySendError::Disconnected(_)) => {
-                self.dropped += 1;
                 self.writer_gone = true;
                 false
             }
         }
-    }
-
-    /// Records dropped so far.
-    pub fn dropped(&self) -> u64 {
-        self.dropped
     }
 
     /// The writer thread has ended (its error is logged there); everything pushed since is dropped.
@@ -61,7 +52,7 @@ mod tests {
     use std::time::{Duration, Instant};
 
     #[test]
-    fn a_full_queue_drops_and_counts_instead_of_blocking() {
+    fn a_full_queue_drops_instead_of_blocking() {
         let (mut q, rx) = drop_queue(4);
         let start = Instant::now();
         let accepted: Vec<bool> = (0..10).map(|i| q.push(i)).collect();
@@ -73,22 +64,19 @@ mod tests {
                 true, true, true, true, false, false, false, false, false, false
             ]
         );
-        assert_eq!(q.dropped(), 6);
         assert!(!q.writer_gone());
         // The writer gets the oldest records, in order; once it catches up, pushes succeed again.
         let got: Vec<i32> = rx.try_iter().collect();
         assert_eq!(got, [0, 1, 2, 3]);
         assert!(q.push(10));
         assert_eq!(rx.recv().unwrap(), 10);
-        assert_eq!(q.dropped(), 6);
     }
 
     #[test]
-    fn a_dead_writer_counts_drops_and_says_so() {
+    fn a_dead_writer_drops_and_says_so() {
         let (mut q, rx) = drop_queue(4);
         drop(rx);
         assert!(!q.push(1));
         assert!(q.writer_gone());
-        assert_eq!(q.dropped(), 1);
     }
 }

@@ -4,15 +4,19 @@
 //! must cost the control path nothing. `POLL_PERIOD` is well inside the shortest span the subscriber
 //! buffers hold (2 frames at 30 fps, 8 commands at 120 Hz: 66 ms).
 //!
-//! The receiving thread copies each sample out of shared memory, counts it, and hands it to the writer
-//! thread through a `DropQueue`. Camera frames are recorded at a reduced rate (they are 150 kB–1.8 MB each);
-//! the others are recorded in full. SIGTERM/SIGINT end the WaitSet; the queue is then closed and the writer
-//! finishes the MCAP file (summary and index) before the process exits.
+//! The receiving thread copies each sample out of shared memory, counts it, follows its publisher's `seq`
+//! (a skipped one is a loss: `crate::loss`), and hands it to the writer thread through a `DropQueue`.
+//! Camera frames are recorded at a reduced rate (they are 150 kB–1.8 MB each); the others are recorded in
+//! full. The writer flushes and syncs as `Durability` says, so a kill -9 loses at most the last
+//! `flush_every`. SIGTERM/SIGINT end the WaitSet; the queue is then closed and the writer finishes the MCAP
+//! file (summary and index) before the process exits. Each start writes a new file (`create_recording`).
 
 use crate::channel::{Channel, Record};
-use crate::live::LiveStats;
+use crate::live::{LIVE_COUNTERS, LiveStats};
+use crate::loss::{ChannelLoss, SeqGaps};
 use crate::queue::{DropQueue, drop_queue};
-use crate::writer::{self, McapSink, WriteError};
+use crate::run_id;
+use crate::writer::{self, Durability, McapSink, Shared, WriteError};
 use gaze_common::bus::{Bus, BusError, Instance, Ipc, PolledSub, Pub};
 use gaze_common::clock::now_ns;
 use gaze_common::health::Heartbeat;
@@ -21,7 +25,8 @@ use gaze_common::service_loop;
 use gaze_common::topics::{HEALTH, Message};
 use iceoryx2::prelude::*;
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::Duration;
 
 /// The process name on the bus and in heartbeats.
@@ -49,16 +54,17 @@ pub struct RecordOptions {
     pub frame_hz: f64,
     /// Records the writer may fall behind by before the recorder drops.
     pub queue_capacity: usize,
+    pub durability: Durability,
 }
 
 /// What a recording session did, for the log line at exit.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct RecordSummary {
-    /// Where the recording went (see `free_path`).
+    /// Where the recording went (see `writer::create_recording`).
     pub path: PathBuf,
     pub received: u64,
     pub written: u64,
-    pub dropped: u64,
+    pub loss: ChannelLoss,
 }
 
 /// Lets a camera frame through at most once per `period_ns` of frame time.
@@ -95,6 +101,8 @@ impl FrameThrottle {
 struct Receiver {
     queue: DropQueue<Record>,
     stats: LiveStats,
+    gaps: SeqGaps,
+    shared: Arc<Shared>,
     throttles: [FrameThrottle; 2],
     heartbeat: Heartbeat,
     health: Pub<Health>,
@@ -102,16 +110,34 @@ struct Receiver {
 
 impl Receiver {
     fn take(&mut self, record: Record) {
-        self.stats.count(record.channel());
+        let channel = record.channel();
+        self.stats.count(channel);
+        self.count_gaps(channel, record.stream(), record.seq());
         if let Record::MotorState(m) = &record {
             self.stats.motor_state(m);
         }
-        self.queue.push(record);
+        self.push(record);
+    }
+
+    fn count_gaps(&mut self, channel: Channel, stream: u64, seq: u64) {
+        let skipped = self.gaps.observe(channel, stream, seq);
+        self.shared.loss.add_gaps(channel, skipped);
+    }
+
+    fn push(&mut self, record: Record) {
+        let channel = record.channel();
+        if !self.queue.push(record) {
+            self.shared.loss.add_dropped(channel);
+        }
+    }
+
+    fn counters(&mut self, now: u64) -> [(&'static str, u64); LIVE_COUNTERS] {
+        let loss = self.shared.loss.snapshot().total();
+        self.stats.counters(now, loss, self.shared.flushed_log_ns())
     }
 
     fn beat(&mut self) {
-        let now = now_ns();
-        let counters = self.stats.counters(now, self.queue.dropped());
+        let counters = self.counters(now_ns());
         // A recorder whose writer died still runs (and still costs the pipeline nothing) but records nothing.
         let state = if self.queue.writer_gone() {
             ProcState::Degraded
@@ -150,38 +176,38 @@ macro_rules! message_sources {
 }
 gaze_common::for_each_message!(message_sources);
 
-/// `path`, or if that exists (a recorder restarted by the supervisor), the first free `<stem>-N.<ext>`:
-/// a restart must not overwrite the recording of the run so far.
-pub fn free_path(path: &Path) -> PathBuf {
-    if !path.exists() {
-        return path.to_path_buf();
-    }
-    let stem = path.file_stem().unwrap_or_default().to_string_lossy();
-    let ext = path
-        .extension()
-        .map_or(String::new(), |e| format!(".{}", e.to_string_lossy()));
-    (1..)
-        .map(|n| path.with_file_name(format!("{stem}-{n}{ext}")))
-        .find(|p| !p.exists())
-        .expect("some index is free")
-}
-
-/// Records the instance until SIGTERM/SIGINT, then finishes the file (at `free_path(out)`).
+/// Records the instance until SIGTERM/SIGINT into a new file at `opts.out` (or beside it:
+/// `writer::create_recording`), then finishes the file.
 pub fn record(instance: &Instance, opts: &RecordOptions) -> Result<RecordSummary, RecordError> {
     let bus = Bus::open(instance, PROCESS)?;
-    let metadata = BTreeMap::from([
+    let mut metadata = BTreeMap::from([
         ("instance".to_string(), instance.name().to_string()),
         ("clock".to_string(), "CLOCK_MONOTONIC ns".to_string()),
-        ("start_ns".to_string(), now_ns().to_string()),
+        (writer::START_NS.to_string(), now_ns().to_string()),
         ("frame_hz".to_string(), opts.frame_hz.to_string()),
+        (
+            "flush_ms".to_string(),
+            opts.durability.flush_every.as_millis().to_string(),
+        ),
+        (
+            "sync_ms".to_string(),
+            opts.durability.sync_every.as_millis().to_string(),
+        ),
     ]);
-    let out = free_path(&opts.out);
-    let sink = McapSink::create(&out, &metadata)?;
+    if let Some(run) = run_id::of_this_process() {
+        metadata.insert(writer::RUN.to_string(), run);
+    }
+    let (sink, out) = McapSink::create(&opts.out, &metadata)?;
+    let shared = Arc::new(Shared::default());
     let (queue, rx) = drop_queue(opts.queue_capacity);
-    let writer = std::thread::Builder::new()
-        .name("mcap-writer".into())
-        .spawn(move || writer::run(sink, rx))
-        .map_err(|e| RecordError::WaitSet(format!("spawn writer: {e}")))?;
+    let writer = {
+        let shared = Arc::clone(&shared);
+        let durability = opts.durability;
+        std::thread::Builder::new()
+            .name("mcap-writer".into())
+            .spawn(move || writer::run(sink, rx, durability, &shared))
+            .map_err(|e| RecordError::WaitSet(format!("spawn writer: {e}")))?
+    };
 
     let sources = message_sources(&bus)?;
     let cameras = [
@@ -191,6 +217,8 @@ pub fn record(instance: &Instance, opts: &RecordOptions) -> Result<RecordSummary
     let mut rx_state = Receiver {
         queue,
         stats: LiveStats::new(),
+        gaps: SeqGaps::new(),
+        shared: Arc::clone(&shared),
         throttles: [FrameThrottle::new(opts.frame_hz); 2],
         heartbeat: Heartbeat::new(PROCESS),
         health: bus.publisher(&HEALTH)?,
@@ -211,10 +239,12 @@ pub fn record(instance: &Instance, opts: &RecordOptions) -> Result<RecordSummary
             source.drain_into(r)?;
         }
         for (eye, cam) in Eye::BOTH.into_iter().zip(&cameras) {
+            let channel = Channel::camera(eye);
             cam.drain(|header, pixels| {
-                r.stats.count(Channel::camera(eye));
+                r.stats.count(channel);
+                r.count_gaps(channel, 0, header.seq);
                 if r.throttles[eye.index()].take(header.t_ns) {
-                    r.queue.push(Record::Frame {
+                    r.push(Record::Frame {
                         eye,
                         header: *header,
                         pixels: pixels.to_vec(),
@@ -224,26 +254,22 @@ pub fn record(instance: &Instance, opts: &RecordOptions) -> Result<RecordSummary
         }
         Ok(())
     });
-    let summary_received: u64 = Channel::ALL
+    let received: u64 = Channel::ALL
         .iter()
         .map(|&c| rx_state.stats.received(c))
         .sum();
-    let dropped = rx_state.queue.dropped();
-    let final_beat = rx_state.heartbeat.beat(
-        ProcState::Stopped,
-        0,
-        &rx_state.stats.counters(now_ns(), dropped),
-    );
+    let counters = rx_state.counters(now_ns());
+    let final_beat = rx_state.heartbeat.beat(ProcState::Stopped, 0, &counters);
     let _ = rx_state.health.send(final_beat);
-    // Closing the queue ends the writer's loop; it then writes the summary.
+    // Closing the queue ends the writer's loop; it then writes the last loss counts and the summary.
     drop(rx_state);
     let written = writer.join().map_err(|_| RecordError::WriterPanicked)??;
     result?;
     Ok(RecordSummary {
         path: out,
-        received: summary_received,
+        received,
         written,
-        dropped,
+        loss: shared.loss.snapshot().total(),
     })
 }
 
@@ -262,19 +288,6 @@ mod tests {
         assert!(kept.windows(2).all(|w| w[1] - w[0] >= 500_000_000));
         // A camera restart (time goes back) is recorded at once.
         assert!(t.take(10));
-    }
-
-    #[test]
-    fn a_restarted_recorder_does_not_overwrite_the_last_recording() {
-        let dir = std::env::temp_dir().join(format!("gaze-free-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let p = dir.join("run.mcap");
-        assert_eq!(free_path(&p), p);
-        std::fs::write(&p, b"x").unwrap();
-        assert_eq!(free_path(&p), dir.join("run-1.mcap"));
-        std::fs::write(dir.join("run-1.mcap"), b"x").unwrap();
-        assert_eq!(free_path(&p), dir.join("run-2.mcap"));
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -1,13 +1,16 @@
-//! `gaze-recorder report RUN.mcap`: reads a recording back into time series and writes `metrics.json` and
-//! the plots (`gaze_eval::plots::recording`).
+//! `gaze-recorder report RUN.mcap… | RUN_DIR`: reads the recordings of a run back into time series
+//! (`crate::read`) and writes `metrics.json` and the plots (`gaze_eval::plots::recording`).
 //!
-//! What is computed here is what the recording alone says: rates, wire-to-wire latency, mode changes,
-//! restarts, the gaze error series. The stabilization figures (residual RMS, gain and phase, residual
-//! ratio) are defined once, in `gaze_eval::metrics`, and computed by it on the recorded `truth` (the same
-//! code the offline experiments use). A residual ratio needs the eyes-fixed run of the same stimulus: pass
-//! its residual RMS (`StabilizationSpec::baseline_rms_deg`), else the ratio is `null`.
+//! What is computed here is what the recordings alone say: rates, wire-to-wire latency, mode changes,
+//! restarts, the gaze error series, what each file covers and what the recording lacks (`crate::loss`).
+//! The stabilization figures (residual RMS, gain and phase, residual ratio) are defined once, in
+//! `gaze_eval::metrics`, and computed by it on the recorded `truth` (the same code the offline experiments
+//! use). A residual ratio needs the eyes-fixed run of the same stimulus: pass its residual RMS
+//! (`StabilizationSpec::baseline_rms_deg`), else the ratio is `null`.
 
 use crate::channel::Channel;
+use crate::loss::ChannelLoss;
+use crate::read::{self, ChannelStats, ReadError};
 use gaze_common::msg::{Truth, motor_outcome};
 use gaze_eval::metrics::{MetricsSpec, compute};
 use gaze_eval::percentiles::Percentiles;
@@ -17,22 +20,19 @@ use gaze_eval::plots::{
 use serde::Serialize;
 use serde_json::Value;
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ReportError {
+    #[error(transparent)]
+    Read(#[from] ReadError),
     #[error("{path}: {source}")]
     Io {
         path: String,
         source: std::io::Error,
     },
-    #[error("{path}: not a readable MCAP file: {source}")]
-    Mcap {
-        path: String,
-        source: mcap::McapError,
-    },
-    #[error("{path}: the recording has no messages")]
-    Empty { path: String },
+    #[error("{paths}: the recording has no messages")]
+    Empty { paths: String },
     #[error(transparent)]
     Plot(#[from] PlotError),
     #[error("json: {0}")]
@@ -54,14 +54,39 @@ pub struct Restart {
     pub new_pid: u64,
 }
 
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct ChannelStats {
-    pub count: u64,
-    pub first_ns: u64,
-    pub last_ns: u64,
+/// One file of the run: what it covers and what it says it lacks.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FileMetrics {
+    pub path: String,
+    pub run: Option<String>,
+    /// Its first and last message's log time (CLOCK_MONOTONIC ns, as `t_ns` on the bus).
+    pub first_ns: Option<u64>,
+    pub last_ns: Option<u64>,
+    pub messages: u64,
+    /// The recorder finished it; otherwise it was cut (a kill) and read up to its last complete chunk.
+    pub finished: bool,
+    pub cut: Option<String>,
+    /// Its last loss record; null in a file that has none (cut before its first flush, or older).
+    pub loss: Option<BTreeMap<String, ChannelLoss>>,
 }
 
-/// A recording, read back.
+impl FileMetrics {
+    fn of(f: &read::FileContents) -> Self {
+        let span = f.span_ns();
+        FileMetrics {
+            path: f.path.display().to_string(),
+            run: f.run.clone(),
+            first_ns: span.map(|s| s.0),
+            last_ns: span.map(|s| s.1),
+            messages: f.channels.values().map(|c| c.count).sum(),
+            finished: f.finished,
+            cut: f.cut.clone(),
+            loss: f.loss.clone(),
+        }
+    }
+}
+
+/// The recordings of a run, read back.
 #[derive(Debug, Clone, Default)]
 pub struct Recording {
     pub t0_ns: u64,
@@ -76,57 +101,56 @@ pub struct Recording {
     pub motor_outcomes: BTreeMap<&'static str, u64>,
     pub mode_changes: Vec<ModeChange>,
     pub restarts: Vec<Restart>,
-    /// The recorder's own drop counter at the end of the recording.
-    pub recorder_dropped: Option<u64>,
-    /// Why reading stopped before the end of the file (a recording cut short), if it did.
-    pub truncated: Option<String>,
+    /// The files, in the order they were recorded.
+    pub files: Vec<FileMetrics>,
+    /// Recordings of other runs in a directory given.
+    pub skipped: Vec<PathBuf>,
+    /// What the recording lacks, by topic, summed over the files' last loss records; `None` when no
+    /// file has one.
+    pub loss: Option<BTreeMap<String, ChannelLoss>>,
 }
 
 impl Recording {
-    pub fn read(path: &Path) -> Result<Self, ReportError> {
-        let p = || path.display().to_string();
-        let bytes = std::fs::read(path).map_err(|source| ReportError::Io { path: p(), source })?;
-        let mut rec = Recording::default();
+    /// Reads the recordings of one run (`read::read_run`).
+    pub fn read(paths: &[PathBuf]) -> Result<Self, ReportError> {
+        let run = read::read_run(paths)?;
+        let mut rec = Recording {
+            files: run.files.iter().map(FileMetrics::of).collect(),
+            skipped: run.skipped,
+            ..Default::default()
+        };
         let mut messages = Vec::new();
-        let stream = mcap::MessageStream::new(&bytes)
-            .map_err(|source| ReportError::Mcap { path: p(), source })?;
-        for m in stream {
-            let m = match m {
-                Ok(m) => m,
-                // A recorder that was killed leaves a file cut short: report what is complete.
-                Err(e) if !rec.channels.is_empty() => {
-                    tracing::warn!("{}: read stopped early: {e}", p());
-                    rec.truncated = Some(e.to_string());
-                    break;
+        for f in run.files {
+            for (topic, s) in &f.channels {
+                rec.channels.entry(topic.clone()).or_default().merge(s);
+            }
+            if let Some(l) = &f.loss {
+                let sum = rec.loss.get_or_insert_with(BTreeMap::new);
+                for (topic, c) in l {
+                    sum.entry(topic.clone()).or_default().add(*c);
                 }
-                Err(source) => return Err(ReportError::Mcap { path: p(), source }),
-            };
-            let s = rec.channels.entry(m.channel.topic.clone()).or_default();
-            if s.count == 0 {
-                s.first_ns = m.log_time;
             }
-            s.count += 1;
-            s.last_ns = s.last_ns.max(m.log_time);
-            let Some(channel) = Channel::from_topic(&m.channel.topic).filter(|c| !c.is_camera())
-            else {
-                continue;
-            };
-            // A message that is not JSON (another tool's channel) is counted above and skipped here.
-            if let Ok(v) = serde_json::from_slice::<Value>(&m.data) {
-                messages.push((m.log_time, channel, v));
-            }
+            messages.extend(f.messages);
         }
         let t0 = rec.channels.values().map(|s| s.first_ns).min();
         let Some(t0) = t0 else {
-            return Err(ReportError::Empty { path: p() });
+            let paths = paths.iter().map(|p| p.display().to_string());
+            return Err(ReportError::Empty {
+                paths: paths.collect::<Vec<_>>().join(", "),
+            });
         };
         rec.t0_ns = t0;
         rec.end_ns = rec.channels.values().map(|s| s.last_ns).max().unwrap_or(t0);
-        messages.sort_by_key(|(t, _, _)| *t);
+        messages.sort_by_key(|m| m.log_ns);
         let mut last_pid: BTreeMap<String, u64> = BTreeMap::new();
         let mut mode: Option<String> = None;
-        for (t, channel, v) in &messages {
-            let t_s = (*t as f64 - t0 as f64) / 1e9;
+        for read::Message {
+            log_ns,
+            channel,
+            json: v,
+        } in &messages
+        {
+            let t_s = (*log_ns as f64 - t0 as f64) / 1e9;
             match channel {
                 Channel::Truth => {
                     let m = truth_from_json(v);
@@ -155,10 +179,6 @@ impl Recording {
                 Channel::Health => {
                     let name = v["name"].as_str().unwrap_or("").to_string();
                     let pid = v["pid"].as_u64().unwrap_or(0);
-                    if name == crate::recorder::PROCESS {
-                        rec.recorder_dropped =
-                            v["counters"]["dropped"].as_u64().or(rec.recorder_dropped);
-                    }
                     match last_pid.insert(name.clone(), pid) {
                         Some(old) if old != pid => rec.restarts.push(Restart {
                             t_s,
@@ -290,7 +310,10 @@ pub struct ChannelMetrics {
 /// `metrics.json`.
 #[derive(Debug, Clone, Serialize)]
 pub struct Metrics {
-    pub recording: String,
+    /// The run's files, in the order they were recorded: what each covers, whether it was cut.
+    pub files: Vec<FileMetrics>,
+    /// Recordings of other runs in a directory given, left out.
+    pub skipped: Vec<String>,
     pub duration_s: f64,
     pub channels: BTreeMap<String, ChannelMetrics>,
     pub wire_to_wire_us: Option<Percentiles>,
@@ -299,16 +322,17 @@ pub struct Metrics {
     pub time_in_mode_s: BTreeMap<String, f64>,
     pub restarts: Vec<Restart>,
     pub gaze_error_deg: Option<BTreeMap<&'static str, ErrorMetrics>>,
-    pub recorder_dropped: Option<u64>,
-    /// Set when the recording was cut short (see `Recording::truncated`).
-    pub truncated: Option<String>,
+    /// What the recording lacks per topic (`crate::loss`), over every file; null when no file says.
+    pub loss: Option<BTreeMap<String, ChannelLoss>>,
+    /// The same, every topic together.
+    pub loss_total: Option<ChannelLoss>,
     /// `gaze_eval::metrics` on the recorded truth; null without truth (a run on the robot).
     pub stabilization: Option<Value>,
     pub plots: Vec<String>,
 }
 
 impl Metrics {
-    pub fn of(rec: &Recording, source: &Path, spec: &StabilizationSpec) -> Metrics {
+    pub fn of(rec: &Recording, spec: &StabilizationSpec) -> Metrics {
         let channels = rec
             .channels
             .iter()
@@ -330,7 +354,12 @@ impl Metrics {
             })
             .collect();
         Metrics {
-            recording: source.display().to_string(),
+            files: rec.files.clone(),
+            skipped: rec
+                .skipped
+                .iter()
+                .map(|p| p.display().to_string())
+                .collect(),
             duration_s: rec.duration_s(),
             channels,
             wire_to_wire_us: Percentiles::of(&rec.latencies_us()),
@@ -339,8 +368,12 @@ impl Metrics {
             time_in_mode_s: time_in_mode(rec),
             restarts: rec.restarts.clone(),
             gaze_error_deg: gaze_error_metrics(&rec.truth),
-            recorder_dropped: rec.recorder_dropped,
-            truncated: rec.truncated.clone(),
+            loss: rec.loss.clone(),
+            loss_total: rec.loss.as_ref().map(|l| {
+                let mut t = ChannelLoss::default();
+                l.values().for_each(|c| t.add(*c));
+                t
+            }),
             stabilization: stabilization(rec, spec),
             plots: Vec::new(),
         }
@@ -402,18 +435,19 @@ fn time_in_mode(rec: &Recording) -> BTreeMap<String, f64> {
     out
 }
 
-/// Reads `mcap`, writes `out/metrics.json` and the plots; returns the metrics.
+/// Reads the recordings of a run (`Recording::read`), writes `out/metrics.json` and the plots; returns the
+/// metrics.
 pub fn write_report(
-    mcap: &Path,
+    recordings: &[PathBuf],
     out: &Path,
     spec: &StabilizationSpec,
 ) -> Result<Metrics, ReportError> {
-    let rec = Recording::read(mcap)?;
+    let rec = Recording::read(recordings)?;
     std::fs::create_dir_all(out).map_err(|source| ReportError::Io {
         path: out.display().to_string(),
         source,
     })?;
-    let mut metrics = Metrics::of(&rec, mcap, spec);
+    let mut metrics = Metrics::of(&rec, spec);
     metrics.plots = plots::recording::all(&rec.timeline(), out)?;
     let path = out.join("metrics.json");
     std::fs::write(&path, serde_json::to_string_pretty(&metrics)? + "\n").map_err(|source| {

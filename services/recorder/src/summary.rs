@@ -5,7 +5,22 @@ use std::path::Path;
 
 /// Prints `m` (written to `out`) for the terminal.
 pub fn print(m: &Metrics, out: &Path) {
-    println!("recording {} ({:.1} s)", m.recording, m.duration_s);
+    println!(
+        "recording: {} file(s), {:.1} s",
+        m.files.len(),
+        m.duration_s
+    );
+    for f in &m.files {
+        let state = match (&f.cut, f.finished) {
+            (Some(why), _) => format!("cut ({why})"),
+            (None, true) => "finished".to_string(),
+            (None, false) => "cut".to_string(),
+        };
+        println!("  {}  {} messages, {state}", f.path, f.messages);
+    }
+    if !m.skipped.is_empty() {
+        println!("  left out (other runs): {}", m.skipped.join(", "));
+    }
     for (topic, c) in &m.channels {
         println!("  {topic:16} {:8} messages {:8.2} Hz", c.count, c.rate_hz);
     }
@@ -25,6 +40,13 @@ pub fn print(m: &Metrics, out: &Path) {
     }
     if let Some(s) = &m.stabilization {
         println!("  stabilization: {s}");
+    }
+    match &m.loss_total {
+        Some(l) => println!(
+            "  lost: {} messages skipped in their seq, {} dropped on the way to disk",
+            l.seq_gaps, l.queue_dropped
+        ),
+        None => println!("  lost: not recorded (no file has loss counts)"),
     }
     println!(
         "  mode changes {}, restarts {}",

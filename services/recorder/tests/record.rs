@@ -1,10 +1,14 @@
 //! The real gaze-recorder process against known messages on a private instance: what is published is what
-//! the MCAP file holds, with viewer-readable schemas, and SIGTERM leaves a complete (indexed) file.
+//! the MCAP file holds, with viewer-readable schemas, and SIGTERM leaves a complete (indexed) file; what a
+//! stopped recorder misses is counted, in its heartbeat and in the file; a kill -9 keeps what was flushed,
+//! and the restarted recorder writes a new file beside it.
 
 use gaze_common::bus::*;
+use gaze_common::clock::now_ns;
 use gaze_common::msg::*;
 use gaze_common::topics::*;
-use gaze_recorder::live::{DROPPED, FRAMES, W2W_P50_NS};
+use gaze_recorder::live::{DROPPED, FLUSHED_NS, FRAMES, SEQ_GAPS, W2W_P50_NS};
+use gaze_recorder::loss;
 use gaze_test_support::{ChildGuard, ScratchInstance};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -18,6 +22,17 @@ fn unique_instance() -> ScratchInstance {
 fn start_recorder(instance: &Instance, out: &Path, frame_hz: &str) -> ChildGuard {
     let child = Command::new(env!("CARGO_BIN_EXE_gaze-recorder"))
         .args(["--out", out.to_str().unwrap(), "--frame-hz", frame_hz])
+        .env(Instance::ENV, instance.name())
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("start gaze-recorder");
+    ChildGuard::new(child)
+}
+
+fn start_recorder_with(instance: &Instance, args: &[&str]) -> ChildGuard {
+    let child = Command::new(env!("CARGO_BIN_EXE_gaze-recorder"))
+        .args(args)
         .env(Instance::ENV, instance.name())
         .stdout(Stdio::null())
         .stderr(Stdio::inherit())
@@ -62,11 +77,6 @@ fn records_what_is_published_and_finishes_on_sigterm() {
     let mut recorder = start_recorder(&instance, &out, "1000");
     // Its first heartbeat comes after every subscriber exists.
     recorder_beat(&health, Duration::from_secs(20), |_| true);
-    // A stop and continue (SIGSTOP/SIGCONT, a debugger attaching) must not end it: it records on below.
-    // Continued only once the stop has taken effect.
-    recorder.suspend(Duration::from_secs(20));
-    std::thread::sleep(Duration::from_millis(200));
-    recorder.signal(libc::SIGCONT);
 
     let base = 5_000_000_000u64;
     for seq in 1..=20u64 {
@@ -120,7 +130,8 @@ fn records_what_is_published_and_finishes_on_sigterm() {
         };
         cam.send_with(header, |buf| buf.copy_from_slice(&pixels))
             .unwrap();
-        // Frames have a 2-deep subscriber queue: the recorder takes each one before the next is sent.
+        // Frames have a 2-deep subscriber queue: the recorder takes each one before the next is sent (one
+        // sent over it would be lost, and counted: `a_stopped_recorder_counts_what_it_missed`).
         recorder_beat(&health, Duration::from_secs(20), |h| {
             h.counter(FRAMES).is_some_and(|n| n >= seq)
         });
@@ -134,6 +145,7 @@ fn records_what_is_published_and_finishes_on_sigterm() {
     });
     assert_eq!(beat.counter(EYE_COMMAND.name), Some(5));
     assert_eq!(beat.counter(DROPPED), Some(0));
+    assert_eq!(beat.counter(SEQ_GAPS), Some(0));
     let p50 = beat.counter(W2W_P50_NS).unwrap();
     assert!((149_000..=151_000).contains(&p50), "p50 {p50}");
 
@@ -218,5 +230,204 @@ fn records_what_is_published_and_finishes_on_sigterm() {
     drop((imu, cmd, motor, truth, cam, health, bus));
     let left = leftover_resources(&instance);
     assert!(left.is_empty(), "iceoryx2 resources left behind: {left:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The last loss record of a recording, by `<topic>/<count>`.
+fn loss_record(bytes: &[u8]) -> std::collections::BTreeMap<String, String> {
+    let summary = mcap::Summary::read(bytes)
+        .unwrap()
+        .expect("a finished file has a summary");
+    let index = summary
+        .metadata_indexes
+        .iter()
+        .rfind(|i| i.name == loss::METADATA_NAME)
+        .expect("a loss record");
+    mcap::read::metadata(bytes, index).unwrap().metadata
+}
+
+fn imu_sample(seq: u64) -> ImuSample {
+    ImuSample {
+        seq,
+        t_ns: now_ns(),
+        ..Default::default()
+    }
+}
+
+/// A recorder held stopped (SIGSTOP) while more is published than its subscriber buffers hold: the
+/// overwritten samples are counted as seq gaps, exactly, in its heartbeat and in the file, and it records
+/// on after SIGCONT.
+#[test]
+fn a_stopped_recorder_counts_what_it_missed() {
+    let instance = unique_instance();
+    let dir = tmp_dir("stop");
+    let out = dir.join("run.mcap");
+    let bus = Bus::open(&instance, "test").unwrap();
+    let health = bus.subscriber(&HEALTH).unwrap();
+    let imu = bus.publisher(&IMU).unwrap();
+    let cam = bus.frame_publisher(Eye::Left, 64).unwrap();
+    let frame = |seq: u64| {
+        let header = FrameHeader {
+            seq,
+            t_ns: now_ns(),
+            width: 8,
+            height: 4,
+            stride: 16,
+            fourcc: FOURCC_YUYV,
+            bytes_used: 64,
+            ..Default::default()
+        };
+        cam.send_with(header, |buf| buf.fill(seq as u8)).unwrap();
+    };
+    let mut recorder = start_recorder(&instance, &out, "1000");
+    recorder_beat(&health, Duration::from_secs(20), |_| true);
+    // One of each taken, so that the recorder knows where each stream is.
+    imu.send(imu_sample(1)).unwrap();
+    frame(1);
+    recorder_beat(&health, Duration::from_secs(20), |h| {
+        h.counter(IMU.name) == Some(1) && h.counter(FRAMES) == Some(1)
+    });
+
+    // Stopped: 40 samples into a 32-deep buffer, 3 frames into a 2-deep one.
+    recorder.suspend(Duration::from_secs(20));
+    let imu_buffer = IMU.qos.subscriber_buffer as u64;
+    let frame_buffer = CAMERA[0].qos.subscriber_buffer as u64;
+    for seq in 2..=41 {
+        imu.send(imu_sample(seq)).unwrap();
+    }
+    for seq in 2..=4 {
+        frame(seq);
+    }
+    recorder.signal(libc::SIGCONT);
+    let lost_imu = 40 - imu_buffer;
+    let lost_frames = 3 - frame_buffer;
+    let beat = recorder_beat(&health, Duration::from_secs(20), |h| {
+        h.counter(IMU.name) == Some(1 + imu_buffer) && h.counter(FRAMES) == Some(1 + frame_buffer)
+    });
+    assert_eq!(beat.counter(SEQ_GAPS), Some(lost_imu + lost_frames));
+    assert_eq!(beat.counter(DROPPED), Some(0));
+    // It records on: the next sample continues the stream without a gap.
+    imu.send(imu_sample(42)).unwrap();
+    recorder_beat(&health, Duration::from_secs(20), |h| {
+        h.counter(IMU.name) == Some(2 + imu_buffer)
+    });
+    let status = recorder
+        .terminate(Duration::from_secs(20))
+        .expect("recorder ignored SIGTERM");
+    assert!(status.success(), "recorder exit: {status:?}");
+
+    let bytes = std::fs::read(&out).unwrap();
+    let l = loss_record(&bytes);
+    assert_eq!(l["/imu/seq_gaps"], lost_imu.to_string());
+    assert_eq!(l["/camera/left/seq_gaps"], lost_frames.to_string());
+    assert_eq!(l["/imu/queue_dropped"], "0");
+    let mut seqs = Vec::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        if m.channel.topic == "/imu" {
+            let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+            seqs.push(v["seq"].as_u64().unwrap());
+        }
+    }
+    let first_kept = 42 - imu_buffer;
+    let expected: Vec<u64> = std::iter::once(1).chain(first_kept..=42).collect();
+    assert_eq!(
+        seqs, expected,
+        "the newest samples were kept, the oldest overwritten"
+    );
+    drop((imu, cam, health, bus));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// kill -9 of a recorder whose heartbeat says it flushed everything published: the file it leaves holds
+/// all of it; the recorder started again on the same `--out` writes a new file and leaves that one as it
+/// was; the report on the directory reads both as one run.
+#[test]
+fn a_killed_recorder_keeps_what_it_flushed_and_its_restart_writes_a_new_file() {
+    let instance = unique_instance();
+    let dir = tmp_dir("kill");
+    let out = dir.join("run.mcap");
+    let out_arg = out.to_str().unwrap();
+    let bus = Bus::open(&instance, "test").unwrap();
+    let health = bus.subscriber(&HEALTH).unwrap();
+    let imu = bus.publisher(&IMU).unwrap();
+    let args = ["--out", out_arg, "--frame-hz", "0", "--flush-ms", "200"];
+    let mut first = start_recorder_with(&instance, &args);
+    recorder_beat(&health, Duration::from_secs(20), |_| true);
+    for seq in 1..=20 {
+        imu.send(imu_sample(seq)).unwrap();
+    }
+    // Its heartbeat after the last sample was taken; once a record that new is flushed, so are the samples
+    // (the writer takes records in order, and nothing else publishes here).
+    let taken = recorder_beat(&health, Duration::from_secs(20), |h| {
+        h.counter(IMU.name) == Some(20)
+    });
+    recorder_beat(&health, Duration::from_secs(20), |h| {
+        h.counter(FLUSHED_NS).is_some_and(|f| f >= taken.t_ns)
+    });
+    first.signal(libc::SIGKILL);
+    first
+        .wait_timeout(Duration::from_secs(20))
+        .expect("kill -9");
+    let killed = std::fs::read(&out).unwrap();
+
+    let mut second = start_recorder_with(&instance, &args);
+    let new_pid = second.id();
+    recorder_beat(&health, Duration::from_secs(20), |h| h.pid == new_pid);
+    for seq in 21..=30 {
+        imu.send(imu_sample(seq)).unwrap();
+    }
+    // Handed the topic's history first (sample 20, which the report does not count twice), then the ten.
+    recorder_beat(&health, Duration::from_secs(20), |h| {
+        h.pid == new_pid && h.counter(IMU.name) == Some(11)
+    });
+    let status = second
+        .terminate(Duration::from_secs(20))
+        .expect("recorder ignored SIGTERM");
+    assert!(status.success(), "recorder exit: {status:?}");
+    assert_eq!(
+        std::fs::read(&out).unwrap(),
+        killed,
+        "the restart left the killed recorder's file as it was"
+    );
+    assert!(dir.join("run-1.mcap").exists());
+
+    let report = dir.join("report");
+    let status = Command::new(env!("CARGO_BIN_EXE_gaze-recorder"))
+        .args([
+            "report",
+            dir.to_str().unwrap(),
+            "--out",
+            report.to_str().unwrap(),
+        ])
+        .stdout(Stdio::null())
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(report.join("metrics.json")).unwrap()).unwrap();
+    let files = m["files"].as_array().unwrap();
+    assert_eq!(files.len(), 2, "{files:?}");
+    assert_eq!(files[0]["path"], out_arg);
+    assert_eq!(
+        files[0]["finished"], false,
+        "a killed recorder writes no summary"
+    );
+    assert_eq!(files[1]["finished"], true);
+    assert_eq!(files[0]["run"], files[1]["run"], "one parent, one run");
+    assert_eq!(
+        m["channels"]["/imu"]["count"], 30,
+        "every sample, none twice"
+    );
+    assert!(
+        m["restarts"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|r| r["name"] == "recorder"),
+        "{}",
+        m["restarts"]
+    );
+    drop((imu, health, bus));
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -1,13 +1,14 @@
-//! `gaze-recorder report` on a small recording made with the recorder's own writer: metrics.json says what
-//! the recording holds (latency, modes, restarts, gaze error, rates) and the PNG plots are written.
+//! `gaze-recorder report` on small recordings made with the recorder's own writer: metrics.json says what
+//! the recordings hold (latency, modes, restarts, gaze error, rates, what each file covers, what was lost)
+//! and the PNG plots are written.
 
 use gaze_common::geometry::{rx, to_wxyz};
 use gaze_common::health::Heartbeat;
 use gaze_common::msg::*;
-use gaze_recorder::channel::Record;
-use gaze_recorder::writer::{McapSink, run};
+use gaze_recorder::channel::{Channel, Record};
+use gaze_recorder::writer::{Durability, McapSink, RUN, START_NS, Shared, run};
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 const T0: u64 = 1_000_000_000_000;
@@ -16,9 +17,11 @@ const MS: u64 = 1_000_000;
 /// 4 s at 60 Hz: head rolling ±10° at 0.5 Hz, the eyes counter-rolling with 10 % residual; a mode change to
 /// VOR-only at 2 s and back at 3 s; the tracker restarted at 2.5 s; commands at 150 µs, one at 900 µs.
 fn make_recording(path: &Path) {
-    let sink = McapSink::create(path, &BTreeMap::new()).unwrap();
+    let (sink, _) = McapSink::create(path, &BTreeMap::new()).unwrap();
     let (tx, rx_) = std::sync::mpsc::sync_channel(100_000);
-    let writer = std::thread::spawn(move || run(sink, rx_).unwrap());
+    let writer = std::thread::spawn(move || {
+        run(sink, rx_, Durability::default(), &Shared::default()).unwrap()
+    });
     let mut tracker_a = Heartbeat::new("tracker");
     for i in 0..240u64 {
         let t = T0 + i * 16_666_667;
@@ -155,6 +158,12 @@ fn report_writes_metrics_and_plots() {
         assert!(is_png(&out.join(png)), "{png} missing or empty");
         assert!(m["plots"].as_array().unwrap().iter().any(|p| p == png));
     }
+    assert_eq!(m["files"].as_array().unwrap().len(), 1);
+    assert_eq!(m["files"][0]["finished"], true);
+    assert_eq!(
+        m["loss_total"]["seq_gaps"], 0,
+        "a finished file says it lost nothing"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -166,8 +175,8 @@ fn a_recording_cut_short_is_reported_up_to_the_cut() {
     make_recording(&mcap);
     let bytes = std::fs::read(&mcap).unwrap();
     std::fs::write(&mcap, &bytes[..bytes.len() * 2 / 3]).unwrap();
-    let m = gaze_recorder::report::write_report(&mcap, &dir, &Default::default()).unwrap();
-    assert!(m.truncated.is_some());
+    let m = gaze_recorder::report::write_report(&[mcap], &dir, &Default::default()).unwrap();
+    assert!(m.files[0].cut.is_some() && !m.files[0].finished);
     let truth = m.channels["/truth"].count;
     assert!(truth > 0 && truth < 240, "{truth}");
     assert!(dir.join("timeseries.png").exists());
@@ -187,5 +196,90 @@ fn report_on_a_file_that_is_not_mcap_fails_clearly() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("bad.mcap") && err.contains("MCAP"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// One file of a run: `n` truth samples at 60 Hz from `from_ns`, with `gaps` skipped IMU seqs recorded;
+/// finished by the writer, or `killed` (no flush after the samples, no summary: as a kill -9 leaves it,
+/// once it has flushed its first half).
+fn run_file(path: &Path, start_ns: u64, from_ns: u64, n: u64, gaps: u64, killed: bool) {
+    let meta = BTreeMap::from([
+        (RUN.to_string(), "boot/1/2".to_string()),
+        (START_NS.to_string(), start_ns.to_string()),
+    ]);
+    let (mut sink, at) = McapSink::create(path, &meta).unwrap();
+    assert_eq!(at, path);
+    let shared = Shared::default();
+    shared.loss.add_gaps(Channel::Imu, gaps);
+    let truth = |i: u64| {
+        Record::Truth(Truth {
+            seq: i,
+            t_ns: from_ns + i * 16_666_667,
+            ..Default::default()
+        })
+    };
+    for i in 0..n / 2 {
+        sink.write(&truth(i)).unwrap();
+    }
+    sink.flush(&shared.loss.snapshot()).unwrap();
+    for i in n / 2..n {
+        sink.write(&truth(i)).unwrap();
+    }
+    if killed {
+        std::mem::forget(sink);
+    } else {
+        sink.finish(&shared.loss.snapshot()).unwrap();
+    }
+}
+
+#[test]
+fn a_run_of_a_killed_and_a_restarted_recording_is_reported_as_one() {
+    let dir = std::env::temp_dir().join(format!("gaze-report-run-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    // 10 s recorded, killed; the restarted recorder's file from 11 s on, for 5 s.
+    run_file(&dir.join("run.mcap"), T0, T0, 600, 28, true);
+    run_file(
+        &dir.join("run-1.mcap"),
+        T0 + 11_000 * MS,
+        T0 + 11_000 * MS,
+        300,
+        3,
+        false,
+    );
+    let out = dir.join("report");
+    let status = Command::new(env!("CARGO_BIN_EXE_gaze-recorder"))
+        .args([
+            "report",
+            dir.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap()).unwrap();
+    let files = m["files"].as_array().unwrap();
+    let names: Vec<PathBuf> = files
+        .iter()
+        .map(|f| PathBuf::from(f["path"].as_str().unwrap()))
+        .collect();
+    assert_eq!(names, [dir.join("run.mcap"), dir.join("run-1.mcap")]);
+    assert_eq!(files[0]["finished"], false);
+    assert!(files[0]["cut"].is_string());
+    assert_eq!(files[1]["finished"], true);
+    // The killed file gives at least what it flushed; each file's last loss counts add up.
+    assert!(files[0]["messages"].as_u64().unwrap() >= 300);
+    assert_eq!(files[0]["loss"]["/imu"]["seq_gaps"], 28);
+    assert_eq!(m["loss"]["/imu"]["seq_gaps"], 31);
+    assert_eq!(m["loss_total"]["seq_gaps"], 31);
+    assert_eq!(m["loss_total"]["queue_dropped"], 0);
+    assert_eq!(m["channels"]["/truth"]["count"].as_u64(), {
+        let counted: u64 = files.iter().map(|f| f["messages"].as_u64().unwrap()).sum();
+        Some(counted)
+    });
+    let d = m["duration_s"].as_f64().unwrap();
+    assert!((d - (11.0 + 299.0 / 60.0)).abs() < 0.01, "{d}");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -1,9 +1,12 @@
-//! The process set: a TOML file naming every process, how to start it, where to pin it and how to restart it.
+//! The process set: a TOML file naming every process, how to start it, where to pin it, how to restart it,
+//! which of them a control request may stop, the tracker algorithms a swap may start, and the safe state
+//! of the drives when the critical path fails.
 //!
 //! Pure: parsing, validation, substitution and start order; no IO beyond `load`.
 
 use gaze_common::config::{ConfigError, Invalid, Validate, in_range_u};
 use gaze_common::msg::MAX_PROCESSES;
+use gaze_common::runtime_dir;
 use serde::Deserialize;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -30,10 +33,43 @@ pub enum Output {
     Files,
 }
 
+/// Whether a control request may stop or restart a process (the supervisor's own policy restarts, and the
+/// set's shutdown, are not requests).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum StopRequest {
+    #[default]
+    Allowed,
+    /// Only a request that carries the force flag (`--force`): the critical path.
+    WithForce,
+    /// Never: only a failure, the restart policy or the shutdown stops it.
+    Refused,
+}
+
+/// What the drives are left doing in the safe state (passed on as `--safe-state hold|disable`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Drives {
+    /// Each drive that is enabled holds the position it stands at.
+    Hold,
+    /// Each drive's power stage off (`DI`): the joints are free.
+    Disable,
+}
+
+impl Drives {
+    pub fn name(self) -> &'static str {
+        match self {
+            Drives::Hold => "hold",
+            Drives::Disable => "disable",
+        }
+    }
+}
+
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SupervisorConfig {
-    /// Run directory (pseudo-terminal links, logs); `${INSTANCE}` is substituted.
+    /// Run directory (pseudo-terminal links, logs), made private to the user; `${RUNTIME_DIR}` (the
+    /// per-user runtime directory) and `${INSTANCE}` are substituted.
     #[serde(default = "default_run_dir")]
     pub run_dir: String,
     /// A running process whose last heartbeat is older than this is hung.
@@ -61,10 +97,13 @@ pub struct SupervisorConfig {
     /// `wake`); 0 makes idle CPUs poll. Absent: no request. Best effort: without root it is logged.
     #[serde(default)]
     pub cpu_wake_latency_us: Option<u32>,
+    /// CPUs of the supervisor itself (best effort; the systemd unit's `CPUAffinity`). Absent: unpinned.
+    #[serde(default)]
+    pub cpus: Option<Vec<usize>>,
 }
 
 fn default_run_dir() -> String {
-    "/tmp/gaze-${INSTANCE}".into()
+    runtime_dir::DEFAULT_RUN_DIR.into()
 }
 fn default_heartbeat_timeout() -> u64 {
     1000
@@ -101,6 +140,7 @@ impl Default for SupervisorConfig {
             restart_window_s: default_restart_window(),
             output: Output::default(),
             cpu_wake_latency_us: None,
+            cpus: None,
         }
     }
 }
@@ -111,8 +151,9 @@ impl Default for SupervisorConfig {
 pub struct SwapConfig {
     /// The process that is swapped.
     pub process: String,
-    /// Command for `--algo ALGO`: `${ALGO}` and `${TRACKER_ID}` are substituted.
-    pub algo_cmd: Vec<String>,
+    /// The algorithms a swap may start, each with its command (the process variables are substituted):
+    /// a request names one of them and carries no command of its own.
+    pub algos: BTreeMap<String, Vec<String>>,
     /// How long the new tracker has to publish before the swap is abandoned (the old one keeps running).
     #[serde(default = "default_swap_timeout")]
     pub timeout_ms: u64,
@@ -143,6 +184,35 @@ pub struct ProcessConfig {
     /// Extra environment.
     #[serde(default)]
     pub env: BTreeMap<String, String>,
+    /// Whether a control request may stop or restart it.
+    #[serde(default)]
+    pub stop_request: StopRequest,
+}
+
+/// What the supervisor does when the critical path fails: stops the set, runs the bus process's command
+/// with `--safe-state <drives>` appended while the bus is its own, and exits with [`SAFE_STATE_EXIT`].
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SafeStateConfig {
+    /// The process that owns the motor bus (gaze-motor).
+    pub process: String,
+    pub drives: Drives,
+    /// Any of these failed (past its restart limit, or `restart = "never"` and exited with an error).
+    #[serde(default)]
+    pub when_failed: Vec<String>,
+    /// No `eye_command` for this long, once one has been seen (absent: not watched).
+    #[serde(default)]
+    pub command_silence_ms: Option<u64>,
+    /// How long the safe-state command may take before it is killed (and the state counts as unconfirmed).
+    #[serde(default = "default_safe_state_timeout")]
+    pub timeout_ms: u64,
+}
+
+/// The supervisor's exit status after it entered the safe state.
+pub const SAFE_STATE_EXIT: i32 = 3;
+
+fn default_safe_state_timeout() -> u64 {
+    10_000
 }
 
 fn default_policy() -> RestartPolicy {
@@ -158,18 +228,19 @@ pub struct ProcessSet {
     #[serde(default)]
     pub swap: Option<SwapConfig>,
     #[serde(default)]
+    pub safe_state: Option<SafeStateConfig>,
+    #[serde(default)]
     pub process: Vec<ProcessConfig>,
 }
 
 /// Variables a command may use.
-pub const VARIABLES: [&str; 7] = [
+pub const VARIABLES: [&str; 6] = [
     "RUN_DIR",
     "CONFIG_DIR",
     "BIN_DIR",
     "INSTANCE",
     "NAME",
     "TRACKER_ID",
-    "ALGO",
 ];
 
 /// Replaces `${VAR}` from `vars`; an unknown or unterminated variable is an error naming it.
@@ -195,31 +266,25 @@ pub fn substitute(text: &str, vars: &dyn Fn(&str) -> Option<String>) -> Result<S
     Ok(out)
 }
 
-fn check_variables(key: &str, words: &[String], allowed: &[&str]) -> Result<(), Invalid> {
+fn check_command(key: &str, words: &[String]) -> Result<(), Invalid> {
+    if words.first().is_none_or(|w| w.is_empty()) {
+        return Err(Invalid::new(key, "needs at least the program"));
+    }
     for (i, w) in words.iter().enumerate() {
-        substitute(w, &|v| allowed.contains(&v).then(String::new))
+        substitute(w, &|v| VARIABLES.contains(&v).then(String::new))
             .map_err(|m| Invalid::new(format!("{key}[{i}]"), m))?;
     }
     Ok(())
 }
 
-fn valid_name(name: &str) -> bool {
+/// A process or algorithm name: what a control request may carry.
+pub fn valid_name(name: &str) -> bool {
     !name.is_empty()
         && name.len() < 32
         && name
             .bytes()
             .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
 }
-
-/// Process variables (no `${ALGO}`: that one exists only in the swap command).
-const PROCESS_VARIABLES: [&str; 6] = [
-    "RUN_DIR",
-    "CONFIG_DIR",
-    "BIN_DIR",
-    "INSTANCE",
-    "NAME",
-    "TRACKER_ID",
-];
 
 impl Validate for SupervisorConfig {
     fn validate(&self) -> Result<(), Invalid> {
@@ -243,13 +308,88 @@ impl Validate for SupervisorConfig {
         .map_err(w)?;
         in_range_u("restart_limit", self.restart_limit as u64, 0, 10_000).map_err(w)?;
         in_range_u("restart_window_s", self.restart_window_s, 1, 86_400).map_err(w)?;
-        substitute(&self.run_dir, &|v| (v == "INSTANCE").then(String::new))
-            .map_err(|m| Invalid::new("supervisor.run_dir", m))?;
+        substitute(&self.run_dir, &|v| {
+            runtime_dir::RUN_DIR_VARIABLES
+                .contains(&v)
+                .then(String::new)
+        })
+        .map_err(|m| Invalid::new("supervisor.run_dir", m))?;
         if let Some(us) = self.cpu_wake_latency_us {
             // Beyond 2000 s the kernel ignores it (its default).
             in_range_u("cpu_wake_latency_us", us.into(), 0, 2_000_000_000).map_err(w)?;
         }
-        Ok(())
+        check_cpus("cpus", &self.cpus).map_err(w)
+    }
+}
+
+fn check_cpus(key: &str, cpus: &Option<Vec<usize>>) -> Result<(), Invalid> {
+    let Some(cpus) = cpus else { return Ok(()) };
+    if cpus.is_empty() {
+        return Err(Invalid::new(key, "empty; omit the key to run unpinned"));
+    }
+    for &c in cpus {
+        in_range_u(key, c as u64, 0, 1023)?;
+    }
+    Ok(())
+}
+
+impl SwapConfig {
+    fn check(&self, set: &ProcessSet) -> Result<(), Invalid> {
+        if !set.process.iter().any(|p| p.name == self.process) {
+            return Err(Invalid::new(
+                "process",
+                format!("{:?} is not a process of the set", self.process),
+            ));
+        }
+        if self.algos.is_empty() {
+            return Err(Invalid::new(
+                "algos",
+                "lists no algorithm: add `NAME = [\"program\", ...]`",
+            ));
+        }
+        for (name, cmd) in &self.algos {
+            if !valid_name(name) {
+                return Err(Invalid::new(
+                    format!("algos.{name}"),
+                    "an algorithm name is 1-31 of [A-Za-z0-9_-]",
+                ));
+            }
+            check_command(&format!("algos.{name}"), cmd)?;
+        }
+        in_range_u("timeout_ms", self.timeout_ms, 100, 600_000)
+    }
+
+    /// The algorithm names, for an answer that refuses another.
+    pub fn algo_names(&self) -> String {
+        self.algos.keys().cloned().collect::<Vec<_>>().join(", ")
+    }
+}
+
+impl SafeStateConfig {
+    fn check(&self, set: &ProcessSet) -> Result<(), Invalid> {
+        let known = |n: &String| set.process.iter().any(|p| &p.name == n);
+        if !known(&self.process) {
+            return Err(Invalid::new(
+                "process",
+                format!("{:?} is not a process of the set", self.process),
+            ));
+        }
+        if let Some(bad) = self.when_failed.iter().find(|n| !known(n)) {
+            return Err(Invalid::new(
+                "when_failed",
+                format!("{bad:?} is not a process of the set"),
+            ));
+        }
+        if self.when_failed.is_empty() && self.command_silence_ms.is_none() {
+            return Err(Invalid::new(
+                "when_failed",
+                "no trigger: name the processes whose failure is one, or set command_silence_ms",
+            ));
+        }
+        if let Some(ms) = self.command_silence_ms {
+            in_range_u("command_silence_ms", ms, 100, 600_000)?;
+        }
+        in_range_u("timeout_ms", self.timeout_ms, 500, 600_000)
     }
 }
 
@@ -288,21 +428,8 @@ impl Validate for ProcessSet {
                     format!("{:?} is used twice", p.name),
                 ));
             }
-            if p.cmd.is_empty() || p.cmd[0].is_empty() {
-                return Err(Invalid::new(key("cmd"), "needs at least the program"));
-            }
-            check_variables(&key("cmd"), &p.cmd, &PROCESS_VARIABLES)?;
-            if let Some(cpus) = &p.cpus {
-                if cpus.is_empty() {
-                    return Err(Invalid::new(
-                        key("cpus"),
-                        "empty; omit the key to run unpinned",
-                    ));
-                }
-                for &c in cpus {
-                    in_range_u(&key("cpus"), c as u64, 0, 1023)?;
-                }
-            }
+            check_command(&key("cmd"), &p.cmd)?;
+            check_cpus(&key("cpus"), &p.cpus)?;
             if let Some(prio) = p.fifo_priority {
                 in_range_u(&key("fifo_priority"), prio.max(0) as u64, 1, 99)?;
             }
@@ -327,17 +454,10 @@ impl Validate for ProcessSet {
             ));
         }
         if let Some(s) = &self.swap {
-            if !self.process.iter().any(|p| p.name == s.process) {
-                return Err(Invalid::new(
-                    "swap.process",
-                    format!("{:?} is not a process of the set", s.process),
-                ));
-            }
-            if s.algo_cmd.is_empty() {
-                return Err(Invalid::new("swap.algo_cmd", "needs at least the program"));
-            }
-            check_variables("swap.algo_cmd", &s.algo_cmd, &VARIABLES)?;
-            in_range_u("swap.timeout_ms", s.timeout_ms, 100, 600_000)?;
+            s.check(self).map_err(|e| e.within("swap"))?;
+        }
+        if let Some(s) = &self.safe_state {
+            s.check(self).map_err(|e| e.within("safe_state"))?;
         }
         Ok(())
     }
@@ -374,11 +494,6 @@ pub fn parse(text: &str, file: &Path) -> Result<ProcessSet, ConfigError> {
     gaze_common::config::parse(text, file)
 }
 
-/// Splits a `--cmd "..."` string on whitespace; quotes are not interpreted (wrap a script if you need them).
-pub fn split_command(cmd: &str) -> Vec<String> {
-    cmd.split_whitespace().map(str::to_string).collect()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -388,11 +503,17 @@ mod tests {
         stop_timeout_ms = 500
         [swap]
         process = "tracker"
-        algo_cmd = ["${BIN_DIR}/gaze-tracker", "--algo", "${ALGO}", "--id", "${TRACKER_ID}"]
+        [swap.algos]
+        centroid = ["${BIN_DIR}/gaze-tracker", "--algo", "centroid", "--id", "${TRACKER_ID}"]
+        [safe_state]
+        process = "imu"
+        drives = "hold"
+        when_failed = ["fusion"]
         [[process]]
         name = "fusion"
         cmd = ["fusion"]
         after = ["imu", "tracker"]
+        stop_request = "with-force"
         [[process]]
         name = "imu"
         cmd = ["${BIN_DIR}/gaze-imu", "--tty", "${RUN_DIR}/imu.tty"]
@@ -420,6 +541,55 @@ mod tests {
         assert_eq!(s.process[0].restart, RestartPolicy::Always);
         let order = start_order(&s.process).unwrap();
         assert_eq!(order, vec![1, 2, 0], "fusion after imu and tracker");
+        assert_eq!(s.process[0].stop_request, StopRequest::WithForce);
+        assert_eq!(s.process[1].stop_request, StopRequest::Allowed);
+        let safe = s.safe_state.unwrap();
+        assert_eq!((safe.drives, safe.timeout_ms), (Drives::Hold, 10_000));
+        assert_eq!(safe.command_silence_ms, None);
+        assert_eq!(s.swap.unwrap().algo_names(), "centroid");
+    }
+
+    #[test]
+    fn swap_algorithms_are_names_with_commands() {
+        let e = err(&GOOD.replace("centroid = [", "\"cent roid\" = ["));
+        assert_eq!(e.key(), Some("swap.algos.cent roid"), "{e}");
+        let e = err(&GOOD.replace("\"--algo\", \"centroid\", ", "\"${ALGO}\", "));
+        assert_eq!(e.key(), Some("swap.algos.centroid[1]"), "{e}");
+        let e = err(&GOOD.replace(
+            "centroid = [\"${BIN_DIR}/gaze-tracker\", ",
+            "centroid = [\"\", ",
+        ));
+        assert_eq!(e.key(), Some("swap.algos.centroid"), "{e}");
+        let empty = GOOD.replace(
+            "centroid = [\"${BIN_DIR}/gaze-tracker\", \"--algo\", \"centroid\", \"--id\", \"${TRACKER_ID}\"]",
+            "",
+        );
+        let e = err(&empty);
+        assert_eq!(e.key(), Some("swap.algos"), "{e}");
+        // The old single command with ${ALGO} is gone.
+        let e = err(&GOOD.replace("[swap.algos]", "algo_cmd = [\"t\"]\n[swap.algos]"));
+        assert!(e.to_string().contains("algo_cmd"), "{e}");
+    }
+
+    #[test]
+    fn stop_request_and_safe_state_keys_are_checked() {
+        let e = err(&GOOD.replace("\"with-force\"", "\"maybe\""));
+        assert_eq!(e.key(), Some("process[0].stop_request"), "{e}");
+        let e = err(&GOOD.replace("drives = \"hold\"", "drives = \"brake\""));
+        assert_eq!(e.key(), Some("safe_state.drives"), "{e}");
+        let e = err(&GOOD.replace("process = \"imu\"", "process = \"motor\""));
+        assert_eq!(e.key(), Some("safe_state.process"), "{e}");
+        let e = err(&GOOD.replace("when_failed = [\"fusion\"]", "when_failed = [\"fusoin\"]"));
+        assert_eq!(e.key(), Some("safe_state.when_failed"), "{e}");
+        let e = err(&GOOD.replace("when_failed = [\"fusion\"]", ""));
+        assert!(e.to_string().contains("no trigger"), "{e}");
+        let silent = GOOD.replace("when_failed = [\"fusion\"]", "command_silence_ms = 50");
+        assert_eq!(err(&silent).key(), Some("safe_state.command_silence_ms"));
+        let silent = GOOD.replace("when_failed = [\"fusion\"]", "command_silence_ms = 2000");
+        let s = parse(&silent, f()).unwrap().safe_state.unwrap();
+        assert_eq!((s.command_silence_ms, s.when_failed.len()), (Some(2000), 0));
+        let e = err(&GOOD.replace("stop_timeout_ms = 500", "stop_timeout_ms = 500\ncpus = []"));
+        assert_eq!(e.key(), Some("supervisor.cpus"), "{e}");
     }
 
     #[test]
@@ -452,7 +622,6 @@ mod tests {
         let e = err(&GOOD.replace("${RUN_DIR}/imu.tty", "${RUNDIR}/imu.tty"));
         assert_eq!(e.key(), Some("process[1].cmd[2]"), "{e}");
         assert!(e.to_string().contains("RUNDIR"), "{e}");
-        // ${ALGO} is only for the swap command.
         let e = err(&GOOD.replace("[\"fusion\"]", "[\"fusion\", \"${ALGO}\"]"));
         assert_eq!(e.key(), Some("process[0].cmd[1]"), "{e}");
     }
@@ -498,6 +667,35 @@ mod tests {
         assert!(pos("fusion") > pos("motor"));
         let robot = load(&dir.join("robot.toml")).unwrap();
         assert!(robot.process.iter().all(|p| p.name != "sim"));
+        // The critical path is stopped by request only with --force, and its failure is a safe state.
+        for set in [&sim, &robot] {
+            for p in &set.process {
+                let critical = ["imu", "fusion", "motor"].contains(&p.name.as_str());
+                let want = if critical {
+                    StopRequest::WithForce
+                } else {
+                    StopRequest::Allowed
+                };
+                assert_eq!(p.stop_request, want, "{}", p.name);
+            }
+            let safe = set.safe_state.as_ref().unwrap();
+            assert_eq!(safe.process, "motor");
+            assert_eq!(safe.when_failed, ["motor", "fusion"]);
+            assert!(safe.command_silence_ms.is_some());
+            let swap = set.swap.as_ref().unwrap();
+            assert_eq!(swap.algo_names(), "centroid, triangle");
+        }
+        // The soak restarts every process by request, on a schedule, and must survive any failure.
+        for file in ["soak.toml", "soak-120.toml"] {
+            let soak = load(&dir.join(file)).unwrap();
+            assert!(soak.safe_state.is_none(), "{file}");
+            assert!(
+                soak.process
+                    .iter()
+                    .all(|p| p.stop_request == StopRequest::Allowed),
+                "{file}"
+            );
+        }
         let try_set = Path::new(env!("CARGO_MANIFEST_DIR")).join("sets/swap-real-tracker.toml");
         assert!(load(&try_set).unwrap().swap.is_some());
     }
@@ -512,6 +710,5 @@ mod tests {
         assert_eq!(substitute("plain", &vars).unwrap(), "plain");
         assert!(substitute("${RUN_DIR", &vars).is_err());
         assert!(substitute("${HOME}", &vars).unwrap_err().contains("HOME"));
-        assert_eq!(split_command("  a  b\tc "), vec!["a", "b", "c"]);
     }
 }

@@ -1,9 +1,11 @@
-//! The control protocol seen from a client: building requests, waiting for the answer, printing status.
+//! The control protocol: building requests and reading them back strictly (`parse`: a request is a kind,
+//! a force flag and a name, never a command line), waiting for the answer, printing status.
 
+use crate::config::valid_name;
 use gaze_common::bus::{Bus, BusError, Instance};
 use gaze_common::msg::{
-    ControlKind, ControlRequest, ControlResponse, MAX_PROCESSES, Name32, ProcState, ProcessStatus,
-    read_text, write_text,
+    CONTROL_FORCE, ControlKind, ControlRequest, ControlResponse, MAX_PROCESSES, Name32, ProcState,
+    ProcessStatus, read_text,
 };
 use serde::Serialize;
 use std::time::{Duration, Instant};
@@ -22,14 +24,100 @@ pub enum ControlError {
     Transport(String),
 }
 
-pub fn request(kind: ControlKind, name: &str, arg: &str) -> ControlRequest {
-    let mut r = ControlRequest {
+/// A request naming a process, an algorithm (swap), or nothing (`""`: status, shutdown).
+pub fn request(kind: ControlKind, name: &str) -> ControlRequest {
+    ControlRequest {
         kind: kind as u32,
+        flags: 0,
         name: Name32::new(name),
-        ..ControlRequest::default()
-    };
-    write_text(&mut r.arg, arg);
-    r
+    }
+}
+
+/// A stop or restart that may stop a process its set marks `stop_request = "with-force"`.
+pub fn forced(kind: ControlKind, name: &str) -> ControlRequest {
+    ControlRequest {
+        flags: CONTROL_FORCE,
+        ..request(kind, name)
+    }
+}
+
+/// A request as the supervisor reads it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Request<'a> {
+    Status,
+    Start(&'a str),
+    Stop {
+        name: &'a str,
+        force: bool,
+    },
+    Restart {
+        name: &'a str,
+        force: bool,
+    },
+    /// An algorithm name of the set's `[swap.algos]`.
+    Swap(&'a str),
+    Shutdown,
+}
+
+const KINDS: &str = "0 status, 1 start, 2 stop, 3 restart, 4 swap, 5 shutdown";
+
+/// Reads a request strictly: a known kind, no flag but force (and that only on stop and restart), and a
+/// name that is NUL-padded, 1-31 of [A-Za-z0-9_-], present exactly where the kind takes one. Err: the
+/// answer for the client.
+pub fn parse(r: &ControlRequest) -> Result<Request<'_>, String> {
+    let kind = ControlKind::from_u32(r.kind)
+        .ok_or_else(|| format!("unknown request kind {} (known: {KINDS})", r.kind))?;
+    if r.flags & !CONTROL_FORCE != 0 {
+        return Err(format!(
+            "unknown request flags {:#x} (known: {CONTROL_FORCE:#x} force)",
+            r.flags
+        ));
+    }
+    let force = r.flags & CONTROL_FORCE != 0;
+    if force && !matches!(kind, ControlKind::Stop | ControlKind::Restart) {
+        return Err("--force applies to stop and restart only".into());
+    }
+    let name = name_field(&r.name)?;
+    let wants_name = !matches!(kind, ControlKind::Status | ControlKind::Shutdown);
+    match (wants_name, name.is_empty()) {
+        (true, true) => return Err(format!("{} needs a name", kind_name(kind))),
+        (false, false) => return Err(format!("{} takes no name (got {name:?})", kind_name(kind))),
+        _ => {}
+    }
+    Ok(match kind {
+        ControlKind::Status => Request::Status,
+        ControlKind::Start => Request::Start(name),
+        ControlKind::Stop => Request::Stop { name, force },
+        ControlKind::Restart => Request::Restart { name, force },
+        ControlKind::SwapTracker => Request::Swap(name),
+        ControlKind::Shutdown => Request::Shutdown,
+    })
+}
+
+fn kind_name(kind: ControlKind) -> &'static str {
+    match kind {
+        ControlKind::Status => "status",
+        ControlKind::Start => "start",
+        ControlKind::Stop => "stop",
+        ControlKind::Restart => "restart",
+        ControlKind::SwapTracker => "swap",
+        ControlKind::Shutdown => "shutdown",
+    }
+}
+
+/// The name, or why the field is no name: nothing may follow its NUL padding, nor may it hold anything
+/// but a name's characters (a path, a space, a command line).
+fn name_field(field: &Name32) -> Result<&str, String> {
+    let bytes = &field.bytes;
+    let end = bytes.iter().position(|&b| b == 0).unwrap_or(bytes.len());
+    let text = std::str::from_utf8(&bytes[..end]).ok();
+    match text {
+        Some(t) if bytes[end..].iter().all(|&b| b == 0) && (t.is_empty() || valid_name(t)) => Ok(t),
+        _ => Err(format!(
+            "malformed name {:?}: a name is 1-31 of [A-Za-z0-9_-], NUL-padded",
+            String::from_utf8_lossy(bytes).trim_end_matches('\0')
+        )),
+    }
 }
 
 /// Sends one request to the supervisor of `instance` and waits up to `timeout` for its answer.
@@ -38,6 +126,10 @@ pub fn call(
     req: ControlRequest,
     timeout: Duration,
 ) -> Result<ControlResponse, ControlError> {
+    // Nothing lives on the instance: say so before a node of our own leaves files on it.
+    if instance.live_nodes()? == 0 {
+        return Err(ControlError::NoSupervisor(instance.name().to_string()));
+    }
     let bus = Bus::open(instance, &format!("ctl{}", std::process::id()))?;
     let client = bus.control_client()?;
     let t = |e: &dyn std::fmt::Debug| ControlError::Transport(format!("{e:?}"));
@@ -169,14 +261,94 @@ mod tests {
     }
 
     #[test]
-    fn request_carries_name_and_command() {
-        let r = request(
-            ControlKind::SwapTracker,
-            "triangle",
-            "gaze-tracker --algo triangle",
+    fn requests_read_back_as_built() {
+        let r = request(ControlKind::SwapTracker, "triangle");
+        assert_eq!(parse(&r), Ok(Request::Swap("triangle")));
+        assert_eq!(
+            parse(&request(ControlKind::Status, "")),
+            Ok(Request::Status)
         );
-        assert_eq!(r.kind, ControlKind::SwapTracker as u32);
-        assert_eq!(r.name.as_str(), "triangle");
-        assert_eq!(read_text(&r.arg), "gaze-tracker --algo triangle");
+        let r = forced(ControlKind::Restart, "motor");
+        assert_eq!(
+            parse(&r),
+            Ok(Request::Restart {
+                name: "motor",
+                force: true
+            })
+        );
+        let r = request(ControlKind::Stop, "imu");
+        assert_eq!(
+            parse(&r),
+            Ok(Request::Stop {
+                name: "imu",
+                force: false
+            })
+        );
+    }
+
+    fn refused(r: &ControlRequest) -> String {
+        parse(r).expect_err("refused")
+    }
+
+    #[test]
+    fn a_command_line_in_any_field_is_refused() {
+        // As the name: a path and a space are no name's characters.
+        let r = request(ControlKind::SwapTracker, "/bin/touch X");
+        assert!(refused(&r).starts_with("malformed name \"/bin/touch X\""));
+        // Behind a valid name's NUL padding.
+        let mut r = request(ControlKind::SwapTracker, "centroid");
+        r.name.bytes[9..21].copy_from_slice(b"/bin/touch X");
+        assert_eq!(r.name.as_str(), "centroid", "what a lax reader would take");
+        assert!(refused(&r).starts_with("malformed name"), "{}", refused(&r));
+        // Raw bytes over the whole request: no kind, flags or name is left that would pass.
+        let cmd = b"/bin/touch X /bin/touch X /bin/touch X /bin/touch X";
+        let mut raw = ControlRequest {
+            kind: u32::from_ne_bytes(cmd[..4].try_into().unwrap()),
+            flags: u32::from_ne_bytes(cmd[4..8].try_into().unwrap()),
+            name: Name32::default(),
+        };
+        raw.name.bytes.copy_from_slice(&cmd[8..40]);
+        assert!(refused(&raw).starts_with("unknown request kind"));
+        raw.kind = ControlKind::SwapTracker as u32;
+        assert!(refused(&raw).starts_with("unknown request flags"));
+        raw.flags = 0;
+        assert!(refused(&raw).starts_with("malformed name"));
+        // Not UTF-8.
+        let mut r = request(ControlKind::Start, "");
+        r.name.bytes[..3].copy_from_slice(&[0xff, 0xfe, b'a']);
+        assert!(refused(&r).starts_with("malformed name"));
+    }
+
+    #[test]
+    fn kinds_flags_and_names_are_checked_against_the_kind() {
+        let mut r = request(ControlKind::Status, "");
+        r.kind = 99;
+        assert_eq!(
+            refused(&r),
+            "unknown request kind 99 (known: 0 status, 1 start, 2 stop, 3 restart, 4 swap, 5 shutdown)"
+        );
+        let mut r = request(ControlKind::Stop, "imu");
+        r.flags = 0x4;
+        assert_eq!(refused(&r), "unknown request flags 0x4 (known: 0x1 force)");
+        for kind in [
+            ControlKind::Start,
+            ControlKind::SwapTracker,
+            ControlKind::Status,
+        ] {
+            let r = forced(kind, if kind == ControlKind::Status { "" } else { "x" });
+            assert_eq!(refused(&r), "--force applies to stop and restart only");
+        }
+        assert_eq!(
+            refused(&request(ControlKind::Stop, "")),
+            "stop needs a name"
+        );
+        assert_eq!(
+            refused(&request(ControlKind::SwapTracker, "")),
+            "swap needs a name"
+        );
+        assert_eq!(
+            refused(&request(ControlKind::Shutdown, "motor")),
+            "shutdown takes no name (got \"motor\")"
+        );
     }
 }

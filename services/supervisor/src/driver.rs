@@ -5,17 +5,20 @@
 //! One thread, one loop: it sleeps on the `health` listener for at most `TICK`, then feeds what arrived and
 //! a tick, so no state is shared and every child is reaped by the same code path.
 
+use crate::active_tracker::ActiveTrackerOut;
 use crate::config::{self, ProcessSet};
-use crate::engine::{Action, Engine, Event, Paths, Reply, RequestId, Sig};
+use crate::engine::{Action, Engine, Event, Paths, Reply, RequestId, SafeStateReport, Sig};
+use crate::notify::Notifier;
 use crate::spawn::{self, Launch};
 use crate::{proc_stats, wake};
 use gaze_common::bus::{
-    Bus, BusError, Instance, Ipc, Pub, Sub, leftover_resources, remove_domain_segment,
+    Bus, BusError, Instance, Ipc, PolledSub, Pub, Sub, leftover_resources, remove_domain_segment,
 };
 use gaze_common::clock::now_ns;
 use gaze_common::health::Heartbeat;
-use gaze_common::msg::{ControlRequest, ControlResponse, Health, TargetObs};
+use gaze_common::msg::{ControlRequest, ControlResponse, EyeCommand, Health, TargetObs};
 use gaze_common::topics::{self, heartbeat::SUPERVISOR};
+use gaze_common::{private_files, runtime_dir};
 use iceoryx2::active_request::ActiveRequest;
 use iceoryx2::node::NodeState;
 use iceoryx2::port::server::Server;
@@ -77,8 +80,18 @@ pub fn context_for(file: &Path, instance: Instance) -> Context {
     }
 }
 
-/// Runs the set until SIGINT/SIGTERM/SIGHUP or a shutdown request, then stops it and checks for leftovers.
-pub fn run(set: ProcessSet, ctx: Context) -> Result<(), RunError> {
+/// How the supervisor ended.
+#[derive(Debug)]
+pub enum Ended {
+    /// By a signal or a shutdown request.
+    Stopped,
+    /// In the safe state (the caller exits with `SAFE_STATE_EXIT`).
+    SafeState(SafeStateReport),
+}
+
+/// Runs the set until SIGINT/SIGTERM/SIGHUP, a shutdown request or the safe state, then stops it and checks
+/// for leftovers. `notifier`: systemd's, when it started the supervisor.
+pub fn run(set: ProcessSet, ctx: Context, notifier: Option<Notifier>) -> Result<Ended, RunError> {
     let signalled = Arc::new(AtomicBool::new(false));
     for sig in [
         signal_hook::consts::SIGINT,
@@ -89,16 +102,20 @@ pub fn run(set: ProcessSet, ctx: Context) -> Result<(), RunError> {
     }
     let run_dir = PathBuf::from(
         config::substitute(&set.supervisor.run_dir, &|v| {
-            (v == "INSTANCE").then(|| ctx.instance.name().to_string())
+            runtime_dir::run_dir_var(&ctx.instance, v)
         })
         .map_err(RunError::Command)?,
     );
-    std::fs::create_dir_all(run_dir.join("logs"))
-        .map_err(|e| RunError::RunDir(run_dir.clone(), e))?;
+    for dir in [run_dir.clone(), run_dir.join("logs")] {
+        private_files::private_dir(&dir).map_err(|e| RunError::RunDir(dir, e.into()))?;
+    }
     let _wake = set
         .supervisor
         .cpu_wake_latency_us
         .and_then(request_wake_latency);
+    if let Some(cpus) = &set.supervisor.cpus {
+        gaze_common::rt::apply_best_effort(SUPERVISOR, Some(cpus), None);
+    }
     let bus = Bus::open_with(&ctx.instance, SUPERVISOR, SignalHandlingMode::Disabled)?;
     let server = bus.control_server().map_err(|e| {
         RunError::Command(format!(
@@ -106,29 +123,38 @@ pub fn run(set: ProcessSet, ctx: Context) -> Result<(), RunError> {
             ctx.instance.name()
         ))
     })?;
-    let inputs = Inputs {
-        server,
-        health: bus.subscriber(&topics::HEALTH)?,
-        target: match set.swap {
-            Some(_) => Some(bus.subscriber(&topics::TARGET)?),
-            None => None,
-        },
-    };
+    // Before any process starts: no other may name the active tracker.
+    let active_tracker = ActiveTrackerOut::open(&bus).map_err(|e| {
+        RunError::Command(format!(
+            "{e} (only the supervisor of the instance may publish it)"
+        ))
+    })?;
+    let has_swap = set.swap.is_some();
     let n = set.process.len();
-    let paths = Paths {
-        instance: ctx.instance.name().to_string(),
-        run_dir,
-        config_dir: ctx.config_dir.clone(),
-        bin_dir: ctx.bin_dir.clone(),
-    };
+    let paths = paths(&ctx, run_dir);
     tracing::info!(instance = ctx.instance.name(), run_dir = %paths.run_dir.display(), processes = n, "supervisor up");
     let mut engine =
         Engine::new(set, paths, proc_stats::ticks_per_second()).map_err(RunError::Command)?;
-    let mut io = Io::new(bus.publisher(&topics::HEALTH)?);
+    let inputs = Inputs {
+        server,
+        health: bus.subscriber(&topics::HEALTH)?,
+        target: match has_swap {
+            true => Some(bus.subscriber(&topics::TARGET)?),
+            false => None,
+        },
+        eye_command: match engine.watches_commands() {
+            true => Some(bus.polled_subscriber(&topics::EYE_COMMAND)?),
+            false => None,
+        },
+    };
+    let mut io = Io::new(bus.publisher(&topics::HEALTH)?, active_tracker, notifier);
+    io.notify("READY=1");
     while !io.exit {
         io.answered.clear();
         inputs.turn(&mut engine, &mut io, &signalled);
     }
+    // The last ping covers the linger and the leftover check below (5 s at most, half the watchdog).
+    io.notify("STOPPING=1\nWATCHDOG=1");
     // Keep the port until each asker has read its answer (it drops the request when it has).
     let linger_end = now_ns() + SHUTDOWN_LINGER_NS;
     while io.answered.iter().any(|r| r.is_connected()) && now_ns() < linger_end {
@@ -138,7 +164,61 @@ pub fn run(set: ProcessSet, ctx: Context) -> Result<(), RunError> {
     drop(inputs);
     drop(bus);
     check_leftovers(&ctx.instance);
-    Ok(())
+    Ok(engine
+        .safe_state_report()
+        .map_or(Ended::Stopped, Ended::SafeState))
+}
+
+fn paths(ctx: &Context, run_dir: PathBuf) -> Paths {
+    Paths {
+        instance: ctx.instance.name().to_string(),
+        run_dir,
+        config_dir: ctx.config_dir.clone(),
+        bin_dir: ctx.bin_dir.clone(),
+    }
+}
+
+/// The set's safe-state command, run once with the set not running (systemd's `ExecStopPost`): its output
+/// goes to the supervisor's. Returns its exit status (1 if it timed out or died of a signal).
+pub fn safe_state_once(set: ProcessSet, ctx: Context) -> Result<i32, RunError> {
+    let run_dir = PathBuf::from(
+        config::substitute(&set.supervisor.run_dir, &|v| {
+            runtime_dir::run_dir_var(&ctx.instance, v)
+        })
+        .map_err(RunError::Command)?,
+    );
+    let engine = Engine::new(set, paths(&ctx, run_dir), proc_stats::ticks_per_second())
+        .map_err(RunError::Command)?;
+    let (Some(launch), Some(timeout_ms)) =
+        (engine.safe_state_launch(), engine.safe_state_timeout_ms())
+    else {
+        tracing::info!("the set has no [safe_state]: nothing to do");
+        return Ok(0);
+    };
+    let launch = Launch {
+        log: None,
+        ..launch.map_err(RunError::Command)?
+    };
+    let mut child = spawn::spawn(&launch)
+        .map_err(|e| RunError::Command(format!("cannot start {:?}: {e}", launch.argv[0])))?;
+    tracing::info!(argv = ?launch.argv, "safe state");
+    let deadline = now_ns() + timeout_ms * MS;
+    loop {
+        if let Some(status) = child
+            .try_wait()
+            .map_err(|e| RunError::Command(e.to_string()))?
+        {
+            tracing::info!(%status, "safe-state command ended");
+            return Ok(status.code().unwrap_or(1));
+        }
+        if now_ns() >= deadline {
+            tracing::error!(timeout_ms, "safe-state command timed out; SIGKILL");
+            spawn::signal_group(child.id(), libc::SIGKILL);
+            let _ = child.wait();
+            return Ok(1);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
 }
 
 fn request_wake_latency(us: u32) -> Option<wake::WakeLatency> {
@@ -167,6 +247,8 @@ struct Inputs {
     health: Sub<Health>,
     /// Only when the set has a `[swap]`.
     target: Option<Sub<TargetObs>>,
+    /// Only when the safe state watches for silence; polled, so fusion's publish wakes no one more.
+    eye_command: Option<PolledSub<EyeCommand>>,
 }
 
 impl Inputs {
@@ -179,13 +261,16 @@ impl Inputs {
             io.feed(engine, now, Event::Signal);
         }
         let mut beats = Vec::new();
-        if let Err(e) = self.health.drain(|h| beats.push(h)) {
+        if let Err(e) = self.health.drain_from(|h| beats.push(h)) {
             tracing::warn!("health: {e}");
         }
         // Our own heartbeat comes back on the same topic.
-        for h in beats.iter().filter(|h| h.pid != std::process::id()) {
-            let name = h.name.as_str().to_string();
-            io.feed(engine, now, Event::Heartbeat { pid: h.pid, name });
+        for h in beats.iter().filter(|h| h.pid != Some(std::process::id())) {
+            let Some(pid) = h.pid.map(child_of) else {
+                continue;
+            };
+            let name = h.value.name.as_str().to_string();
+            io.feed(engine, now, Event::Heartbeat { pid, name });
         }
         if let Some(t) = &self.target {
             let mut obs = Vec::new();
@@ -195,6 +280,13 @@ impl Inputs {
             for o in &obs {
                 let tracker_id = o.tracker_id;
                 io.feed(engine, now, Event::Target { tracker_id });
+            }
+        }
+        if let Some(c) = &self.eye_command {
+            match c.drain(|_| {}) {
+                Ok(0) => {}
+                Ok(_) => io.feed(engine, now, Event::EyeCommand),
+                Err(e) => tracing::warn!("eye_command: {e}"),
             }
         }
         for (pid, status) in io.reap() {
@@ -214,6 +306,9 @@ impl Inputs {
             }
         }
         io.feed(engine, now, Event::Tick);
+        if let Some(n) = &mut io.notifier {
+            n.ping_if_due(now);
+        }
     }
 }
 
@@ -226,11 +321,19 @@ struct Io {
     answered: Vec<Request>,
     beat: Pub<Health>,
     heartbeat: Heartbeat,
+    active_tracker: ActiveTrackerOut,
+    notifier: Option<Notifier>,
+    /// The safe state was told to systemd.
+    safe_state_told: bool,
     exit: bool,
 }
 
 impl Io {
-    fn new(beat: Pub<Health>) -> Self {
+    fn new(
+        beat: Pub<Health>,
+        active_tracker: ActiveTrackerOut,
+        notifier: Option<Notifier>,
+    ) -> Self {
         Self {
             children: BTreeMap::new(),
             requests: HashMap::new(),
@@ -238,7 +341,16 @@ impl Io {
             answered: Vec::new(),
             beat,
             heartbeat: Heartbeat::new(SUPERVISOR),
+            active_tracker,
+            notifier,
+            safe_state_told: false,
             exit: false,
+        }
+    }
+
+    fn notify(&self, message: &str) {
+        if let Some(n) = &self.notifier {
+            n.send(message);
         }
     }
 
@@ -263,6 +375,12 @@ impl Io {
                     let h = self.heartbeat.beat(b.state, 0, &b.counters());
                     if let Err(e) = self.beat.send(h) {
                         tracing::warn!("heartbeat: {e}");
+                    }
+                    self.active_tracker.publish(b.active_tracker);
+                    if b.safe_state && !self.safe_state_told {
+                        self.safe_state_told = true;
+                        let why = engine.status_message();
+                        self.notify(&format!("STATUS={why}"));
                     }
                 }
                 Action::SampleCpu => {
@@ -355,4 +473,14 @@ fn check_leftovers(instance: &Instance) {
             "iceoryx2 resources left behind (another process of the instance still runs?)"
         );
     }
+}
+
+/// The child a heartbeat's sender belongs to: its process group, which is the child's pid (each child leads
+/// its own group), so a program run under a wrapper counts for the child the supervisor started. The pid
+/// comes from the sample's header, which iceoryx2 writes in the sending port: a payload's `pid` field could
+/// name any process.
+fn child_of(pid: u32) -> u32 {
+    // SAFETY: getpgid has no memory-safety preconditions.
+    let group = unsafe { libc::getpgid(pid as libc::pid_t) };
+    u32::try_from(group).ok().filter(|&g| g > 0).unwrap_or(pid)
 }

@@ -4,6 +4,7 @@
 //! - `lifecycle`: one process (start, readiness, hangs, stops, the restart step);
 //! - `swap`: the make-before-break hot swap of the tracker;
 //! - `requests`: the control requests and the answers that wait for a state;
+//! - `safe_state`: the drives put in the set's safe state when the critical path fails;
 //! - here: the set (start order with dependencies, shutdown in reverse order), routing of events,
 //!   the command lines, status and the supervisor's own heartbeat.
 //!
@@ -15,6 +16,7 @@
 mod child;
 mod lifecycle;
 mod requests;
+mod safe_state;
 mod swap;
 #[cfg(test)]
 mod tests;
@@ -31,6 +33,8 @@ use gaze_common::msg::{
 use gaze_common::topics::heartbeat::ACTIVE_TRACKER;
 use lifecycle::{Proc, State, StopReason, Timeouts};
 use requests::Pending;
+use safe_state::SafeState;
+pub use safe_state::SafeStateReport;
 use std::path::PathBuf;
 use std::process::ExitStatus;
 use swap::Trackers;
@@ -50,6 +54,8 @@ pub struct SpawnTicket(Purpose);
 enum Purpose {
     Proc(usize),
     Candidate(swap::Plan),
+    /// The bus process's command with `--safe-state`.
+    SafeState,
 }
 
 #[derive(Debug)]
@@ -60,6 +66,8 @@ pub enum Event {
     Heartbeat { pid: u32, name: String },
     /// A `TargetObs` (read only when the set has a `[swap]`).
     Target { tracker_id: u32 },
+    /// One or more `EyeCommand`s arrived (read only when the set's safe state watches them).
+    EyeCommand,
     /// A child was reaped.
     Exited { pid: u32, status: ExitStatus },
     /// The result of an `Action::Spawn`: the pid, or why it could not start.
@@ -103,7 +111,8 @@ pub enum Action {
     Beat(Beat),
     /// Read the CPU time of every child and feed `Event::CpuTicks`.
     SampleCpu,
-    /// Every child is reaped: the driver lets the last answers be read, removes what is left and returns.
+    /// Every child is reaped: the driver lets the last answers be read, removes what is left and returns
+    /// (after a safe state, `Engine::safe_state_report` says how it went).
     Exit,
 }
 
@@ -138,16 +147,19 @@ pub struct Beat {
     pub restarts: u64,
     pub running: u64,
     pub failed: u64,
+    /// The safe state was entered.
+    pub safe_state: bool,
 }
 
 impl Beat {
-    pub fn counters(&self) -> [(&'static str, u64); 5] {
+    pub fn counters(&self) -> [(&'static str, u64); 6] {
         [
             (ACTIVE_TRACKER, self.active_tracker as u64),
             ("swaps", self.swaps),
             ("restarts", self.restarts),
             ("running", self.running),
             ("failed", self.failed),
+            ("safe_state", self.safe_state.into()),
         ]
     }
 }
@@ -171,6 +183,8 @@ pub struct Engine {
     /// Indices into `procs` in start order.
     order: Vec<usize>,
     trackers: Trackers,
+    /// The set's `[safe_state]`.
+    safe: Option<SafeState>,
     /// Old trackers after a swap, and abandoned candidates, until reaped.
     retiring: Vec<Retiring>,
     pending: Vec<Pending>,
@@ -193,6 +207,9 @@ impl Engine {
             let i = set.process.iter().position(|p| p.name == s.process)?;
             Some((i, s))
         });
+        let safe = set
+            .safe_state
+            .and_then(|s| SafeState::new(s, |n| set.process.iter().position(|p| p.name == n)));
         let procs = set
             .process
             .into_iter()
@@ -205,6 +222,7 @@ impl Engine {
             procs,
             order,
             trackers: Trackers::new(swap),
+            safe,
             retiring: Vec::new(),
             pending: Vec::new(),
             shutdown_requests: Vec::new(),
@@ -217,6 +235,11 @@ impl Engine {
         })
     }
 
+    /// Whether the driver must feed `Event::EyeCommand`.
+    pub fn watches_commands(&self) -> bool {
+        self.safe.as_ref().is_some_and(SafeState::watches_commands)
+    }
+
     pub fn handle(&mut self, now: u64, event: Event) -> Vec<Action> {
         match event {
             Event::Signal => {
@@ -227,11 +250,13 @@ impl Engine {
             }
             Event::Heartbeat { pid, name } => self.on_heartbeat(pid, &name, now),
             Event::Target { tracker_id } => self.on_target(tracker_id, now),
+            Event::EyeCommand => self.on_eye_command(now),
             Event::Exited { pid, status } => self.on_exit(pid, status, now),
             Event::Spawned { ticket, result } => match (ticket.0, result) {
                 (Purpose::Proc(i), Ok(pid)) => self.procs[i].started(pid, now),
                 (Purpose::Proc(i), Err(why)) => self.procs[i].start_failed(&why, now),
                 (Purpose::Candidate(plan), result) => self.candidate_spawned(plan, result, now),
+                (Purpose::SafeState, result) => self.safe_state_spawned(result, now),
             },
             Event::Request { id, request } => self.on_request(id, &request, now),
             Event::CpuTicks { pid, ticks } => self.on_cpu(pid, ticks, now),
@@ -253,6 +278,9 @@ impl Engine {
         for p in &mut self.procs {
             p.watch(now, self.timeouts, &mut self.out);
         }
+        if !self.shutting_down {
+            self.check_safe_state(now);
+        }
         let done = if self.shutting_down {
             self.progress_shutdown(now)
         } else {
@@ -264,8 +292,12 @@ impl Engine {
         if done {
             tracing::info!("all processes stopped");
             let status = self.status(now);
+            let msg = self
+                .safe_state_message()
+                .unwrap_or_else(|| "all processes stopped".into());
+            let ok = !self.in_safe_state();
             for id in std::mem::take(&mut self.shutdown_requests) {
-                self.reply(id, true, "all processes stopped", status.clone());
+                self.reply(id, ok, &msg, status.clone());
             }
             self.out.push(Action::Exit);
             return;
@@ -365,22 +397,18 @@ impl Engine {
         {
             return;
         }
-        // By pid; else by name, for a child that runs the real program under a wrapper.
-        let idx = self
-            .procs
-            .iter()
-            .position(|p| p.pid() == Some(pid))
-            .or_else(|| {
-                self.procs
-                    .iter()
-                    .position(|p| p.run.is_some() && p.name() == name)
-            });
-        if let Some(i) = idx {
-            self.procs[i].beat(now);
+        // By pid only (the driver gives the sender's process group: a wrapped program counts for its
+        // child); a name can be anyone's.
+        match self.procs.iter().position(|p| p.pid() == Some(pid)) {
+            Some(i) => self.procs[i].beat(now),
+            None => tracing::debug!(pid, name, "heartbeat of no child: ignored"),
         }
     }
 
     fn on_exit(&mut self, pid: u32, status: ExitStatus, now: u64) {
+        if self.safe_state_exited(pid, status) {
+            return;
+        }
         if let Some(p) = self.procs.iter_mut().find(|p| p.pid() == Some(pid)) {
             p.exited(status, now);
         } else if let Some(k) = self.retiring.iter().position(|r| r.child.pid == pid) {
@@ -425,11 +453,24 @@ impl Engine {
         });
     }
 
+    /// What a status answer says besides the rows: the safe state, once entered.
+    pub fn status_message(&self) -> String {
+        self.safe_state_message().unwrap_or_default()
+    }
+
+    /// Why requests other than status are refused during a shutdown.
+    fn stopping_message(&self) -> String {
+        self.safe_state_message()
+            .unwrap_or_else(|| "shutting down".into())
+    }
+
     fn beat(&self) -> Beat {
         let count = |s: State| self.procs.iter().filter(|p| p.state == s).count() as u64;
         let failed = count(State::Failed);
         Beat {
-            state: if self.shutting_down {
+            state: if self.in_safe_state() {
+                ProcState::Failed
+            } else if self.shutting_down {
                 ProcState::Stopped
             } else if failed > 0 {
                 ProcState::Degraded
@@ -441,6 +482,7 @@ impl Engine {
             restarts: self.procs.iter().map(|p| p.restarts() as u64).sum(),
             running: count(State::Running),
             failed,
+            safe_state: self.in_safe_state(),
         }
     }
 
@@ -456,12 +498,16 @@ impl Engine {
                 p.state = State::Stopped;
             }
         }
-        if let Some(&i) = self
+        let next = self
             .order
             .iter()
             .rev()
-            .find(|&&i| self.procs[i].run.is_some())
-        {
+            .copied()
+            .find(|&i| self.procs[i].run.is_some());
+        if self.safe_state_holds_back(next, now) {
+            return false;
+        }
+        if let Some(i) = next {
             let p = &mut self.procs[i];
             if !p.stopping_for(StopReason::Shutdown) {
                 tracing::info!(process = %p.name(), "stopping");

@@ -3,7 +3,7 @@
 //! Between fork and exec only async-signal-safe calls are allowed, so the child does not log: it writes
 //! the errno of each placement step into a close-on-exec pipe, and the parent logs them once exec succeeded.
 
-use gaze_common::rt;
+use gaze_common::{private_files, rt};
 use std::io::Read;
 use std::os::fd::AsRawFd;
 use std::os::unix::process::CommandExt;
@@ -18,7 +18,8 @@ pub struct Launch {
     pub env: Vec<(String, String)>,
     pub cpus: Option<Vec<usize>>,
     pub fifo_priority: Option<i32>,
-    /// Append stdout and stderr to this file; inherit when None.
+    /// Append stdout and stderr to this file (never through a symbolic link, never another user's file);
+    /// inherit when None.
     pub log: Option<PathBuf>,
 }
 
@@ -31,10 +32,7 @@ pub fn spawn(l: &Launch) -> std::io::Result<Child> {
         cmd.env(k, v);
     }
     if let Some(path) = &l.log {
-        let f = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(path)?;
+        let f = private_files::append_nofollow(path)?;
         cmd.stdout(f.try_clone()?).stderr(f);
     }
     let cpus: Option<Vec<usize>> = l.cpus.as_deref().map(|want| rt::usable_cpus(&l.name, want));
@@ -138,6 +136,35 @@ mod tests {
         let allowed = rt::allowed_cpus().unwrap();
         assert_eq!(rt::usable_cpus("t", &[allowed[0], 4000]), vec![allowed[0]]);
         assert_eq!(rt::usable_cpus("t", &[4000]), allowed);
+    }
+
+    #[test]
+    fn a_log_planted_as_a_symlink_is_refused_and_its_target_untouched() {
+        let dir = std::env::temp_dir().join(format!("gaze-spawn-log-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        gaze_common::private_files::private_dir(&dir).unwrap();
+        let victim = dir.join("victim");
+        std::fs::write(&victim, "keep").unwrap();
+        let log = dir.join("t.log");
+        std::os::unix::fs::symlink(&victim, &log).unwrap();
+        let launch = Launch {
+            name: "t".into(),
+            argv: vec!["echo".into(), "written".into()],
+            env: Vec::new(),
+            cpus: None,
+            fifo_priority: None,
+            log: Some(log.clone()),
+        };
+        let e = spawn(&launch).unwrap_err();
+        assert_eq!(e.kind(), std::io::ErrorKind::PermissionDenied);
+        assert!(e.to_string().contains("symbolic link"), "{e}");
+        assert_eq!(std::fs::read_to_string(&victim).unwrap(), "keep");
+        // The same child with a log of its own writes there.
+        std::fs::remove_file(&log).unwrap();
+        let status = spawn(&launch).unwrap().wait().unwrap();
+        assert!(status.success());
+        assert_eq!(std::fs::read_to_string(&log).unwrap(), "written\n");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -4,152 +4,19 @@
 //! Each test uses its own instance; bounds are wide (seconds) so a loaded 2-core machine passes, and every
 //! wait is on a condition: nothing here assumes how fast a process starts, exits or is reaped.
 
+mod common;
+
+use common::*;
 use gaze_common::bus::{Bus, Instance, leftover_resources};
-use gaze_common::msg::{ControlKind, ControlResponse, ProcState, TargetObs};
+use gaze_common::msg::{ControlKind, ProcState, TargetObs};
 use gaze_common::topics::heartbeat::{
     ACTIVE_TRACKER as ACTIVE_TRACKER_COUNTER, SUPERVISOR as SUPERVISOR_NAME,
 };
 use gaze_common::topics::{self};
 use gaze_supervisor::{control, spawn};
-use gaze_test_support::{ChildGuard, ScratchInstance, binary, unique_name};
-use std::path::PathBuf;
+use gaze_test_support::{ChildGuard, ScratchInstance};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
-
-fn supervisor_bin() -> PathBuf {
-    PathBuf::from(env!("CARGO_BIN_EXE_gaze-supervisor"))
-}
-
-/// gaze-stub is a gaze-sim binary, in the same target directory (`scripts/test` builds every binary of the
-/// workspace before the tests; a nested cargo build here would rebuild with other features and take minutes).
-fn stub_bin() -> PathBuf {
-    binary("gaze-stub")
-}
-
-/// Not a `ScratchInstance`: the supervisor removes the instance's domain segment when it stops.
-fn unique_instance() -> Instance {
-    Instance::new(&unique_name("t")).unwrap()
-}
-
-const SUPERVISOR: &str = r#"
-[supervisor]
-run_dir = "${RUN}"
-heartbeat_timeout_ms = 2000
-ready_timeout_ms = 8000
-stop_timeout_ms = 1000
-backoff_initial_ms = 50
-backoff_max_ms = 200
-restart_limit = 3
-restart_window_s = 60
-output = "files"
-"#;
-
-/// A running supervisor; Drop stops it (SIGTERM, then SIGKILL) and reaps it. Its children get SIGTERM
-/// from their parent-death signal if it is killed.
-struct Sup {
-    child: ChildGuard,
-    instance: Instance,
-    dir: PathBuf,
-}
-
-impl Sup {
-    fn start(set: &str) -> Sup {
-        Self::start_on(unique_instance(), set)
-    }
-
-    /// On a given instance (its directory is derived from the name: the same for the same instance).
-    fn start_on(instance: Instance, set: &str) -> Sup {
-        let dir = std::env::temp_dir().join(format!("gaze-sup-{}", instance.name()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let text = SUPERVISOR.replace("${RUN}", &dir.join("run").display().to_string())
-            + &set.replace("STUB", &stub_bin().display().to_string());
-        let file = dir.join("set.toml");
-        std::fs::write(&file, text).unwrap();
-        let child = Command::new(supervisor_bin())
-            .args(["run", "--config"])
-            .arg(&file)
-            .env(Instance::ENV, instance.name())
-            .env("NO_COLOR", "1")
-            .stdout(Stdio::null())
-            .stderr(std::fs::File::create(dir.join("supervisor.log")).unwrap())
-            .spawn()
-            .unwrap();
-        let child = ChildGuard::with_grace(child, Duration::from_secs(15));
-        Sup {
-            child,
-            instance,
-            dir,
-        }
-    }
-
-    fn call(&self, kind: ControlKind, name: &str, arg: &str) -> ControlResponse {
-        control::call(
-            &self.instance,
-            control::request(kind, name, arg),
-            Duration::from_secs(30),
-        )
-        .unwrap_or_else(|e| panic!("{e}\n{}", self.log()))
-    }
-
-    fn status(&self) -> Vec<control::StatusRow> {
-        control::rows(&self.call(ControlKind::Status, "", ""))
-    }
-
-    fn row(&self, name: &str) -> control::StatusRow {
-        self.status()
-            .into_iter()
-            .find(|r| r.name == name)
-            .unwrap_or_else(|| panic!("no process {name}"))
-    }
-
-    /// Polls status until `f` holds, for at most `secs` (the supervisor may still be coming up).
-    fn wait_for(
-        &self,
-        secs: u64,
-        what: &str,
-        f: impl Fn(&[control::StatusRow]) -> bool,
-    ) -> Vec<control::StatusRow> {
-        let end = Instant::now() + Duration::from_secs(secs);
-        loop {
-            let rows = control::call(
-                &self.instance,
-                control::request(ControlKind::Status, "", ""),
-                Duration::from_secs(5),
-            )
-            .map(|r| control::rows(&r))
-            .unwrap_or_default();
-            if !rows.is_empty() && f(&rows) {
-                return rows;
-            }
-            assert!(
-                Instant::now() < end,
-                "timed out waiting for {what}: {rows:#?}\n{}",
-                self.log()
-            );
-            std::thread::sleep(Duration::from_millis(50));
-        }
-    }
-
-    fn wait_exit(&mut self, secs: u64) -> std::process::ExitStatus {
-        self.child
-            .wait_timeout(Duration::from_secs(secs))
-            .unwrap_or_else(|| panic!("supervisor did not exit\n{}", self.log()))
-    }
-
-    fn log(&self) -> String {
-        std::fs::read_to_string(self.dir.join("supervisor.log")).unwrap_or_default()
-    }
-}
-
-fn all_running(rows: &[control::StatusRow]) -> bool {
-    !rows.is_empty() && rows.iter().all(|r| r.state == "running" && r.pid != 0)
-}
-
-fn alive(pid: u32) -> bool {
-    // A reaped child's pid no longer exists (ESRCH); a zombie would still count as alive here.
-    // SAFETY: signal 0 only checks for existence.
-    unsafe { libc::kill(pid as i32, 0) == 0 }
-}
 
 const THREE: &str = r#"
 [[process]]
@@ -272,19 +139,19 @@ restart = "never"
     );
     // Started by hand, it runs again. (The start is answered once its first heartbeat is in: the stub has
     // 1.5 s to live after that, so a supervisor held off the CPU meanwhile does not see it dead first.)
-    let resp = sup.call(ControlKind::Start, "crash", "");
+    let resp = sup.call(ControlKind::Start, "crash");
     assert!(resp.ok, "{}", control::message(&resp));
     // Stopped by hand: down and not restarted; started by hand: back.
     let pid = sup.row("imu").pid;
-    let resp = sup.call(ControlKind::Stop, "imu", "");
+    let resp = sup.call(ControlKind::Stop, "imu");
     assert!(resp.ok, "{}", control::message(&resp));
     assert!(!alive(pid));
     std::thread::sleep(Duration::from_millis(500));
     let row = sup.row("imu");
     assert_eq!((row.state, row.pid, row.restarts), ("stopped", 0, 1));
-    assert!(sup.call(ControlKind::Start, "imu", "").ok);
+    assert!(sup.call(ControlKind::Start, "imu").ok);
     assert_eq!(sup.row("imu").state, "running");
-    assert!(!sup.call(ControlKind::Restart, "nosuch", "").ok);
+    assert!(!sup.call(ControlKind::Restart, "nosuch").ok);
 }
 
 #[test]
@@ -343,7 +210,7 @@ restart = "never"
     // SAFETY: kill -9 of a supervised child.
     unsafe { libc::kill(victim as i32, libc::SIGKILL) };
     sup.wait_for(20, "victim failed", |r| r[3].state == "failed");
-    let resp = sup.call(ControlKind::Shutdown, "", "");
+    let resp = sup.call(ControlKind::Shutdown, "");
     assert!(resp.ok, "{}", control::message(&resp));
     assert!(sup.wait_exit(20).success(), "{}", sup.log());
     for r in &rows {
@@ -369,15 +236,20 @@ restart = "never"
 
 const TRACKER_HZ: f64 = 20.0;
 
-/// A set with a swappable tracker stub. A swap waits up to `timeout_ms` for the new one to publish: a
-/// swap that succeeds ends as soon as it does, so only a test of a swap that must fail pays for a long one.
+/// A set with a swappable tracker stub; its algorithms: `stub` (publishes), `silent` (heartbeats but never
+/// publishes a target observation) and `missing` (no such program). A swap waits up to `timeout_ms` for the
+/// new one to publish: a swap that succeeds ends as soon as it does, so only a test of a swap that must
+/// fail pays for a long one.
 fn tracker_set(timeout_ms: u64) -> String {
     format!(
         r#"
 [swap]
 process = "tracker"
-algo_cmd = ["STUB", "--name", "tracker", "--publish", "target@{TRACKER_HZ}", "--tracker-id", "${{TRACKER_ID}}"]
 timeout_ms = {timeout_ms}
+[swap.algos]
+stub = ["STUB", "--name", "tracker", "--publish", "target@{TRACKER_HZ}", "--tracker-id", "${{TRACKER_ID}}"]
+silent = ["STUB", "--name", "tracker", "--publish", "imu@10"]
+missing = ["/nonexistent/tracker"]
 [[process]]
 name = "tracker"
 cmd = ["STUB", "--name", "tracker", "--publish", "target@{TRACKER_HZ}", "--tracker-id", "${{TRACKER_ID}}"]
@@ -410,14 +282,10 @@ fn swap_is_make_before_break_and_the_target_stream_never_pauses() {
     assert!(seen.iter().all(|o| o.tracker_id == 1) && !seen.is_empty());
     // The swap request blocks this thread; keep receiving meanwhile in a second client thread.
     let inst = sup.instance.clone();
-    let stub = stub_bin().display().to_string();
     let swapper = std::thread::spawn(move || {
-        let cmd = format!(
-            "{stub} --name tracker --publish target@{TRACKER_HZ} --tracker-id ${{TRACKER_ID}}"
-        );
         control::call(
             &inst,
-            control::request(ControlKind::SwapTracker, "", &cmd),
+            control::request(ControlKind::SwapTracker, "stub"),
             Duration::from_secs(30),
         )
     });
@@ -485,16 +353,14 @@ fn failed_swap_keeps_the_old_tracker_active() {
     // 5 s: the silent candidate below is given all of it; the good one at the end needs a fraction.
     let sup = Sup::start(&tracker_set(5_000));
     let old = sup.wait_for(20, "tracker running", all_running)[0].pid;
-    // Heartbeats but never publishes a target observation.
-    let silent = format!("{} --name tracker --publish imu@10", stub_bin().display());
-    let resp = sup.call(ControlKind::SwapTracker, "", &silent);
+    let resp = sup.call(ControlKind::SwapTracker, "silent");
     assert!(!resp.ok);
     assert!(
         control::message(&resp).contains("old one stays"),
         "{}",
         control::message(&resp)
     );
-    let resp = sup.call(ControlKind::SwapTracker, "", "/nonexistent/tracker");
+    let resp = sup.call(ControlKind::SwapTracker, "missing");
     assert!(
         !resp.ok && control::message(&resp).contains("cannot start"),
         "{}",
@@ -502,8 +368,7 @@ fn failed_swap_keeps_the_old_tracker_active() {
     );
     let row = sup.row("tracker");
     assert_eq!((row.state, row.pid), ("running", old));
-    // By algorithm name through the set's algo_cmd.
-    let resp = sup.call(ControlKind::SwapTracker, "anything", "");
+    let resp = sup.call(ControlKind::SwapTracker, "stub");
     assert!(resp.ok, "{}", control::message(&resp));
     assert_ne!(sup.row("tracker").pid, old);
 }
@@ -655,7 +520,7 @@ fn a_killed_supervisor_takes_its_children_down_and_the_next_one_starts_clean() {
     let mut next = Sup::start_on(sup.instance.clone(), THREE);
     let again = next.wait_for(20, "all running again", all_running);
     assert!(again.iter().all(|r| rows.iter().all(|o| o.pid != r.pid)));
-    let resp = next.call(ControlKind::Shutdown, "", "");
+    let resp = next.call(ControlKind::Shutdown, "");
     assert!(resp.ok, "{}", control::message(&resp));
     assert!(next.wait_exit(20).success(), "{}", next.log());
     let left = leftover_resources(&next.instance);

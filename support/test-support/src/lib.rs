@@ -1,6 +1,9 @@
 //! What the tests and benches of every crate share: [`ChildGuard`] for the processes they start,
 //! [`bin_dir`] and [`binary`] for the workspace's binaries, [`ScratchInstance`] for an iceoryx2 instance of
-//! their own. For tests, benches and examples only: no service depends on this crate.
+//! their own; [`live_set`] for a process set under the real supervisor. For tests, benches and examples
+//! only: no service depends on this crate.
+
+pub mod live_set;
 
 use gaze_common::bus::{BusError, Instance, remove_domain_segment};
 use std::ops::{Deref, DerefMut};

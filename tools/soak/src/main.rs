@@ -32,7 +32,7 @@ fn main() -> anyhow::Result<()> {
     let instance = Instance::new(&format!("soak{}", std::process::id()))?;
     let setup = Setup::read(&args.set, &instance)?;
     std::fs::create_dir_all(&args.out)?;
-    std::fs::create_dir_all(&setup.run_dir)?;
+    gaze_common::private_files::private_dir(&setup.run_dir)?;
 
     let mut rig = Rig::start(&instance, &setup, &args.set, &args.out)?;
     tracing::info!(instance = instance.name(), run_dir = %setup.run_dir.display(), "soak set starting");

@@ -132,6 +132,12 @@ impl Report {
         if !self.processes_left.is_empty() {
             broken.push(format!("processes left running: {:?}", self.processes_left));
         }
+        if !self.iceoryx2_resources.left.is_empty() {
+            broken.push(format!(
+                "iceoryx2 resources left behind: {:?}",
+                self.iceoryx2_resources.left
+            ));
+        }
         broken
     }
 
@@ -227,7 +233,7 @@ mod tests {
     }
 
     #[test]
-    fn non_finite_commands_and_processes_left_fail_the_soak() {
+    fn non_finite_commands_and_processes_and_files_left_fail_the_soak() {
         let mut nan = EyeCommand::default();
         nan.eyes[0].rates[0] = f64::NAN;
         let r = report(vec![Seen::Command(nan)], Ending::default());
@@ -239,6 +245,14 @@ mod tests {
         assert_eq!(
             report(Vec::new(), left).broken(),
             ["processes left running: [42]"]
+        );
+        let files = Ending {
+            resources_left: vec!["/dev/shm/x.data".into()],
+            ..Ending::default()
+        };
+        assert_eq!(
+            report(Vec::new(), files).broken(),
+            ["iceoryx2 resources left behind: [\"/dev/shm/x.data\"]"]
         );
     }
 

@@ -51,7 +51,7 @@ impl Soak {
 
 /// The set as its supervisor reports it; None while it does not answer.
 fn status(instance: &Instance) -> Option<Vec<StatusRow>> {
-    let req = control::request(ControlKind::Status, "", "");
+    let req = control::request(ControlKind::Status, "");
     let resp = control::call(instance, req, Duration::from_secs(10)).ok()?;
     Some(control::rows(&resp))
 }

@@ -282,7 +282,7 @@ pub struct Window {
 fn status(instance: &Instance) -> anyhow::Result<Vec<control::StatusRow>> {
     let resp = control::call(
         instance,
-        control::request(ControlKind::Status, "", ""),
+        control::request(ControlKind::Status, ""),
         Duration::from_secs(10),
     )?;
     Ok(control::rows(&resp))

@@ -1,10 +1,15 @@
 //! The control requests: status and shutdown are answered at once (shutdown once the set is down); start,
 //! stop and restart once the process is where the request wants it, or after `stop_timeout_ms +
-//! ready_timeout_ms`; a swap when the new tracker has taken over or been given up.
+//! ready_timeout_ms`; a swap when the new tracker has taken over or been given up. A request is read
+//! strictly (`control::parse`) and may do only what the set file allows: a stop or restart of a process
+//! marked `stop_request = "with-force"` needs the force flag, one marked `"refused"` is never done, and a
+//! swap starts only an algorithm the file lists.
 
 use super::lifecycle::{State, StopReason};
 use super::{Engine, RequestId};
-use gaze_common::msg::{ControlKind, ControlRequest, read_text};
+use crate::config::StopRequest;
+use crate::control::{self, Request};
+use gaze_common::msg::ControlRequest;
 
 /// A control request answered once the process reaches a state.
 #[derive(Debug)]
@@ -15,70 +20,110 @@ pub(super) struct Pending {
     deadline_ns: u64,
 }
 
+/// What a start, stop or restart does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Change {
+    Start,
+    Stop,
+    Restart,
+}
+
 impl Engine {
     pub(super) fn on_request(&mut self, id: RequestId, r: &ControlRequest, now: u64) {
-        let name = r.name.as_str();
-        let kind = ControlKind::from_u32(r.kind);
-        tracing::info!(?kind, name, arg = read_text(&r.arg), "control request");
         let status = self.status(now);
-        if self.shutting_down && kind != Some(ControlKind::Status) {
-            if kind == Some(ControlKind::Shutdown) {
+        let request = match control::parse(r) {
+            Ok(request) => request,
+            Err(why) => {
+                tracing::warn!(
+                    kind = r.kind,
+                    flags = r.flags,
+                    "control request refused: {why}"
+                );
+                return self.reply(id, false, &why, status);
+            }
+        };
+        tracing::info!(?request, "control request");
+        if self.shutting_down && request != Request::Status {
+            if request == Request::Shutdown {
                 self.shutdown_requests.push(id);
             } else {
-                self.reply(id, false, "shutting down", status);
+                let why = self.stopping_message();
+                self.reply(id, false, &why, status);
             }
             return;
         }
-        let Some(kind) = kind else {
-            let msg = format!("unknown request kind {}", r.kind);
-            return self.reply(id, false, &msg, status);
-        };
-        let target = self.find(name);
-        // The swapped process changes hands at commit; stopping it meanwhile would race the swap.
-        if self.trackers.swapping(target)
-            && matches!(
-                kind,
-                ControlKind::Stop | ControlKind::Restart | ControlKind::Start
-            )
-        {
-            let msg = "a swap of this process is in progress; try again when it is done";
-            return self.reply(id, false, msg, status);
-        }
-        match kind {
-            ControlKind::Status => self.reply(id, true, "", status),
-            ControlKind::Shutdown => {
+        let (name, change, force) = match request {
+            Request::Status => {
+                let msg = self.status_message();
+                return self.reply(id, true, &msg, status);
+            }
+            Request::Shutdown => {
                 tracing::info!("shutdown requested");
                 self.shutting_down = true;
-                self.shutdown_requests.push(id);
+                return self.shutdown_requests.push(id);
             }
-            ControlKind::Start | ControlKind::Stop | ControlKind::Restart => {
-                let Some(i) = target else {
-                    let msg = format!("no process named {name:?}");
-                    return self.reply(id, false, &msg, status);
-                };
-                let stop_ns = self.timeouts.stop_ns;
-                let p = &mut self.procs[i];
-                match kind {
-                    ControlKind::Start => p.start_by_hand(now),
-                    ControlKind::Stop => {
-                        p.begin_stop(StopReason::ByHand, now, stop_ns, &mut self.out)
-                    }
-                    _ => p.begin_stop(StopReason::Restart, now, stop_ns, &mut self.out),
-                }
-                // The answer waits until the process is where the request wants it.
-                self.pending.push(Pending {
-                    request: id,
-                    proc: i,
-                    want_running: kind != ControlKind::Stop,
-                    deadline_ns: now + stop_ns + self.timeouts.ready_ns,
-                });
-            }
-            ControlKind::SwapTracker => {
-                if let Err(why) = self.begin_swap(id, r, now) {
+            Request::Swap(algo) => {
+                if let Err(why) = self.begin_swap(id, algo, now) {
                     self.reply(id, false, &why, status);
+                }
+                return;
+            }
+            Request::Start(name) => (name, Change::Start, false),
+            Request::Stop { name, force } => (name, Change::Stop, force),
+            Request::Restart { name, force } => (name, Change::Restart, force),
+        };
+        if let Err(why) = self.change(id, name, change, force, now) {
+            self.reply(id, false, &why, status);
+        }
+    }
+
+    /// Starts, stops or restarts the process `name` as far as its set allows; the answer waits for it.
+    fn change(
+        &mut self,
+        id: RequestId,
+        name: &str,
+        change: Change,
+        force: bool,
+        now: u64,
+    ) -> Result<(), String> {
+        let i = self
+            .find(name)
+            .ok_or_else(|| format!("no process named {name:?}"))?;
+        // The swapped process changes hands at commit; stopping it meanwhile would race the swap.
+        if self.trackers.swapping(Some(i)) {
+            return Err("a swap of this process is in progress; try again when it is done".into());
+        }
+        let stop_request = self.procs[i].cfg.stop_request;
+        if change != Change::Start {
+            match (stop_request, force) {
+                (StopRequest::Allowed, _) | (StopRequest::WithForce, true) => {}
+                (StopRequest::WithForce, false) => {
+                    return Err(format!(
+                        "{name} is on the critical path: its set allows a stop or restart only with --force"
+                    ));
+                }
+                (StopRequest::Refused, _) => {
+                    return Err(format!(
+                        "{name} may not be stopped by request (its set: stop_request = \"refused\")"
+                    ));
                 }
             }
         }
+        let stop_ns = self.timeouts.stop_ns;
+        let p = &mut self.procs[i];
+        match change {
+            Change::Start => p.start_by_hand(now),
+            Change::Stop => p.begin_stop(StopReason::ByHand, now, stop_ns, &mut self.out),
+            Change::Restart => p.begin_stop(StopReason::Restart, now, stop_ns, &mut self.out),
+        }
+        // The answer waits until the process is where the request wants it.
+        self.pending.push(Pending {
+            request: id,
+            proc: i,
+            want_running: change != Change::Stop,
+            deadline_ns: now + stop_ns + self.timeouts.ready_ns,
+        });
+        Ok(())
     }
 
     /// Answers the requests whose process got where they want it, or whose time is up.

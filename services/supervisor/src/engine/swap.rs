@@ -2,14 +2,15 @@
 //! it has heartbeated and published a `TargetObs` with its id (or only heartbeated, when no tracker has
 //! published for `TARGET_SILENT_NS`), its id becomes the active one at once (an extra heartbeat) and the old
 //! one publishes `OLD_TRACKER_GRACE_NS` longer before it is stopped. A candidate that exits, or is not ready
-//! by `swap.timeout_ms`, is stopped and the old tracker stays active.
+//! by `swap.timeout_ms`, is stopped and the old tracker stays active. A swap names an algorithm of the set's
+//! `[swap.algos]`, whose command the file gives: nothing else can be started this way.
 
 use super::child::{Child, Retiring};
 use super::lifecycle::State;
 use super::{Action, Engine, MS, Purpose, RequestId, SpawnTicket};
-use crate::config::{self, SwapConfig};
+use crate::config::SwapConfig;
 use gaze_common::health::HEARTBEAT_PERIOD_NS;
-use gaze_common::msg::{ControlRequest, Name32, ProcState, ProcessStatus, read_text};
+use gaze_common::msg::{Name32, ProcState, ProcessStatus};
 use std::process::ExitStatus;
 
 /// A target stream silent for this long does not have to be joined by a new tracker before a swap commits.
@@ -101,32 +102,20 @@ impl Engine {
     }
 
     /// Ok: answered already, or a candidate is being spawned and the answer waits for it; Err: refused.
-    pub(super) fn begin_swap(
-        &mut self,
-        id: RequestId,
-        r: &ControlRequest,
-        now: u64,
-    ) -> Result<(), String> {
+    pub(super) fn begin_swap(&mut self, id: RequestId, algo: &str, now: u64) -> Result<(), String> {
         let Some((i, swap)) = &self.trackers.swappable else {
             return Err("this process set has no [swap] section".into());
         };
         let (i, timeout_ms) = (*i, swap.timeout_ms);
+        let Some(cmd) = swap.algos.get(algo).cloned() else {
+            return Err(format!(
+                "unknown algorithm {algo:?}; the set's [swap.algos] lists: {}",
+                swap.algo_names()
+            ));
+        };
         if self.trackers.candidate.is_some() {
             return Err("a swap is already in progress".into());
         }
-        let cmd_text = read_text(&r.arg);
-        let algo = r.name.as_str();
-        let cmd: Vec<String> = if !cmd_text.is_empty() {
-            config::split_command(cmd_text)
-        } else if !algo.is_empty() {
-            // ${ALGO} now, the other variables at each launch.
-            swap.algo_cmd
-                .iter()
-                .map(|w| w.replace("${ALGO}", algo))
-                .collect()
-        } else {
-            return Err("swap needs --algo ALGO or --cmd \"...\"".into());
-        };
         let tracker_id = self.trackers.next_id;
         self.trackers.next_id += 1;
         if self.procs[i].state != State::Running {
@@ -135,7 +124,7 @@ impl Engine {
             self.trackers.active = tracker_id;
             self.trackers.swaps += 1;
             let msg = format!(
-                "{} was not running; starting it with the new command as tracker {tracker_id}",
+                "{} was not running; starting it as {algo} (tracker {tracker_id})",
                 self.procs[i].name()
             );
             self.reply(id, true, &msg, self.status(now));

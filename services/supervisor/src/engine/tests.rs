@@ -3,6 +3,7 @@
 mod lifecycle;
 mod requests;
 mod rig;
+mod safe_state;
 mod shutdown;
 mod swap;
 mod telemetry;

@@ -40,7 +40,7 @@ pub fn start_supervisor(
 }
 
 fn rows(instance: &Instance) -> anyhow::Result<Vec<StatusRow>> {
-    let req = control::request(ControlKind::Status, "", "");
+    let req = control::request(ControlKind::Status, "");
     let resp = control::call(instance, req, CALL_TIMEOUT)?;
     Ok(control::rows(&resp))
 }
@@ -83,7 +83,7 @@ pub fn wait_up(instance: &Instance, out: &Path) -> anyhow::Result<Vec<Process>> 
 
 /// `ctl restart NAME`; a failed request is logged (the restart is then not seen, and times out).
 pub fn restart(instance: &Instance, name: &str) {
-    let req = control::request(ControlKind::Restart, name, "");
+    let req = control::request(ControlKind::Restart, name);
     if let Err(e) = control::call(instance, req, CALL_TIMEOUT) {
         tracing::warn!(process = %name, "restart: {e}");
     }
@@ -91,7 +91,7 @@ pub fn restart(instance: &Instance, name: &str) {
 
 /// Asks the supervisor to stop the set and waits for it to exit.
 pub fn shut_down(instance: &Instance, supervisor: &mut ChildGuard) {
-    let req = control::request(ControlKind::Shutdown, "", "");
+    let req = control::request(ControlKind::Shutdown, "");
     if let Err(e) = control::call(instance, req, SHUTDOWN_TIMEOUT) {
         tracing::error!("shutdown: {e}");
     }

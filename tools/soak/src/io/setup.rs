@@ -40,7 +40,7 @@ impl Setup {
             .unwrap_or(Path::new("."));
         let run_dir = PathBuf::from(
             substitute(&config.supervisor.run_dir, &|v| {
-                (v == "INSTANCE").then(|| instance.name().to_string())
+                gaze_common::runtime_dir::run_dir_var(instance, v)
             })
             .map_err(anyhow::Error::msg)?,
         );

@@ -81,19 +81,21 @@ fn output_files_sends_each_child_to_its_log_under_the_run_directory() {
 }
 
 #[test]
-fn a_heartbeat_under_the_process_name_counts_for_a_wrapped_child() {
+fn a_heartbeat_under_a_childs_name_from_another_pid_does_not_count() {
     let mut r = Rig::new(ONE);
     r.tick();
     r.feed(Event::Heartbeat {
         pid: 9999,
         name: "flappy".into(),
     });
-    assert_eq!(r.state("flappy"), "running");
+    assert_eq!(r.state("flappy"), "starting", "a name is not an identity");
     r.feed(Event::Heartbeat {
         pid: 9998,
         name: "stranger".into(),
     });
     assert_eq!(r.status().len(), 1);
+    r.beat("flappy");
+    assert_eq!(r.state("flappy"), "running");
 }
 
 #[test]

@@ -2,9 +2,10 @@
 //! `/missing` fails to start), exits and heartbeats are fed by hand.
 
 use crate::config;
+use crate::control;
 use crate::engine::{Action, Beat, Engine, Event, Paths, Reply, RequestId, Sig};
 use crate::spawn::Launch;
-use gaze_common::msg::{ControlKind, ProcState, ProcessStatus};
+use gaze_common::msg::{ControlKind, ControlRequest, ProcState, ProcessStatus};
 use std::collections::VecDeque;
 use std::os::unix::process::ExitStatusExt;
 use std::path::Path;
@@ -189,23 +190,27 @@ impl Rig {
     }
 
     /// Sends a request; returns its id and the actions it caused at once.
-    pub fn request(
-        &mut self,
-        kind: ControlKind,
-        name: &str,
-        arg: &str,
-    ) -> (RequestId, Vec<Action>) {
+    pub fn request(&mut self, kind: ControlKind, name: &str) -> (RequestId, Vec<Action>) {
+        self.send(control::request(kind, name))
+    }
+
+    /// Sends `request` as it is; returns its id and the actions it caused at once.
+    pub fn send(&mut self, request: ControlRequest) -> (RequestId, Vec<Action>) {
         let id = self.next_request;
         self.next_request += 1;
-        let request = Box::new(crate::control::request(kind, name, arg));
+        let request = Box::new(request);
         (id, self.feed(Event::Request { id, request }))
     }
 
     /// A request answered at once (in the tick that follows it at the latest).
-    pub fn ask(&mut self, kind: ControlKind, name: &str, arg: &str) -> Reply {
-        let (id, mut actions) = self.request(kind, name, arg);
+    pub fn ask(&mut self, kind: ControlKind, name: &str) -> Reply {
+        self.ask_with(control::request(kind, name))
+    }
+
+    pub fn ask_with(&mut self, request: ControlRequest) -> Reply {
+        let (id, mut actions) = self.send(request);
         actions.extend(self.tick());
-        reply(&actions, id).unwrap_or_else(|| panic!("no answer to {kind:?} {name}: {actions:?}"))
+        reply(&actions, id).unwrap_or_else(|| panic!("no answer to {request:?}: {actions:?}"))
     }
 
     /// The names of the processes launched so far, in order.

@@ -8,15 +8,15 @@ use gaze_common::msg::{ControlKind, ProcState};
 fn shutdown_stops_in_reverse_start_order_one_at_a_time_then_answers_and_exits() {
     let mut r = Rig::new(THREE);
     all_up(&mut r, &["sim", "imu", "fusion"]);
-    let (first, actions) = r.request(ControlKind::Shutdown, "", "");
+    let (first, actions) = r.request(ControlKind::Shutdown, "");
     assert!(replies(&actions).is_empty());
     let actions = r.tick();
     assert_eq!(signals(&actions), [(r.pid("fusion"), Sig::Term)]);
     // Meanwhile: status is answered, anything else refused, another shutdown waits with the first.
-    assert!(r.ask(ControlKind::Status, "", "").ok);
-    let no = r.ask(ControlKind::Start, "fusion", "");
+    assert!(r.ask(ControlKind::Status, "").ok);
+    let no = r.ask(ControlKind::Start, "fusion");
     assert!(!no.ok && no.message == "shutting down");
-    let (second, _) = r.request(ControlKind::Shutdown, "", "");
+    let (second, _) = r.request(ControlKind::Shutdown, "");
     let b = beats(&r.run(100, &["sim", "imu"]));
     assert_eq!(b.last().unwrap().state, ProcState::Stopped);
     for (name, next) in [("fusion", Some("imu")), ("imu", Some("sim")), ("sim", None)] {
@@ -65,17 +65,18 @@ fn shutdown_during_a_swap_gives_up_the_candidate_and_waits_for_every_child() {
         r#"
 [swap]
 process = "tracker"
-algo_cmd = ["tracker", "--id", "${TRACKER_ID}"]
+[swap.algos]
+x = ["tracker", "--id", "${TRACKER_ID}"]
 [[process]]
 name = "tracker"
 cmd = ["tracker", "--id", "${TRACKER_ID}"]
 "#,
     );
     all_up(&mut r, &["tracker"]);
-    let (swap, _) = r.request(ControlKind::SwapTracker, "x", "");
+    let (swap, _) = r.request(ControlKind::SwapTracker, "x");
     let candidate = r.pid("tracker.next");
     let tracker = r.pid("tracker");
-    let (down, _) = r.request(ControlKind::Shutdown, "", "");
+    let (down, _) = r.request(ControlKind::Shutdown, "");
     let actions = r.tick();
     let no = reply(&actions, swap).expect("the swap is answered");
     assert!(!no.ok && no.message == "shutting down");
@@ -97,7 +98,7 @@ cmd = ["tracker", "--id", "${TRACKER_ID}"]
 fn an_answer_still_waiting_at_the_end_is_given_before_exit() {
     let mut r = Rig::new(THREE);
     all_up(&mut r, &["sim", "imu", "fusion"]);
-    let (stop, _) = r.request(ControlKind::Stop, "sim", "");
+    let (stop, _) = r.request(ControlKind::Stop, "sim");
     r.feed(Event::Signal);
     r.tick();
     r.killed("fusion", libc::SIGTERM);

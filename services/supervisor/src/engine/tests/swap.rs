@@ -9,8 +9,12 @@ use std::process::ExitStatus;
 const SWAP: &str = r#"
 [swap]
 process = "tracker"
-algo_cmd = ["${BIN_DIR}/tracker", "--algo", "${ALGO}", "--id", "${TRACKER_ID}"]
 timeout_ms = 3000
+[swap.algos]
+triangle = ["${BIN_DIR}/tracker", "--algo", "triangle", "--id", "${TRACKER_ID}"]
+centroid = ["${BIN_DIR}/tracker", "--algo", "centroid", "--id", "${TRACKER_ID}"]
+other = ["/opt/other-tracker", "--id", "${TRACKER_ID}"]
+missing = ["/missing"]
 [[process]]
 name = "tracker"
 cmd = ["tracker", "--id", "${TRACKER_ID}"]
@@ -62,7 +66,7 @@ fn the_tracker_gets_its_id_in_its_command_and_environment() {
 fn swap_is_make_before_break() {
     let mut r = up();
     let old = r.pid("tracker");
-    let (id, actions) = r.request(ControlKind::SwapTracker, "triangle", "");
+    let (id, actions) = r.request(ControlKind::SwapTracker, "triangle");
     assert!(reply(&actions, id).is_none(), "waits for the new tracker");
     let new = r.pid("tracker.next");
     assert_eq!(
@@ -77,10 +81,10 @@ fn swap_is_make_before_break() {
     assert_eq!(r.state("tracker.next"), "starting");
     // While it runs, the tracker cannot be stopped, started, restarted or swapped again.
     for kind in [ControlKind::Stop, ControlKind::Start, ControlKind::Restart] {
-        let no = r.ask(kind, "tracker", "");
+        let no = r.ask(kind, "tracker");
         assert!(!no.ok && no.message.contains("swap of this process is in progress"));
     }
-    let no = r.ask(ControlKind::SwapTracker, "centroid", "");
+    let no = r.ask(ControlKind::SwapTracker, "centroid");
     assert!(!no.ok && no.message == "a swap is already in progress");
     // Its heartbeat alone is not enough while tracker 1 publishes: fusion would have nothing from 2.
     assert!(publish_for(&mut r, 500, id).is_none());
@@ -119,11 +123,7 @@ fn swap_is_make_before_break() {
 fn without_any_observation_for_a_second_the_heartbeat_is_enough() {
     let mut r = Rig::new(SWAP);
     all_up(&mut r, &["tracker", "fusion"]);
-    let (id, _) = r.request(
-        ControlKind::SwapTracker,
-        "",
-        "/opt/other-tracker --id ${TRACKER_ID}",
-    );
+    let (id, _) = r.request(ControlKind::SwapTracker, "other");
     assert_eq!(r.last_launch().argv, ["/opt/other-tracker", "--id", "2"]);
     r.beat("tracker.next");
     let yes = reply(&r.tick(), id).expect("answered");
@@ -135,7 +135,7 @@ fn without_any_observation_for_a_second_the_heartbeat_is_enough() {
 fn a_candidate_that_never_publishes_is_stopped_at_the_timeout_and_the_old_one_stays() {
     let mut r = up();
     let old = r.pid("tracker");
-    let (id, _) = r.request(ControlKind::SwapTracker, "triangle", "");
+    let (id, _) = r.request(ControlKind::SwapTracker, "triangle");
     let new = r.pid("tracker.next");
     assert!(publish_for(&mut r, 2980, id).is_none());
     let actions = r.run(20, &["tracker", "tracker.next"]);
@@ -157,7 +157,7 @@ fn a_candidate_that_never_publishes_is_stopped_at_the_timeout_and_the_old_one_st
 #[test]
 fn a_candidate_without_a_heartbeat_is_given_up_too() {
     let mut r = up();
-    let (id, _) = r.request(ControlKind::SwapTracker, "triangle", "");
+    let (id, _) = r.request(ControlKind::SwapTracker, "triangle");
     let actions = r.run(3000, &["tracker", "fusion"]);
     let no = reply(&actions, id).expect("answered");
     assert!(
@@ -172,7 +172,7 @@ fn a_candidate_without_a_heartbeat_is_given_up_too() {
 fn a_candidate_that_exits_is_given_up_and_the_old_one_stays() {
     let mut r = up();
     let old = r.pid("tracker");
-    let (id, _) = r.request(ControlKind::SwapTracker, "triangle", "");
+    let (id, _) = r.request(ControlKind::SwapTracker, "triangle");
     let actions = r.exit("tracker.next", 1);
     let no = reply(&actions, id).expect("answered at once");
     assert!(!no.ok);
@@ -183,14 +183,14 @@ fn a_candidate_that_exits_is_given_up_and_the_old_one_stays() {
     assert_eq!((r.pid("tracker"), r.restarts("tracker")), (old, 0));
     assert_eq!(active(&mut r), 1);
     // The next swap takes the next id.
-    r.request(ControlKind::SwapTracker, "triangle", "");
+    r.request(ControlKind::SwapTracker, "triangle");
     assert_eq!(r.last_launch().argv.last().unwrap(), "3");
 }
 
 #[test]
 fn a_candidate_that_cannot_start_is_refused_at_once() {
     let mut r = up();
-    let (id, actions) = r.request(ControlKind::SwapTracker, "", "/missing");
+    let (id, actions) = r.request(ControlKind::SwapTracker, "missing");
     let no = reply(&actions, id).expect("answered at once");
     assert!(!no.ok && no.message.contains("cannot start"), "{no:?}");
     assert!(r.status().iter().all(|s| s.name.as_str() != "tracker.next"));
@@ -200,13 +200,13 @@ fn a_candidate_that_cannot_start_is_refused_at_once() {
 #[test]
 fn swapping_a_tracker_that_is_not_running_starts_it_with_the_new_command() {
     let mut r = up();
-    r.request(ControlKind::Stop, "tracker", "");
+    r.request(ControlKind::Stop, "tracker");
     r.killed("tracker", libc::SIGTERM);
-    let yes = r.ask(ControlKind::SwapTracker, "triangle", "");
+    let yes = r.ask(ControlKind::SwapTracker, "triangle");
     assert!(yes.ok, "{yes:?}");
     assert_eq!(
         yes.message,
-        "tracker was not running; starting it with the new command as tracker 2"
+        "tracker was not running; starting it as triangle (tracker 2)"
     );
     assert_eq!(
         r.last_launch().argv,
@@ -217,12 +217,18 @@ fn swapping_a_tracker_that_is_not_running_starts_it_with_the_new_command() {
 }
 
 #[test]
-fn a_swap_needs_a_swap_section_and_an_algorithm_or_a_command() {
+fn a_swap_needs_a_swap_section_and_an_algorithm_it_lists() {
     let mut r = up();
-    let no = r.ask(ControlKind::SwapTracker, "", "");
-    assert!(!no.ok && no.message.starts_with("swap needs --algo ALGO or --cmd"));
+    let no = r.ask(ControlKind::SwapTracker, "");
+    assert!(!no.ok && no.message == "swap needs a name", "{no:?}");
+    let no = r.ask(ControlKind::SwapTracker, "touch");
+    assert_eq!(
+        no.message,
+        "unknown algorithm \"touch\"; the set's [swap.algos] lists: centroid, missing, other, triangle"
+    );
+    assert!(!no.ok);
     let mut r = Rig::new("[[process]]\nname = \"imu\"\ncmd = [\"imu\"]\n");
     r.tick();
-    let no = r.ask(ControlKind::SwapTracker, "triangle", "");
+    let no = r.ask(ControlKind::SwapTracker, "triangle");
     assert!(!no.ok && no.message == "this process set has no [swap] section");
 }

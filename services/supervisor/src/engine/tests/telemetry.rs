@@ -50,7 +50,7 @@ fn cpu_is_sampled_every_second_and_shown_in_status() {
 fn a_reply_becomes_the_control_response_the_client_reads() {
     let mut r = Rig::new(ONE);
     r.tick();
-    let reply = r.ask(gaze_common::msg::ControlKind::Status, "", "");
+    let reply = r.ask(gaze_common::msg::ControlKind::Status, "");
     let resp = reply.to_response();
     assert!(resp.ok);
     assert_eq!(resp.n_processes, 1);
