@@ -3,8 +3,10 @@
 //!
 //! - `runs`: one experiment's schemes overlaid (the paper's Fig. 6 and 7) and a frequency sweep (Bode);
 //! - `recording`: a recording's report (angles and gaze error with mode changes and restarts marked, the
-//!   wire-to-wire latency histogram).
+//!   wire-to-wire latency histogram);
+//! - `cdf`: distributions over many runs (the robustness study's residual ratios).
 
+pub mod cdf;
 pub mod recording;
 pub mod runs;
 

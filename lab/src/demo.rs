@@ -1,6 +1,8 @@
 //! `scripts/gaze demo`: the whole simulated system in a few minutes.
 //!
-//! 1. Every scheme offline on the combined experiment (seconds): the table of modes.
+//! 1. Every scheme offline on the combined experiment (seconds): the table of modes, on the robot exactly as
+//!    drawn (no unit errors, no jitter: `PlantConfig::as_drawn`), which is the robot gaze-sim plays live, so
+//!    that the two rows of `best` compare like with like (the README's table is on drawn robots).
 //! 2. The live set (config/sim.toml under gaze-supervisor) in `best` for about a minute of the same stimulus,
 //!    with a one-line status, and one hot swap of the tracker half way through (a fresh triangle tracker
 //!    takes over from the running one, make before break).
@@ -71,7 +73,7 @@ pub fn run(o: &DemoOptions) -> Result<(), LabError> {
         .iter()
         .map(|&s| {
             let mut vision = observation_model(&plant, o.seed);
-            let truth = runner::run(&plant, &fusion, &exp, &opts, s, &mut vision);
+            let truth = runner::run(&plant.as_drawn(), &fusion, &exp, &opts, s, &mut vision);
             (s, metrics::compute(&truth, &spec))
         })
         .collect();

@@ -1,19 +1,24 @@
 //! The cameras through pixels: each view is rendered and the real tracker finds the target in it. The live
 //! simulator publishes the same frames (`gaze_plant::camera_render`) to a gaze-tracker process; the offline
 //! runner (`gaze-experiment --render`) calls the renderer and the tracker in process instead of the
-//! observation model.
+//! observation model. Each camera renders through its true intrinsics (the view's) and, with the plant's
+//! `motion_blur`, averages its poses over the exposure; the tracker uses the believed intrinsics.
 
 use gaze_common::geometry::Vec3;
 use gaze_common::msg::TargetObs;
 use gaze_plant::PlantConfig;
 use gaze_plant::camera::{View, Vision};
-use gaze_plant::camera_render::{camera_pose, renderer, scene};
+use gaze_plant::camera_render::{camera_pose, camera_renderer, exposure_poses, scene};
 use gaze_plant::render::{Renderer, Scene};
 use gaze_tracker::{Algo, Tracker};
 
 /// Renderer + tracker as a `Vision` for the offline runner.
 pub struct RenderedVision {
-    renderers: [Renderer; 2],
+    plant: PlantConfig,
+    target: Vec3,
+    seed: u64,
+    /// Each camera's, made at its first view (which brings its intrinsics).
+    renderers: [Option<Renderer>; 2],
     tracker: Tracker,
     scene: Scene,
     frame: Vec<u8>,
@@ -22,13 +27,14 @@ pub struct RenderedVision {
 
 impl RenderedVision {
     pub fn new(plant: &PlantConfig, target: &Vec3, algo: Algo, seed: u64) -> Self {
-        let renderers = [0, 1].map(|e| renderer(plant, target, seed * 2 + e));
-        let frame = vec![0; renderers[0].frame_bytes()];
         Self {
             tracker: Tracker::new(algo, plant.camera.intrinsics(), algo.default_id()),
-            renderers,
+            plant: plant.clone(),
+            target: *target,
+            seed,
+            renderers: [None, None],
             scene: scene(target),
-            frame,
+            frame: Vec::new(),
             seq: 0,
         }
     }
@@ -36,8 +42,22 @@ impl RenderedVision {
 
 impl Vision for RenderedVision {
     fn observe(&mut self, view: &View) -> Option<TargetObs> {
-        let r = &mut self.renderers[view.eye.index()];
-        r.render_yuyv(&camera_pose(view), &self.scene, &mut self.frame)
+        let e = view.eye.index();
+        let r = self.renderers[e].get_or_insert_with(|| {
+            camera_renderer(
+                &self.plant,
+                view.intrinsics,
+                &self.target,
+                self.seed * 2 + e as u64,
+            )
+        });
+        self.frame.resize(r.frame_bytes(), 0);
+        let poses = if self.plant.camera.motion_blur {
+            exposure_poses(view, self.plant.camera.exposure_s)
+        } else {
+            vec![camera_pose(view)]
+        };
+        r.render_exposure_yuyv(&poses, &self.scene, &mut self.frame)
             .ok()?;
         let header = r.frame_header(view.eye as u32, view.frame_seq, view.t_ns);
         let mut obs = self.tracker.process(&header, &self.frame).ok()?;

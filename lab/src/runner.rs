@@ -4,7 +4,8 @@
 //! Timing as on the robot: the IMU averages each period and its frame arrives `imu.latency_s` later; the
 //! fusion answers at once; the six eye commands go out one after another on the motor bus and act when their
 //! bytes arrive; the encoders are read back after them. Each camera exposes at `fps`, and its observation
-//! reaches the fusion half an exposure plus `processing_delay_s` after the exposure's middle.
+//! reaches the fusion half an exposure plus `processing_delay_s` after the exposure's middle. The robot is a
+//! unit drawn from the seed (`gaze_plant::unit`), and each of these paths jitters (`gaze_plant::timing`).
 
 use gaze_common::geometry::to_wxyz;
 use gaze_common::msg::{
@@ -16,6 +17,8 @@ use gaze_plant::camera::{ObservationModel, View, Vision};
 use gaze_plant::experiment::Experiment;
 use gaze_plant::imu::ImuModel;
 use gaze_plant::stimulus::Stimulus;
+use gaze_plant::timing::Jitter;
+use gaze_plant::unit::Unit;
 use gaze_plant::{Plant, PlantConfig, from_ns, to_ns};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -119,9 +122,24 @@ pub fn effective_configs(
     (p, f)
 }
 
-/// Runs one scheme and returns the truth sampled every `truth_period_s`.
+/// Runs one scheme on the unit the seed draws within the plant's tolerances and returns the truth sampled
+/// every `truth_period_s`.
 pub fn run(
     plant_cfg: &PlantConfig,
+    fusion_cfg: &FusionConfig,
+    exp: &Experiment,
+    opts: &RunOptions,
+    scheme: Scheme,
+    vision: &mut dyn Vision,
+) -> Vec<Truth> {
+    let unit = Unit::draw(&plant_cfg.tolerances, opts.seed);
+    run_unit(plant_cfg, &unit, fusion_cfg, exp, opts, scheme, vision)
+}
+
+/// Runs one scheme on the robot `unit`.
+pub fn run_unit(
+    plant_cfg: &PlantConfig,
+    unit: &Unit,
     fusion_cfg: &FusionConfig,
     exp: &Experiment,
     opts: &RunOptions,
@@ -137,14 +155,19 @@ pub fn run(
         exp.ramp_s,
         opts.duration_s,
     );
-    let mut plant = Plant::new(pc.clone(), stimulus, exp.target_distance_m);
-    let mut imu = ImuModel::new(pc.imu.clone(), ChaCha8Rng::seed_from_u64(opts.seed));
+    let mut plant = Plant::with_unit(pc.clone(), *unit, stimulus, exp.target_distance_m);
+    let mut imu = ImuModel::new(pc.imu.clone(), ChaCha8Rng::seed_from_u64(opts.seed))
+        .with_axes(unit.gyro, unit.acc);
+    let mut jitter = Jitter::new(&pc, opts.seed);
     let mut fusion = Fusion::new(&fc, scheme);
     let period = imu.period_s();
     let frame_period = 1.0 / pc.camera.fps;
     let end_ns = to_ns(opts.duration_s);
     let mut q = Queue::default();
-    q.push(to_ns(period + pc.imu.latency_s), Event::Imu(1));
+    q.push(
+        to_ns(period + pc.imu.latency_s + jitter.imu_frame_s()),
+        Event::Imu(1),
+    );
     for eye in Eye::BOTH {
         q.push(to_ns(pc.camera.first_frame_s), Event::Exposure(eye, 0));
     }
@@ -172,9 +195,10 @@ pub fn run(
                 };
                 let cmd = fusion.step_imu(&sample);
                 command_seq = cmd.seq;
+                let late = jitter.bus_write_s();
                 for e in 0..2 {
                     for j in 0..3 {
-                        let delay = pc.bus.command_delay_s(e * 3 + j);
+                        let delay = pc.bus.command_delay_s(e * 3 + j) + late;
                         let rad = cmd.eyes[e].angles[j];
                         q.push(
                             t_ns + (delay * 1e9) as u64,
@@ -187,16 +211,18 @@ pub fn run(
                     }
                 }
                 q.push(
-                    t_ns + (pc.bus.readback_delay_s() * 1e9) as u64,
+                    t_ns + ((pc.bus.readback_delay_s() + late) * 1e9) as u64,
                     Event::Readback,
                 );
                 q.push(
-                    to_ns((k + 1) as f64 * period + pc.imu.latency_s),
+                    to_ns((k + 1) as f64 * period + pc.imu.latency_s + jitter.imu_frame_s()),
                     Event::Imu(k + 1),
                 );
             }
             Event::Exposure(eye, n) => {
-                let view: View = plant.view(eye, t_ns, n);
+                let stamp =
+                    t_ns.saturating_add_signed((jitter.camera_stamp_s() * 1e9).round() as i64);
+                let view: View = plant.view(eye, stamp, n);
                 if let Some(obs) = vision.observe(&view) {
                     let arrive = pc.camera.exposure_s / 2.0 + pc.camera.processing_delay_s;
                     q.push(t_ns + (arrive * 1e9) as u64, Event::Observation(obs));

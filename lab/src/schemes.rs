@@ -35,7 +35,7 @@ pub struct Setup {
 }
 
 /// `off` first (the baseline), then the other schemes of `modes` in their order.
-fn baseline_first(modes: &[Scheme]) -> Vec<Scheme> {
+pub fn baseline_first(modes: &[Scheme]) -> Vec<Scheme> {
     let mut all = vec![Scheme::Off];
     all.extend(modes.iter().filter(|m| **m != Scheme::Off));
     all

@@ -25,8 +25,9 @@ fn configs(name: &str) -> (PlantConfig, FusionConfig, Experiment) {
     )
 }
 
-/// A plant without noise, bias, delay or servo lag.
+/// A plant without noise, bias, delay or servo lag, exactly as drawn.
 fn ideal(plant: &mut PlantConfig, fusion: &mut FusionConfig) {
+    *plant = plant.as_drawn();
     plant.imu = plant.imu.without_noise();
     plant.imu.latency_s = 0.0;
     plant.imu.orientation_error_deg = 0.0;

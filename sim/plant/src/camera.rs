@@ -1,5 +1,7 @@
 //! What the cameras report: the `Vision` trait stands between the true poses and the controller, so a renderer
-//! and a real tracker can replace the observation model without touching the runner.
+//! and a real tracker can replace the observation model without touching the runner. A view carries the
+//! camera's true intrinsics; the tracker turns pixels into directions with the believed ones
+//! (`CameraParams::intrinsics`, config/tracker.toml's), so a camera's calibration error reaches the law.
 
 use gaze_common::config::{Invalid, Validate, in_range};
 use gaze_common::geometry::{Intrinsics, JointOrder, Rot, Vec3, look_rotation};
@@ -25,6 +27,10 @@ pub struct CameraParams {
     /// The tracker reports positions on this grid, px (1 = whole pixels).
     pub pixel_quantum_px: f64,
     pub roll_noise_deg: f64,
+    /// A frame's stamp − its exposure's true middle: normal, this σ, s.
+    pub stamp_jitter_s: f64,
+    /// Rendered frames average the camera's poses over the exposure.
+    pub motion_blur: bool,
 }
 
 impl Validate for CameraParams {
@@ -38,25 +44,34 @@ impl Validate for CameraParams {
         in_range("first_frame_s", self.first_frame_s, 0.0, 10.0)?;
         in_range("pixel_noise_px", self.pixel_noise_px, 0.0, 20.0)?;
         in_range("pixel_quantum_px", self.pixel_quantum_px, 0.0, 10.0)?;
-        in_range("roll_noise_deg", self.roll_noise_deg, 0.0, 20.0)
+        in_range("roll_noise_deg", self.roll_noise_deg, 0.0, 20.0)?;
+        in_range("stamp_jitter_s", self.stamp_jitter_s, 0.0, 0.05)
     }
 }
 
 impl CameraParams {
+    /// The intrinsics the tracker believes: the ideal pinhole of `hfov_deg`.
     pub fn intrinsics(&self) -> Intrinsics {
         Intrinsics::from_hfov(self.width, self.height, self.hfov_deg.to_radians())
     }
 }
 
-/// One camera's view at the middle of an exposure: its true orientation and position in the world.
+/// One camera's view at the middle of an exposure: its true orientation, position, motion and intrinsics.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct View {
     pub eye: Eye,
     pub camera: Rot,
     pub position: Vec3,
     pub target: Vec3,
+    /// The frame's stamp (the exposure's middle, as the camera reports it).
     pub t_ns: u64,
     pub frame_seq: u64,
+    /// The camera's true intrinsics.
+    pub intrinsics: Intrinsics,
+    /// The camera's angular velocity, world frame, rad/s.
+    pub angular_velocity: Vec3,
+    /// The camera's velocity, world frame, m/s.
+    pub velocity: Vec3,
 }
 
 /// Anything that turns a view into what a tracker would publish (`None`: no observation at all).
@@ -64,8 +79,9 @@ pub trait Vision {
     fn observe(&mut self, view: &View) -> Option<TargetObs>;
 }
 
-/// The camera + tracker as a measurement model: pinhole projection, pixel noise and quantization, a noisy
-/// roll of the triangle; `found = false` when the target leaves the image.
+/// The camera + tracker as a measurement model: pinhole projection through the camera's true intrinsics,
+/// pixel noise and quantization, back to a direction through the believed ones, a noisy roll of the triangle;
+/// `found = false` when the target leaves the image.
 pub struct ObservationModel {
     p: CameraParams,
     k: Intrinsics,
@@ -110,7 +126,7 @@ impl Vision for ObservationModel {
             camera: view.eye as u32,
             ..TargetObs::default()
         };
-        let Some(px) = self.k.direction_to_pixel(&d) else {
+        let Some(px) = view.intrinsics.direction_to_pixel(&d) else {
             return Some(obs);
         };
         let q = self.p.pixel_quantum_px;
@@ -155,6 +171,8 @@ mod tests {
             pixel_noise_px: noise,
             pixel_quantum_px: quantum,
             roll_noise_deg: 0.0,
+            stamp_jitter_s: 0.0,
+            motion_blur: false,
         }
     }
 
@@ -166,6 +184,9 @@ mod tests {
             target: Vec3::new(1.0, 0.0, 0.0),
             t_ns: 5,
             frame_seq: 1,
+            intrinsics: params(0.0, 0.0).intrinsics(),
+            angular_velocity: Vec3::zeros(),
+            velocity: Vec3::zeros(),
         }
     }
 
@@ -206,6 +227,42 @@ mod tests {
         let sd = (sq / n as f64 - (sum / n as f64).powi(2)).sqrt();
         // √(0.5² + 1/12) = 0.577 px.
         assert!((sd - 0.577).abs() < 0.05, "σ {sd}");
+    }
+
+    #[test]
+    fn a_camera_off_its_believed_intrinsics_reports_the_direction_the_tracker_computes() {
+        use crate::unit::CameraError;
+        let mut m = ObservationModel::new(params(0.0, 0.0), ChaCha8Rng::seed_from_u64(1));
+        let believed = params(0.0, 0.0).intrinsics();
+        let mut v = view(Rot::identity());
+        // The principal point 3 px to the right: a target on the optical axis is seen 3 believed px right.
+        v.intrinsics = CameraError {
+            focal: 0.0,
+            principal_point_px: [3.0, 0.0],
+        }
+        .apply(&believed);
+        let o = m.observe(&v).unwrap();
+        assert!(
+            (o.direction[0] + (3.0 / believed.fx).atan()).abs() < 1e-9,
+            "{o:?}"
+        );
+        // A focal length 5 % long: a target 2° off the axis is seen 5 % further off.
+        v.intrinsics = CameraError {
+            focal: 0.05,
+            principal_point_px: [0.0; 2],
+        }
+        .apply(&believed);
+        let a = 2f64.to_radians();
+        let o = m.observe(&view_of(v, rz(a))).unwrap();
+        assert!(
+            ((-o.direction[0]).tan() / a.tan() - 1.05).abs() < 1e-9,
+            "{o:?}"
+        );
+    }
+
+    /// `v` with the camera turned to `camera`.
+    fn view_of(v: View, camera: Rot) -> View {
+        View { camera, ..v }
     }
 
     #[test]

@@ -1,7 +1,9 @@
 //! The Xsens MTx as the controller sees it: calibrated rate of turn and specific force averaged over each
-//! output period, with white noise, a turn-on bias and a random-walk bias drift on every axis, and an
-//! orientation output with its own slowly varying error (a first-order Gauss-Markov rotation).
+//! output period, through each triad's scale factors and axis misalignment (`unit::AxisError`), with white
+//! noise, a turn-on bias and a random-walk bias drift on every axis, and an orientation output with its own
+//! slowly varying error (a first-order Gauss-Markov rotation).
 
+use crate::unit::AxisError;
 use gaze_common::config::{Invalid, Validate, in_range};
 use gaze_common::geometry::{Rot, Vec3};
 use rand_chacha::ChaCha8Rng;
@@ -14,6 +16,8 @@ pub struct ImuParams {
     pub rate_hz: f64,
     /// From the end of the averaging window to the `t_ns` stamp (transmission of the frame), s.
     pub latency_s: f64,
+    /// A frame arrives up to this much later than `latency_s` (uniform), s.
+    pub frame_jitter_s: f64,
     pub gyro_noise_density_deg_s_rthz: f64,
     pub gyro_bias_sigma_deg_s: f64,
     pub gyro_bias_walk_deg_s_rts: f64,
@@ -43,6 +47,7 @@ impl Validate for ImuParams {
     fn validate(&self) -> Result<(), Invalid> {
         in_range("rate_hz", self.rate_hz, 1.0, 512.0)?;
         in_range("latency_s", self.latency_s, 0.0, 0.1)?;
+        in_range("frame_jitter_s", self.frame_jitter_s, 0.0, 0.01)?;
         in_range(
             "gyro_noise_density_deg_s_rthz",
             self.gyro_noise_density_deg_s_rthz,
@@ -111,6 +116,8 @@ pub struct ImuTruth {
 
 pub struct ImuModel {
     p: ImuParams,
+    gyro_axes: AxisError,
+    acc_axes: AxisError,
     rng: ChaCha8Rng,
     gyro_bias: Vec3,
     acc_bias: Vec3,
@@ -129,10 +136,21 @@ impl ImuModel {
         let orientation_error = normal3(&mut rng) * p.orientation_error_deg.to_radians();
         Self {
             p,
+            gyro_axes: AxisError::default(),
+            acc_axes: AxisError::default(),
             rng,
             gyro_bias,
             acc_bias,
             orientation_error,
+        }
+    }
+
+    /// The same sensor with these triads' scale factors and misalignment (the unit's).
+    pub fn with_axes(self, gyro: AxisError, acc: AxisError) -> Self {
+        Self {
+            gyro_axes: gyro,
+            acc_axes: acc,
+            ..self
         }
     }
 
@@ -156,10 +174,10 @@ impl ImuModel {
         self.gyro_bias +=
             normal3(&mut self.rng) * p.gyro_bias_walk_deg_s_rts.to_radians() * dt.sqrt();
         self.acc_bias += normal3(&mut self.rng) * p.acc_bias_walk_m_s2_rts * dt.sqrt();
-        let gyr = truth.mean_rate
+        let gyr = self.gyro_axes.apply(&truth.mean_rate)
             + self.gyro_bias
             + normal3(&mut self.rng) * p.gyro_noise_density_deg_s_rthz.to_radians() * bw;
-        let acc = truth.mean_specific_force
+        let acc = self.acc_axes.apply(&truth.mean_specific_force)
             + self.acc_bias
             + normal3(&mut self.rng) * p.acc_noise_density_m_s2_rthz * bw;
         // Gauss-Markov: x' = −x/τ + w, stationary σ = orientation_error.
@@ -185,6 +203,7 @@ mod tests {
         ImuParams {
             rate_hz: 60.0,
             latency_s: 0.005,
+            frame_jitter_s: 0.0,
             gyro_noise_density_deg_s_rthz: 0.1,
             gyro_bias_sigma_deg_s: 0.5,
             gyro_bias_walk_deg_s_rts: 0.0,
@@ -194,6 +213,29 @@ mod tests {
             orientation_error_deg: 0.5,
             orientation_error_tau_s: 5.0,
         }
+    }
+
+    #[test]
+    fn the_triads_read_through_their_scale_and_misalignment() {
+        let mut gyro = AxisError::default();
+        gyro.scale[0] = 0.01;
+        let mut acc = AxisError::default();
+        acc.misalignment_rad[0][2] = 0.001; // x leans towards z: it feels 0.1 % of gravity
+        let mut m = ImuModel::new(params().without_noise(), ChaCha8Rng::seed_from_u64(1))
+            .with_axes(gyro, acc);
+        let r = m.read(&ImuTruth {
+            mean_rate: Vec3::new(1.0, 0.5, 0.0),
+            mean_specific_force: Vec3::new(0.0, 0.0, 9.81),
+            orientation: Rot::identity(),
+        });
+        assert!(
+            (r.gyr.x - 1.01).abs() < 1e-12 && (r.gyr.y - 0.5).abs() < 1e-12,
+            "{r:?}"
+        );
+        assert!(
+            (r.acc.x - 0.00981).abs() < 1e-12 && (r.acc.z - 9.81).abs() < 1e-12,
+            "{r:?}"
+        );
     }
 
     #[test]

@@ -1,8 +1,9 @@
 //! gaze-plant: the simulated robot as pure code. The plant: a head on a neck on a moving platform, two eyes on
 //! servo gimbals, an IMU off the eyes, cameras, and the target on a screen; the stimulus that moves it
-//! (`stimulus`, from an `experiment` file); the camera renderer (`render`, `camera_render`). No clock and no
-//! IO: the caller advances it, so the lab's offline runner and the live simulator (gaze-sim) step the same
-//! model.
+//! (`stimulus`, from an `experiment` file); the camera renderer (`render`, `camera_render`). How one robot
+//! differs from its drawings (`unit`: geometry, camera intrinsics, IMU axes, gear backlash and friction) and
+//! the jitter of its data paths (`timing`) are drawn from the run's seed. No clock and no IO: the caller
+//! advances it, so the lab's offline runner and the live simulator (gaze-sim) step the same model.
 //!
 //! World frame: origin at the neck pivot at t = 0, x towards the target, z up. Head frame = IMU frame
 //! (x forward, y left, z up), rigidly offset from the neck pivot. The head is level at t = 0.
@@ -14,6 +15,8 @@ pub mod imu;
 pub mod render;
 pub mod servo;
 pub mod stimulus;
+pub mod timing;
+pub mod unit;
 
 use camera::{CameraParams, View};
 use gaze_common::config::{Invalid, Validate, in_range};
@@ -25,6 +28,7 @@ use imu::{ImuParams, ImuTruth};
 use serde::Deserialize;
 use servo::{Servo, ServoParams};
 use stimulus::Stimulus;
+use unit::{Tolerances, Unit};
 
 /// Standard gravity, m/s².
 pub const G: f64 = 9.80665;
@@ -49,6 +53,19 @@ pub struct PlantConfig {
     pub bus: BusParams,
     pub imu: ImuParams,
     pub camera: CameraParams,
+    pub tolerances: Tolerances,
+}
+
+impl PlantConfig {
+    /// The same robot exactly as drawn, with no jitter on its data paths (its noise, delays and servo kept).
+    pub fn as_drawn(&self) -> Self {
+        let mut p = self.clone();
+        p.tolerances = Tolerances::none();
+        p.imu.frame_jitter_s = 0.0;
+        p.bus.write_jitter_s = 0.0;
+        p.camera.stamp_jitter_s = 0.0;
+        p
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -71,6 +88,8 @@ pub struct BusParams {
     pub command_bytes: f64,
     /// Bytes per joint to read the position back (`3POS\r` + `-123456\r\n`).
     pub readback_bytes: f64,
+    /// A command's write starts up to this much later than `base_delay_s` (uniform), s.
+    pub write_jitter_s: f64,
 }
 
 impl BusParams {
@@ -104,16 +123,25 @@ impl Validate for PlantConfig {
         in_range("bus.base_delay_s", b.base_delay_s, 0.0, 0.1)?;
         in_range("bus.command_bytes", b.command_bytes, 1.0, 100.0)?;
         in_range("bus.readback_bytes", b.readback_bytes, 1.0, 100.0)?;
+        in_range("bus.write_jitter_s", b.write_jitter_s, 0.0, 0.01)?;
         self.imu.validate().map_err(|e| e.within("imu"))?;
-        self.camera.validate().map_err(|e| e.within("camera"))
+        self.camera.validate().map_err(|e| e.within("camera"))?;
+        self.tolerances
+            .validate()
+            .map_err(|e| e.within("tolerances"))
     }
 }
 
 pub struct Plant {
     cfg: PlantConfig,
+    unit: Unit,
     stimulus: Stimulus,
     target: Vec3,
-    k: Intrinsics,
+    /// Each camera's true intrinsics.
+    k: [Intrinsics; 2],
+    /// Each camera's line of sight in its own frame: the ray through the image centre the tracker aims at
+    /// (believed intrinsics' principal point, seen through the true ones). Identity for an exact camera.
+    line_of_sight: [Rot; 2],
     servos: [[Servo; 3]; 2],
     t: f64,
     last_pixel: [Option<[f64; 2]>; 2],
@@ -130,22 +158,41 @@ pub fn target_position(cfg: &PlantConfig, target_distance_m: f64) -> Vec3 {
     (eye(0) + eye(1)) / 2.0 + Vec3::new(target_distance_m, 0.0, 0.0)
 }
 
+/// Each eye's true centre relative to the IMU: the drawing plus the unit's error, head frame, m.
+fn true_eye_offset(cfg: &PlantConfig, unit: &Unit, e: usize) -> Vec3 {
+    Vec3::from(cfg.geometry.imu_to_eye_m[e]) + Vec3::from(unit.eye_offset_error_m[e])
+}
+
 impl Plant {
-    /// The eyes start on the target, `target_distance_m` ahead of their midpoint.
+    /// A robot exactly as drawn; the eyes start on the target, `target_distance_m` ahead of their midpoint.
     pub fn new(cfg: PlantConfig, stimulus: Stimulus, target_distance_m: f64) -> Self {
+        Self::with_unit(cfg, Unit::exact(), stimulus, target_distance_m)
+    }
+
+    /// The robot `unit` (its true geometry, cameras and gears); the target where the drawing puts it.
+    pub fn with_unit(
+        cfg: PlantConfig,
+        unit: Unit,
+        stimulus: Stimulus,
+        target_distance_m: f64,
+    ) -> Self {
         let neck = Vec3::from(cfg.geometry.neck_to_imu_m);
-        let eye = |e: usize| neck + Vec3::from(cfg.geometry.imu_to_eye_m[e]);
         let target = target_position(&cfg, target_distance_m);
+        let believed = cfg.camera.intrinsics();
+        let k = [0, 1].map(|e| unit.cameras[e].apply(&believed));
+        let line_of_sight =
+            k.map(|k| look_rotation(&k.pixel_to_direction([believed.cx, believed.cy])));
         let servos = [0, 1].map(|e| {
-            let q = cfg
-                .joint_order
-                .decompose(&look_rotation(&(target - eye(e))))
-                .angles;
-            q.map(|a| Servo::new(cfg.servo, a))
+            let eye = neck + true_eye_offset(&cfg, &unit, e);
+            let aim = look_rotation(&(target - eye)) * line_of_sight[e].inverse();
+            let q = cfg.joint_order.decompose(&aim).angles;
+            std::array::from_fn(|j| Servo::new(cfg.servo, q[j]).with_gear(unit.joints[e][j]))
         });
         Self {
-            k: cfg.camera.intrinsics(),
+            k,
+            line_of_sight,
             cfg,
+            unit,
             stimulus,
             target,
             servos,
@@ -165,6 +212,10 @@ impl Plant {
 
     pub fn config(&self) -> &PlantConfig {
         &self.cfg
+    }
+
+    pub fn unit(&self) -> &Unit {
+        &self.unit
     }
 
     pub fn time(&self) -> f64 {
@@ -192,7 +243,7 @@ impl Plant {
     }
 
     fn eye_position(&self, head: &(Rot, Vec3), e: usize) -> Vec3 {
-        head.1 + head.0 * Vec3::from(self.cfg.geometry.imu_to_eye_m[e])
+        head.1 + head.0 * true_eye_offset(&self.cfg, &self.unit, e)
     }
 
     /// The true motion of the IMU over `[t_end − period, t_end]`.
@@ -245,16 +296,37 @@ impl Plant {
     }
 
     fn camera(&self, head: &(Rot, Vec3), e: usize) -> (Rot, Vec3) {
+        self.camera_at(head, e, self.eye_in_head(e))
+    }
+
+    fn camera_at(&self, head: &(Rot, Vec3), e: usize, eye_in_head: [f64; 3]) -> (Rot, Vec3) {
         (
-            head.0 * self.cfg.joint_order.compose(self.eye_in_head(e)),
+            head.0 * self.cfg.joint_order.compose(eye_in_head),
             self.eye_position(head, e),
         )
     }
 
-    /// What camera `eye` sees now (at the plant's time).
+    /// True gimbal rates of an eye, rad/s (zero when the live simulator's drives move the eyes).
+    fn eye_rates(&self, e: usize) -> [f64; 3] {
+        match self.driven_eyes {
+            Some(_) => [0.0; 3],
+            None => std::array::from_fn(|j| self.servos[e][j].output_velocity()),
+        }
+    }
+
+    /// What camera `eye` sees now (at the plant's time), its frame stamped `t_ns`.
     pub fn view(&self, eye: Eye, t_ns: u64, frame_seq: u64) -> View {
+        let e = eye.index();
         let head = self.head_pose(self.t);
-        let (camera, position) = self.camera(&head, eye.index());
+        let (camera, position) = self.camera(&head, e);
+        // The camera's motion now, by central differences: the head's from the stimulus, the eye's from its joints.
+        let h = 1e-4;
+        let (q, dq) = (self.eye_in_head(e), self.eye_rates(e));
+        let at = |s: f64| {
+            let head = self.head_pose(self.t + s);
+            self.camera_at(&head, e, std::array::from_fn(|j| q[j] + dq[j] * s))
+        };
+        let (before, after) = (at(-h), at(h));
         View {
             eye,
             camera,
@@ -262,6 +334,9 @@ impl Plant {
             target: self.target,
             t_ns,
             frame_seq,
+            intrinsics: self.k[e],
+            angular_velocity: (after.0 * before.0.inverse()).scaled_axis() / (2.0 * h),
+            velocity: (after.1 - before.1) / (2.0 * h),
         }
     }
 
@@ -284,14 +359,12 @@ impl Plant {
         for e in 0..2 {
             let (cam, pos) = self.camera(&head, e);
             let reference = look_rotation(&(self.target - pos));
-            let err = reference.inverse() * cam;
+            let err = reference.inverse() * cam * self.line_of_sight[e];
             tr.eye_quat[e] = to_wxyz(&cam);
             tr.eye_in_head[e] = self.eye_in_head(e);
             tr.gaze_error[e] = rotation_angle(&err);
             tr.gaze_error_ypr[e] = o.decompose(&err).angles;
-            let px = self
-                .k
-                .direction_to_pixel(&(cam.inverse() * (self.target - pos)));
+            let px = self.k[e].direction_to_pixel(&(cam.inverse() * (self.target - pos)));
             tr.retinal_slip_px_s[e] = match (px, self.last_pixel[e]) {
                 (Some(a), Some(b)) if dt > 0.0 => ((a[0] - b[0]).hypot(a[1] - b[1])) / dt,
                 _ => 0.0,
@@ -366,6 +439,67 @@ mod tests {
         assert!(
             (tr.mean_specific_force.y - gravity_y + 0.10 * angle_acc).abs() < 2e-3,
             "{tr:?}"
+        );
+    }
+
+    #[test]
+    fn a_unit_off_its_drawing_starts_with_its_line_of_sight_on_the_target() {
+        use camera::{ObservationModel, Vision};
+        use rand::SeedableRng;
+        let still = || Stimulus::new(&[], 1.0, 1.0, 0.0, 0.0, 10.0);
+        let mut unit = Unit::exact();
+        unit.eye_offset_error_m[0] = [0.0, 0.01, 0.0]; // the left eye 1 cm further left than drawn
+        unit.cameras[0].principal_point_px = [4.0, 0.0]; // its principal point 4 px right of the believed
+        let exact = Plant::new(config(), still(), 1.0);
+        let mut p = Plant::with_unit(config(), unit, still(), 1.0);
+        assert!(p.truth().gaze_error[0] < 1e-9);
+        // From 1 cm further left the target is atan(0.01/1) further right; the believed image centre is
+        // atan(4/fx) left of the true optical axis: the eye turns right by both.
+        let fx = config().camera.intrinsics().fx;
+        let turn = p.eye_in_head(0)[0] - exact.eye_in_head(0)[0];
+        let want = -(0.01f64.atan() + (4.0 / fx).atan());
+        assert!((turn - want).abs() < 2e-4, "{turn} vs {want}");
+        // And the camera sees the target at the believed image centre.
+        let mut cam = config().camera;
+        (cam.pixel_noise_px, cam.pixel_quantum_px, cam.roll_noise_deg) = (0.0, 0.0, 0.0);
+        let mut vision = ObservationModel::new(cam, rand_chacha::ChaCha8Rng::seed_from_u64(1));
+        let obs = vision.observe(&p.view(Eye::Left, 0, 0)).unwrap();
+        assert!(
+            obs.direction[0].abs() < 1e-9 && obs.direction[1].abs() < 1e-9,
+            "{obs:?}"
+        );
+    }
+
+    #[test]
+    fn a_view_moves_with_the_head_when_the_eyes_are_held() {
+        let f = 0.5;
+        let mut p = Plant::new(
+            config(),
+            Stimulus::new(
+                &[Component::sine(Channel::Roll, 10.0)],
+                f,
+                1.0,
+                0.0,
+                0.0,
+                100.0,
+            ),
+            1.0,
+        );
+        let held = [p.eye_in_head(0), p.eye_in_head(1)];
+        p.drive_eyes(held);
+        p.advance_to(10.3);
+        let v = p.view(Eye::Left, 0, 0);
+        let w = std::f64::consts::TAU * f;
+        let roll_rate = 10f64.to_radians() * w * (w * 10.3).cos();
+        // World-frame rate of a head rolling about its own x, which at this roll is still nearly world x.
+        let (head, _) = p.head_pose(10.3);
+        assert!(
+            (v.angular_velocity - head * Vec3::new(roll_rate, 0.0, 0.0)).norm() < 1e-6,
+            "{v:?}"
+        );
+        assert!(
+            v.velocity.norm() > 0.0,
+            "the eye, off the roll axis, swings"
         );
     }
 

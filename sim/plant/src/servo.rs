@@ -1,13 +1,14 @@
 //! One eye (or neck) joint: a Faulhaber MCDC 3003 in position mode driving a 1524E024SR motor through a 262:1
 //! gearhead. The drive's profile generator turns each new target into a trapezoidal reference (speed and
 //! acceleration limits, as set by `SP` and `AC`); a finite-bandwidth position loop makes the shaft follow that
-//! reference. The encoder (IE-512, ×4 quadrature, on the motor shaft) reports whole counts.
+//! reference. The encoder (IE-512, ×4 quadrature, on the motor shaft) reports whole counts. Between the motor
+//! and the output sits the gearhead (`Gear`): its backlash, which the encoder does not see, and its friction.
 //!
 //! The same model serves the offline runner and the live Faulhaber emulator; it has no clock: the caller
 //! advances it by `dt`.
 
 use gaze_common::config::{Invalid, Validate, in_range};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 /// Encoder counts per output revolution: 512 lines × 4 (quadrature) × 262 (gearhead).
 pub const COUNTS_PER_REV: f64 = 512.0 * 4.0 * 262.0;
@@ -55,31 +56,53 @@ impl ServoParams {
     }
 }
 
+/// The gearhead's imperfections at the output shaft. The default is an ideal gear.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct Gear {
+    /// Total play, rad: the output stays where it was left while the motor turns through it.
+    pub backlash_rad: f64,
+    /// Coulomb friction over the output inertia, rad/s²: the shaft moves off only when the loop's drive exceeds
+    /// it, and it slows every motion.
+    pub friction_rad_s2: f64,
+}
+
 /// Integration step inside `advance`, s: far below the loop's time constant (~20 ms at 8 Hz).
 const SUBSTEP_S: f64 = 2.5e-4;
 
 #[derive(Debug, Clone)]
 pub struct Servo {
     params: ServoParams,
+    gear: Gear,
     target: f64,
     /// Profile generator output.
     ref_pos: f64,
     ref_vel: f64,
-    /// True shaft state.
+    /// Motor shaft state (at the output's scale): what the loop moves and the encoder reads.
     pos: f64,
     vel: f64,
+    /// Output shaft (the camera): within half the backlash of the motor.
+    out: f64,
+    out_vel: f64,
 }
 
 impl Servo {
     pub fn new(params: ServoParams, pos0: f64) -> Self {
         Self {
             params,
+            gear: Gear::default(),
             target: pos0,
             ref_pos: pos0,
             ref_vel: 0.0,
             pos: pos0,
             vel: 0.0,
+            out: pos0,
+            out_vel: 0.0,
         }
+    }
+
+    /// The same drive behind an imperfect gear (the output starts in the middle of the play).
+    pub fn with_gear(self, gear: Gear) -> Self {
+        Self { gear, ..self }
     }
 
     pub fn params(&self) -> &ServoParams {
@@ -97,17 +120,22 @@ impl Servo {
         self.target
     }
 
-    /// True shaft angle, rad.
+    /// True output shaft angle, rad.
     pub fn position(&self) -> f64 {
-        self.pos
+        self.out
     }
 
-    /// True shaft speed, rad/s.
+    /// Motor shaft speed at the output's scale, rad/s (what the drive measures).
     pub fn velocity(&self) -> f64 {
         self.vel
     }
 
-    /// The encoder reading, whole counts (what `POS` returns).
+    /// True output shaft speed, rad/s.
+    pub fn output_velocity(&self) -> f64 {
+        self.out_vel
+    }
+
+    /// The encoder reading, whole counts (what `POS` returns): the motor side, before the backlash.
     pub fn encoder_counts(&self) -> i64 {
         (self.pos * self.params.counts_per_rad).round() as i64
     }
@@ -128,6 +156,7 @@ impl Servo {
         for _ in 0..n as usize {
             self.step_profile(h);
             self.step_loop(h);
+            self.step_play();
         }
     }
 
@@ -145,13 +174,34 @@ impl Servo {
 
     /// Position loop with velocity damping: x'' = ωn²(r − x) − 2ζωn·x' (semi-implicit Euler), so it lags the
     /// reference by 2ζ/ωn at low frequency, as a drive tuned for no overshoot does; the motor saturates at max speed.
+    /// Coulomb friction holds a shaft at rest until the drive exceeds it, and stops (never reverses) a moving one.
     fn step_loop(&mut self, h: f64) {
         let p = &self.params;
         let wn = std::f64::consts::TAU * p.bandwidth_hz;
         let zeta = std::f64::consts::FRAC_1_SQRT_2;
-        let acc = wn * wn * (self.ref_pos - self.pos) - 2.0 * zeta * wn * self.vel;
-        self.vel = (self.vel + acc * h).clamp(-p.max_speed_rad_s, p.max_speed_rad_s);
+        let drive = wn * wn * (self.ref_pos - self.pos) - 2.0 * zeta * wn * self.vel;
+        let f = self.gear.friction_rad_s2;
+        if self.vel == 0.0 && drive.abs() <= f {
+            return;
+        }
+        let moving = if self.vel != 0.0 { self.vel } else { drive };
+        let vel = self.vel + (drive - f * moving.signum()) * h;
+        let vel = if f > 0.0 && self.vel != 0.0 && vel.signum() != self.vel.signum() {
+            0.0
+        } else {
+            vel
+        };
+        self.vel = vel.clamp(-p.max_speed_rad_s, p.max_speed_rad_s);
         self.pos += self.vel * h;
+    }
+
+    /// Backlash: the motor pushes the output only once it has turned through the play.
+    fn step_play(&mut self) {
+        let half = self.gear.backlash_rad / 2.0;
+        let out = self.out.clamp(self.pos - half, self.pos + half);
+        // Pushed: it turns with the motor; inside the play: at rest.
+        self.out_vel = if out != self.out { self.vel } else { 0.0 };
+        self.out = out;
     }
 }
 
@@ -236,6 +286,77 @@ mod tests {
         let lag_deg = -(q.atan2(c)).to_degrees();
         assert!((gain - 1.0).abs() < 0.05, "gain {gain}");
         assert!(lag_deg > 5.0 && lag_deg < 16.0, "lag {lag_deg}°");
+    }
+
+    #[test]
+    fn backlash_lets_the_camera_trail_the_encoder_by_half_the_play() {
+        let b = 0.1f64.to_radians();
+        let gear = Gear {
+            backlash_rad: b,
+            friction_rad_s2: 0.0,
+        };
+        let mut s = Servo::new(ServoParams::default(), 0.0).with_gear(gear);
+        // A slow ramp up, then down (0.02 rad/s): the motor pushes the camera from behind each way.
+        let ramp = |s: &mut Servo, rate: f64| {
+            for _ in 0..500 {
+                s.set_target(s.target() + rate * 1e-3);
+                s.advance(1e-3);
+                assert!((s.encoder_angle() - s.position()).abs() <= b / 2.0 + 1e-5);
+            }
+        };
+        ramp(&mut s, 0.02);
+        assert!((s.encoder_angle() - s.position() - b / 2.0).abs() < 1e-5);
+        assert_eq!(s.output_velocity(), s.velocity());
+        ramp(&mut s, -0.02);
+        assert!((s.position() - s.encoder_angle() - b / 2.0).abs() < 1e-5);
+        // Settled, then back up by less than the play: the camera does not move.
+        s.advance(1.0);
+        let at = s.position();
+        s.set_target(s.target() + b / 4.0);
+        s.advance(1.0);
+        assert_eq!(s.position(), at);
+        assert_eq!(s.output_velocity(), 0.0);
+    }
+
+    #[test]
+    fn friction_holds_a_small_step_and_stops_a_larger_one_near_its_target() {
+        let p = ServoParams::default();
+        let wn2 = (std::f64::consts::TAU * p.bandwidth_hz).powi(2);
+        let f = 0.9;
+        let gear = Gear {
+            backlash_rad: 0.0,
+            friction_rad_s2: f,
+        };
+        // The loop's drive on a step e is ωn²·e: below f it never breaks the shaft away.
+        let mut s = Servo::new(p, 0.0).with_gear(gear);
+        s.set_target(0.5 * f / wn2);
+        s.advance(1.0);
+        assert_eq!(s.position(), 0.0);
+        let mut s = Servo::new(p, 0.0).with_gear(gear);
+        s.set_target(0.01);
+        s.advance(2.0);
+        // Stuck where the drive fell below the friction (past the target after the loop's overshoot, or short).
+        let off = (0.01 - s.position()).abs();
+        assert!(off > 0.0 && off <= f / wn2 * 1.000_001, "off by {off}");
+        assert_eq!(s.velocity(), 0.0, "stuck, not creeping");
+    }
+
+    #[test]
+    fn an_ideal_gear_changes_nothing() {
+        let mut a = Servo::new(ServoParams::default(), 0.1);
+        let mut b = Servo::new(ServoParams::default(), 0.1).with_gear(Gear::default());
+        for k in 0..500 {
+            let t = (k as f64 * 0.013).sin() * 0.3;
+            a.set_target(t);
+            b.set_target(t);
+            a.advance(0.004);
+            b.advance(0.004);
+            assert_eq!(
+                (a.position(), a.velocity(), a.encoder_counts()),
+                (b.position(), b.velocity(), b.encoder_counts())
+            );
+            assert_eq!(b.output_velocity(), b.velocity());
+        }
     }
 
     #[test]
