@@ -13,9 +13,8 @@ use gaze_common::msg::{EyeAngles, EyeCommand, Health, MotorState, motor_outcome}
 use gaze_common::topics::heartbeat::motor;
 use gaze_common::topics::{EYE_COMMAND, HEALTH, MOTOR_STATE};
 use gaze_emu::faulhaber::{EmuConfig, FaulhaberBus};
-use gaze_test_support::{ChildGuard, ScratchInstance, binary};
+use gaze_test_support::{ChildGuard, ScratchInstance, motor_process};
 use std::path::PathBuf;
-use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 const CPR: f64 = 85398.72;
@@ -74,17 +73,7 @@ impl Rig {
         let emu = FaulhaberBus::start(EmuConfig::from_motor_config(&cfg), None).unwrap();
         let state = bus.subscriber(&MOTOR_STATE).unwrap();
         let health = bus.subscriber(&HEALTH).unwrap();
-        let motor = ChildGuard::new(
-            Command::new(binary("gaze-motor"))
-                .arg("--config")
-                .arg(&cfg_path)
-                .arg("--port")
-                .arg(emu.path())
-                .env(Instance::ENV, instance.name())
-                .stdin(Stdio::null())
-                .spawn()
-                .unwrap(),
-        );
+        let motor = motor_process(&cfg_path, emu.path(), instance);
         let mut rig = Self {
             emu,
             motor,

@@ -205,7 +205,8 @@ fn inputs_held_away_degrade_fusion_and_the_set_survives_kills_a_swap_and_down() 
 
     // kill -9: the supervisor restarts each, and the set returns to full mode. Whether fusion degrades in
     // between depends on how the restart compares with its deadline (see the next test), so it is not asserted.
-    for name in ["tracker", "imu", "fusion"] {
+    // A killed motor leaves the drives holding their last targets; its successor sets them up where they are.
+    for name in ["tracker", "imu", "fusion", "motor", "recorder"] {
         set.kill_and_wait_for_restart(name);
     }
     cmds.drain(|_| {}).unwrap();

@@ -10,7 +10,7 @@ use gaze_common::msg::{
 use gaze_common::topics::heartbeat::motor;
 use gaze_common::topics::{EYE_COMMAND, HEALTH, MOTOR_STATE, NECK_COMMAND};
 use gaze_emu::faulhaber::{EmuConfig, FaulhaberBus, Fault};
-use gaze_test_support::{ChildGuard, ScratchInstance, binary};
+use gaze_test_support::{ChildGuard, ScratchInstance, binary, motor_process};
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::sync::atomic::Ordering;
@@ -111,17 +111,7 @@ impl Rig {
         );
         let state = bus.subscriber(&MOTOR_STATE).unwrap();
         let health = bus.subscriber(&HEALTH).unwrap();
-        let motor = ChildGuard::new(
-            Command::new(binary("gaze-motor"))
-                .arg("--config")
-                .arg(&cfg_path)
-                .arg("--port")
-                .arg(emu.path())
-                .env(Instance::ENV, inst.name())
-                .stdin(Stdio::null())
-                .spawn()
-                .unwrap(),
-        );
+        let motor = motor_process(&cfg_path, emu.path(), &inst);
         let mut rig = Rig {
             emu,
             motor,

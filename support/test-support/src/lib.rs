@@ -134,6 +134,25 @@ pub fn binary(name: &str) -> PathBuf {
     path
 }
 
+/// gaze-motor with the configuration `config` on the serial port `port` (an emulator's pty), in `instance`.
+pub fn motor_process(
+    config: &std::path::Path,
+    port: &std::path::Path,
+    instance: &Instance,
+) -> ChildGuard {
+    ChildGuard::new(
+        std::process::Command::new(binary("gaze-motor"))
+            .arg("--config")
+            .arg(config)
+            .arg("--port")
+            .arg(port)
+            .env(Instance::ENV, instance.name())
+            .stdin(std::process::Stdio::null())
+            .spawn()
+            .unwrap(),
+    )
+}
+
 /// An instance name no other test or bench run uses: `<tag><pid>x<n>`, `n` counting up in this process;
 /// a `tag` of at most 12 characters fits.
 pub fn unique_name(tag: &str) -> String {
