@@ -157,10 +157,18 @@ pub struct SwapConfig {
     /// How long the new tracker has to publish before the swap is abandoned (the old one keeps running).
     #[serde(default = "default_swap_timeout")]
     pub timeout_ms: u64,
+    /// A target stream with no observation for this long is silent (no camera frames, say): a new tracker
+    /// then need not publish before the swap commits, only heartbeat.
+    #[serde(default = "default_silent_stream")]
+    pub silent_stream_ms: u64,
 }
 
 fn default_swap_timeout() -> u64 {
     10_000
+}
+
+fn default_silent_stream() -> u64 {
+    1_000
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -356,7 +364,8 @@ impl SwapConfig {
             }
             check_command(&format!("algos.{name}"), cmd)?;
         }
-        in_range_u("timeout_ms", self.timeout_ms, 100, 600_000)
+        in_range_u("timeout_ms", self.timeout_ms, 100, 600_000)?;
+        in_range_u("silent_stream_ms", self.silent_stream_ms, 100, 600_000)
     }
 
     /// The algorithm names, for an answer that refuses another.

@@ -240,12 +240,15 @@ const TRACKER_HZ: f64 = 20.0;
 /// publishes a target observation) and `missing` (no such program). A swap waits up to `timeout_ms` for the
 /// new one to publish: a swap that succeeds ends as soon as it does, so only a test of a swap that must
 /// fail pays for a long one.
+/// `silent_stream_ms` is longer than any swap of these tests: however long a loaded machine holds the old
+/// tracker off the CPU, its stream never counts as silent, so a candidate must publish to be taken.
 fn tracker_set(timeout_ms: u64) -> String {
     format!(
         r#"
 [swap]
 process = "tracker"
 timeout_ms = {timeout_ms}
+silent_stream_ms = 600000
 [swap.algos]
 stub = ["STUB", "--name", "tracker", "--publish", "target@{TRACKER_HZ}", "--tracker-id", "${{TRACKER_ID}}"]
 silent = ["STUB", "--name", "tracker", "--publish", "imu@10"]

@@ -1,6 +1,6 @@
 //! The tracker hot swap, make before break: the new tracker (the candidate) starts beside the old one; once
 //! it has heartbeated and published a `TargetObs` with its id (or only heartbeated, when no tracker has
-//! published for `TARGET_SILENT_NS`), its id becomes the active one at once (an extra heartbeat) and the old
+//! published for `swap.silent_stream_ms`), its id becomes the active one at once (an extra heartbeat) and the old
 //! one publishes `OLD_TRACKER_GRACE_NS` longer before it is stopped. A candidate that exits, or is not ready
 //! by `swap.timeout_ms`, is stopped and the old tracker stays active. A swap names an algorithm of the set's
 //! `[swap.algos]`, whose command the file gives: nothing else can be started this way.
@@ -13,8 +13,6 @@ use gaze_common::health::HEARTBEAT_PERIOD_NS;
 use gaze_common::msg::{Name32, ProcState, ProcessStatus};
 use std::process::ExitStatus;
 
-/// A target stream silent for this long does not have to be joined by a new tracker before a swap commits.
-const TARGET_SILENT_NS: u64 = 1_000 * MS;
 /// After a swap the old tracker keeps publishing this long, so that fusion has seen the new active id
 /// (in a supervisor heartbeat) before the old stream ends.
 const OLD_TRACKER_GRACE_NS: u64 = 2 * HEARTBEAT_PERIOD_NS;
@@ -164,12 +162,16 @@ impl Engine {
     /// Commits the swap once the candidate is ready, or abandons it at its deadline.
     pub(super) fn progress_swap(&mut self, now: u64) {
         let t = &mut self.trackers;
-        let Some(i) = t.swappable.as_ref().map(|(i, _)| *i) else {
+        let Some((i, silent_ns)) = t
+            .swappable
+            .as_ref()
+            .map(|(i, s)| (*i, s.silent_stream_ms * MS))
+        else {
             return;
         };
         let silent = t
             .last_target_ns
-            .is_none_or(|t| now.saturating_sub(t) > TARGET_SILENT_NS);
+            .is_none_or(|t| now.saturating_sub(t) > silent_ns);
         let ready = |c: &mut Candidate| c.child.ready_ns.is_some() && (c.published || silent);
         if let Some(c) = t.candidate.take_if(ready) {
             self.commit_swap(i, c, now);
