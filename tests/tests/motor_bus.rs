@@ -10,7 +10,7 @@ use gaze_common::msg::{
 use gaze_common::topics::heartbeat::motor;
 use gaze_common::topics::{EYE_COMMAND, HEALTH, MOTOR_STATE, NECK_COMMAND};
 use gaze_emu::faulhaber::{EmuConfig, FaulhaberBus, Fault};
-use gaze_test_support::{ChildGuard, ScratchInstance, binary, motor_process};
+use gaze_test_support::{ChildGuard, ScratchInstance, binary, motor_command, motor_process};
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::sync::atomic::Ordering;
@@ -758,13 +758,7 @@ fn a_drive_missing_at_start_is_named() {
     let mut emu_cfg = EmuConfig::from_motor_config(&cfg);
     emu_cfg.nodes.truncate(1);
     let emu = FaulhaberBus::start(emu_cfg, None).unwrap();
-    let out = Command::new(binary("gaze-motor"))
-        .arg("--config")
-        .arg(&cfg_path)
-        .arg("--port")
-        .arg(emu.path())
-        .env(Instance::ENV, instance().name())
-        .stdin(Stdio::null())
+    let out = motor_command(&cfg_path, emu.path(), &instance())
         .output()
         .unwrap();
     assert!(!out.status.success());
@@ -789,13 +783,7 @@ fn a_node_of_another_type_is_refused_by_name_before_any_drive_is_set_up() {
     let mut emu_cfg = EmuConfig::from_motor_config(&cfg);
     emu_cfg.nodes[1].model = "MCBL3006S".into();
     let emu = FaulhaberBus::start(emu_cfg, None).unwrap();
-    let out = Command::new(binary("gaze-motor"))
-        .arg("--config")
-        .arg(&cfg_path)
-        .arg("--port")
-        .arg(emu.path())
-        .env(Instance::ENV, instance().name())
-        .stdin(Stdio::null())
+    let out = motor_command(&cfg_path, emu.path(), &instance())
         .output()
         .unwrap();
     assert!(!out.status.success());

@@ -134,23 +134,30 @@ pub fn binary(name: &str) -> PathBuf {
     path
 }
 
-/// gaze-motor with the configuration `config` on the serial port `port` (an emulator's pty), in `instance`.
+/// The command of gaze-motor with the configuration `config` on the serial port `port` (an emulator's pty),
+/// in `instance`, stdin closed.
+pub fn motor_command(
+    config: &std::path::Path,
+    port: &std::path::Path,
+    instance: &Instance,
+) -> std::process::Command {
+    let mut c = std::process::Command::new(binary("gaze-motor"));
+    c.arg("--config")
+        .arg(config)
+        .arg("--port")
+        .arg(port)
+        .env(Instance::ENV, instance.name())
+        .stdin(std::process::Stdio::null());
+    c
+}
+
+/// [`motor_command`] started.
 pub fn motor_process(
     config: &std::path::Path,
     port: &std::path::Path,
     instance: &Instance,
 ) -> ChildGuard {
-    ChildGuard::new(
-        std::process::Command::new(binary("gaze-motor"))
-            .arg("--config")
-            .arg(config)
-            .arg("--port")
-            .arg(port)
-            .env(Instance::ENV, instance.name())
-            .stdin(std::process::Stdio::null())
-            .spawn()
-            .unwrap(),
-    )
+    ChildGuard::new(motor_command(config, port, instance).spawn().unwrap())
 }
 
 /// An instance name no other test or bench run uses: `<tag><pid>x<n>`, `n` counting up in this process;
