@@ -73,8 +73,8 @@ pub fn run(o: &DemoOptions) -> Result<(), LabError> {
         .iter()
         .map(|&s| {
             let mut vision = observation_model(&plant, o.seed);
-            let truth = runner::run(&plant.as_drawn(), &fusion, &exp, &opts, s, &mut vision);
-            (s, metrics::compute(&truth, &spec))
+            let run = runner::run(&plant.as_drawn(), &fusion, &exp, &opts, s, &mut vision);
+            (s, metrics::compute(&run.truth, &spec))
         })
         .collect();
     let off_rms = offline[0].1.residual_rms_deg;

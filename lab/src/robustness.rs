@@ -4,11 +4,12 @@
 //! `robustness.json` (per experiment and mode the p50, p90 and max of the residual ratio and the number of
 //! runs; the ranges; every drawn plant; every run) and a CDF plot per experiment.
 //!
-//! The law's config is never touched (config/fusion.toml: what it believes), except what the runner itself
-//! hands it: the experiment's target distance (`runner::effective_configs`), which each run records.
+//! The law's config is never touched (config/fusion.toml: what it believes): it is not told the drawn target
+//! distance (its `target_depth_m` is a prior) and measures it; each run records its estimate.
 
+use crate::depth::depth_estimate;
 use crate::error::{LabError, write_json};
-use crate::runner::{RunOptions, effective_configs, observation_model, run_unit};
+use crate::runner::{RunOptions, observation_model, run_unit};
 use crate::schemes::{Setup, baseline_first};
 use gaze_eval::percentiles::Percentiles;
 use gaze_eval::plots::cdf;
@@ -146,8 +147,8 @@ pub struct RunRow {
     pub experiment: String,
     pub freq_hz: f64,
     pub target_distance_m: f64,
-    /// The target depth the law was given (`runner::effective_configs`).
-    pub law_target_depth_m: f64,
+    /// `best`'s estimate of the target's distance over the steady part of the run, mean, m.
+    pub law_range_m: f64,
     /// Residual ratio per mode (`off` is the baseline, 1).
     pub residual_ratio: BTreeMap<String, f64>,
 }
@@ -226,8 +227,6 @@ pub struct Report {
     pub ranges: Ranges,
     pub plants: Vec<DrawnPlant>,
     pub runs: Vec<RunRow>,
-    /// Whether every run handed the experiment's target distance to the law (issue 16, item 1 removes it).
-    pub target_depth_handed_to_law: bool,
     pub study_seed: u64,
     pub seeds: Vec<u64>,
     pub modes: Vec<String>,
@@ -259,7 +258,7 @@ fn run_job(
         .iter()
         .map(|&scheme| {
             let mut vision = observation_model(&plant, seed);
-            let truth = run_unit(
+            let run = run_unit(
                 &plant,
                 &drawn.unit,
                 &setup.fusion,
@@ -268,19 +267,22 @@ fn run_job(
                 scheme,
                 &mut vision,
             );
-            (scheme, truth)
+            (scheme, run)
         })
         .collect();
     let fit = exp.single_frequency().then_some(freq);
+    let law_range_m = runs
+        .iter()
+        .find(|(s, _)| *s == Scheme::Best)
+        .and_then(|(_, r)| depth_estimate(r, &plant, exp.steady_after_s))
+        .map_or(f64::NAN, |d| d.mean_m);
     RunRow {
         plant: drawn.index,
         seed,
         experiment: setup.name.clone(),
         freq_hz: freq,
         target_distance_m: drawn.target_distance_m,
-        law_target_depth_m: effective_configs(&plant, &setup.fusion, &exp, &opts)
-            .1
-            .target_depth_m,
+        law_range_m,
         residual_ratio: setup
             .metrics(&runs, fit)
             .into_iter()
@@ -351,9 +353,6 @@ pub fn robustness(o: &RobustnessOptions, out: &Path) -> Result<Report, LabError>
     let runs: Vec<RunRow> = rows.into_iter().map(|(_, r)| r).collect();
     let report = Report {
         experiments: summarize(&runs),
-        target_depth_handed_to_law: runs
-            .iter()
-            .all(|r| r.law_target_depth_m == r.target_distance_m),
         ranges,
         plants,
         runs,
@@ -481,7 +480,7 @@ mod tests {
             experiment: "avor-roll".into(),
             freq_hz: 0.45,
             target_distance_m: 1.0,
-            law_target_depth_m: 1.0,
+            law_range_m: 1.0,
             residual_ratio: BTreeMap::from([("off".into(), 1.0), ("best".into(), ratio)]),
         };
         let rows: Vec<RunRow> = (0..10).map(|i| row(i, (i + 1) as f64 / 100.0)).collect();

@@ -105,16 +105,15 @@ impl Queue {
     }
 }
 
-/// The configurations as a run uses them: the experiment's target distance and the rate override applied.
+/// The configurations as a run uses them: the rate override applied. The law keeps its own target depth (a
+/// prior: it measures the distance with its eyes).
 pub fn effective_configs(
     plant: &PlantConfig,
     fusion: &FusionConfig,
-    exp: &Experiment,
     opts: &RunOptions,
 ) -> (PlantConfig, FusionConfig) {
     let mut p = plant.clone();
     let mut f = fusion.clone();
-    f.target_depth_m = exp.target_distance_m;
     if let Some(rate) = opts.imu_rate_hz {
         p.imu.rate_hz = rate;
         f.imu_period_s = 1.0 / rate;
@@ -122,8 +121,16 @@ pub fn effective_configs(
     (p, f)
 }
 
-/// Runs one scheme on the unit the seed draws within the plant's tolerances and returns the truth sampled
-/// every `truth_period_s`.
+/// What an offline run returns: the truth sampled every `truth_period_s`, and beside each sample what the law
+/// estimated then.
+#[derive(Debug, Clone, Default)]
+pub struct OfflineRun {
+    pub truth: Vec<Truth>,
+    /// `best`'s estimate of the target's distance from the eyes' midpoint, m.
+    pub law_range_m: Vec<f64>,
+}
+
+/// Runs one scheme on the unit the seed draws within the plant's tolerances.
 pub fn run(
     plant_cfg: &PlantConfig,
     fusion_cfg: &FusionConfig,
@@ -131,7 +138,7 @@ pub fn run(
     opts: &RunOptions,
     scheme: Scheme,
     vision: &mut dyn Vision,
-) -> Vec<Truth> {
+) -> OfflineRun {
     let unit = Unit::draw(&plant_cfg.tolerances, opts.seed);
     run_unit(plant_cfg, &unit, fusion_cfg, exp, opts, scheme, vision)
 }
@@ -145,8 +152,8 @@ pub fn run_unit(
     opts: &RunOptions,
     scheme: Scheme,
     vision: &mut dyn Vision,
-) -> Vec<Truth> {
-    let (pc, fc) = effective_configs(plant_cfg, fusion_cfg, exp, opts);
+) -> OfflineRun {
+    let (pc, fc) = effective_configs(plant_cfg, fusion_cfg, opts);
     let stimulus = Stimulus::new(
         &exp.stimulus,
         opts.freq_hz,
@@ -172,7 +179,11 @@ pub fn run_unit(
         q.push(to_ns(pc.camera.first_frame_s), Event::Exposure(eye, 0));
     }
     q.push(to_ns(0.0), Event::Truth);
-    let mut truth = Vec::with_capacity((opts.duration_s / opts.truth_period_s) as usize + 2);
+    let samples = (opts.duration_s / opts.truth_period_s) as usize + 2;
+    let mut run = OfflineRun {
+        truth: Vec::with_capacity(samples),
+        law_range_m: Vec::with_capacity(samples),
+    };
     let mut command_seq = 0u64;
     while let Some(Scheduled { t_ns, ev, .. }) = q.heap.pop() {
         if t_ns > end_ns {
@@ -253,10 +264,11 @@ pub fn run_unit(
                 fusion.motor_state(&st);
             }
             Event::Truth => {
-                truth.push(plant.truth());
+                run.truth.push(plant.truth());
+                run.law_range_m.push(fusion.target_range());
                 q.push(t_ns + (opts.truth_period_s * 1e9) as u64, Event::Truth);
             }
         }
     }
-    truth
+    run
 }

@@ -4,10 +4,9 @@
 use crate::error::{LabError, io};
 use crate::live::{self, LiveOptions};
 use crate::rendered_vision::RenderedVision;
-use crate::runner::{RunOptions, metrics_spec, observation_model, run};
+use crate::runner::{OfflineRun, RunOptions, metrics_spec, observation_model, run};
 use gaze_common::bus::Instance;
 use gaze_common::config::load;
-use gaze_common::msg::Truth;
 use gaze_eval::metrics::{self, MetricsSpec, ModeMetrics};
 use gaze_fusion::{FusionConfig, Scheme};
 use gaze_plant::camera::Vision;
@@ -18,7 +17,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 /// One scheme's truth series.
-pub type SchemeRun = (Scheme, Vec<Truth>);
+pub type SchemeRun = (Scheme, OfflineRun);
 
 /// The configurations of one experiment, as `scripts/gaze experiment NAME` runs it.
 pub struct Setup {
@@ -105,7 +104,7 @@ impl Setup {
             .into_iter()
             .map(|scheme| {
                 let mut vision = self.vision();
-                let truth = run(
+                let r = run(
                     &self.plant,
                     &self.fusion,
                     &self.exp,
@@ -113,7 +112,7 @@ impl Setup {
                     scheme,
                     vision.as_mut(),
                 );
-                (scheme, truth)
+                (scheme, r)
             })
             .collect()
     }
@@ -148,7 +147,13 @@ impl Setup {
                 },
             )?;
             latencies.extend(r.wire_to_wire_us);
-            runs.push((scheme, r.truth));
+            runs.push((
+                scheme,
+                OfflineRun {
+                    truth: r.truth,
+                    law_range_m: Vec::new(),
+                },
+            ));
         }
         Ok((runs, latencies))
     }
@@ -156,11 +161,11 @@ impl Setup {
     /// Each run's metrics, its residual ratio against the first run's (`off`).
     pub fn metrics(&self, runs: &[SchemeRun], freq: Option<f64>) -> Vec<(Scheme, ModeMetrics)> {
         let spec = self.spec(freq);
-        let off = runs.first().map_or(f64::NAN, |(_, tr)| {
-            metrics::compute(tr, &spec).residual_rms_deg
+        let off = runs.first().map_or(f64::NAN, |(_, r)| {
+            metrics::compute(&r.truth, &spec).residual_rms_deg
         });
         runs.iter()
-            .map(|(s, tr)| (*s, metrics::compute(tr, &spec).with_baseline(off)))
+            .map(|(s, r)| (*s, metrics::compute(&r.truth, &spec).with_baseline(off)))
             .collect()
     }
 }

@@ -1,6 +1,7 @@
 //! `scripts/gaze experiment NAME`: every scheme on one stimulus, offline or live; writes `metrics.json`,
 //! `angles.png` and `gaze_error.png`.
 
+use crate::depth::depth_estimate;
 use crate::error::{LabError, write_json};
 use crate::schemes::Setup;
 use gaze_common::msg::Truth;
@@ -65,6 +66,19 @@ pub fn single(setup: &Setup, o: &SingleOptions, out: &Path) -> Result<(), LabErr
         "wall_time_s": wall,
         "modes": modes,
     });
+    for (s, r) in &runs {
+        let depth = depth_estimate(r, &setup.plant, setup.exp.steady_after_s);
+        if let (Scheme::Best, Some(d)) = (s, depth) {
+            doc["modes"][s.name()]["depth_estimate_m"] = serde_json::to_value(d)?;
+            println!(
+                "best   depth estimate {:.3} m (true {:.3} m, RMS error {:.1} %), within 10 % from {:.1} s",
+                d.mean_m,
+                d.true_mean_m,
+                100.0 * d.rms_error_frac,
+                d.within_10pct_from_s
+            );
+        }
+    }
     if o.live {
         doc["wire_to_wire_us"] = serde_json::to_value(Percentiles::of(&latencies))?;
     }
@@ -84,8 +98,10 @@ pub fn single(setup: &Setup, o: &SingleOptions, out: &Path) -> Result<(), LabErr
             mm.retinal_slip_rms_px_s
         );
     }
-    let series: Vec<(&str, &[Truth])> =
-        runs.iter().map(|(s, t)| (s.name(), t.as_slice())).collect();
+    let series: Vec<(&str, &[Truth])> = runs
+        .iter()
+        .map(|(s, r)| (s.name(), r.truth.as_slice()))
+        .collect();
     let title = format!("{} at {freq} Hz ({})", setup.name, setup.exp.description);
     runs::time_series(
         &out.join("angles.png"),

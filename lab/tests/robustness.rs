@@ -86,12 +86,15 @@ fn a_small_study_writes_every_summary_its_plants_inside_the_ranges_and_repeats_f
             assert!(b >= play[0] && b <= play[1], "{g}");
         }
     }
-    // 2 plants × 1 seed × 3 stimuli; today each run hands its drawn distance to the law, and says so.
+    // 2 plants × 1 seed × 3 stimuli; the law is not told the drawn distance: it measures it.
     let runs = doc["runs"].as_array().unwrap();
     assert_eq!(runs.len(), 6);
-    assert_eq!(doc["target_depth_handed_to_law"], true);
     for r in runs {
-        assert_eq!(r["law_target_depth_m"], r["target_distance_m"], "{r}");
+        let (est, truth) = (
+            r["law_range_m"].as_f64().unwrap(),
+            r["target_distance_m"].as_f64().unwrap(),
+        );
+        assert!((est / truth - 1.0).abs() < 0.1, "{r}");
     }
 
     let (again, out_again) = study(5, 1, "b");

@@ -101,7 +101,7 @@ fn live_and_offline(scheme: Scheme, exp_name: &str, freq: f64, duration: f64) ->
     let mut vision = ObservationModel::new(plant.camera.clone(), ChaCha8Rng::seed_from_u64(1));
     // gaze-sim plays the robot exactly as drawn (no unit errors, no jitter): the offline runner the same.
     let offline = runner::run(&plant.as_drawn(), &fusion, &exp, &opts, scheme, &mut vision);
-    let offline_m = metrics::compute(&offline, &s);
+    let offline_m = metrics::compute(&offline.truth, &s);
     eprintln!("offline {}: {offline_m:?}", scheme.name());
     let offline_rms = offline_m.residual_rms_deg;
     assert!(

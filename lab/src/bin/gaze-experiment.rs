@@ -35,6 +35,10 @@ struct Args {
     render: Option<gaze_tracker::Algo>,
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Offline: the target this far from the eyes instead of the experiment's target_distance_m, m (the law
+    /// is not told: its config/fusion.toml target_depth_m is a prior).
+    #[arg(long, conflicts_with = "live")]
+    distance: Option<f64>,
     /// Output directory (default: out/NAME).
     #[arg(long)]
     out: Option<PathBuf>,
@@ -58,7 +62,13 @@ struct Args {
 fn main() -> Result<()> {
     gaze_common::logging::init();
     let args = Args::parse();
-    let setup = Setup::load(&args.config, &args.name, args.seed, args.render)?;
+    let mut setup = Setup::load(&args.config, &args.name, args.seed, args.render)?;
+    if let Some(d) = args.distance {
+        if !(0.1..=100.0).contains(&d) {
+            bail!("--distance {d}: expected 0.1 to 100 m (an experiment's target_distance_m)");
+        }
+        setup.exp.target_distance_m = d;
+    }
     if args.live && args.sweep {
         bail!("--sweep runs offline only (a live sweep would take hours of real time)");
     }

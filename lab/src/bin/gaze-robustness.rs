@@ -72,11 +72,6 @@ fn main() -> Result<()> {
             );
         }
     }
-    if report.target_depth_handed_to_law {
-        println!(
-            "(every run handed the drawn target distance to the law: issue 16, item 1 removes it)"
-        );
-    }
     println!(
         "wrote {} ({:.1} s wall)",
         args.out.join("robustness.json").display(),

@@ -6,6 +6,11 @@
 //! rotation about the neck that translates the eyes is compensated as well. Observations arrive late; the
 //! estimator keeps the IMU steps of the last `history_s`, applies the correction to the state of the frame's
 //! exposure time and re-propagates to now. The command is predicted over the IMU latency and the actuation delay.
+//!
+//! The range is the eyes' own measurement: where the two cameras' rays cross (`stereo`), a camera's older ray
+//! carried to the newer one's exposure by the head's motion between; the configured target depth is only a
+//! weak prior. The rays of two calibrated cameras meet; what keeps them apart (a vertical disparity) is
+//! learnt as each camera's calibration error and taken out of its measurements and its eye's command.
 
 use crate::aim::upright_look;
 use crate::config::{BestConfig, FusionConfig};
@@ -28,6 +33,16 @@ pub struct ImuStep {
     pub delay: f64,
     pub gyr: Vec3,
     pub acc: Vec3,
+}
+
+/// A camera's line of sight to the target at its exposure `t`: from its eye's centre along `dir`, its image
+/// axes `frame` (the measurement, calibrated), head frame at `t`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Ray {
+    t: f64,
+    origin: Vec3,
+    dir: Vec3,
+    frame: Rot,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -65,6 +80,11 @@ pub struct Best {
     torsion_relearned: Option<u32>,
     last_gyr: Option<Vec3>,
     angular_accel: Vec3,
+    /// Each camera's newest ray, until the other camera's pairs with it.
+    rays: [Option<Ray>; 2],
+    /// Each camera's calibration error as learnt: a rotation vector in its image axes (about y and z) that
+    /// takes its measured line of sight onto where the pair's rays cross.
+    calibration: [Vec3; 2],
     /// Observations older than the history (dropped).
     pub stale_observations: u64,
 }
@@ -103,12 +123,14 @@ impl Best {
             torsion_relearned: None,
             last_gyr: None,
             angular_accel: Vec3::zeros(),
+            rays: [None; 2],
+            calibration: [Vec3::zeros(); 2],
             stale_observations: 0,
         }
     }
 
     /// Starts from eyes that look along `eyes` (eye-in-head orientations: the drives' targets) instead of at
-    /// the configured target: the target where their lines of sight meet (`sight_crossing`), at rest
+    /// the configured target: the target where their lines of sight meet (`eyes_crossing`), at rest
     /// relative to the head; the world's up in the plane of each eye's line of sight and image up (an
     /// upright image holds it there: that is the eye's torsion), at the angle to the line of sight that
     /// `specific_force` (an IMU sample's, head frame) gives when it is about 1 g, else perpendicular to it.
@@ -117,7 +139,7 @@ impl Best {
     /// the drives last moved: the torsion observations that follow are applied as an average, not by
     /// `torsion_gain`, until their weight is down to it.
     pub fn seed(&mut self, eyes: &[Rot; 2], specific_force: Option<Vec3>) {
-        let p = sight_crossing(self.eyes, eyes, self.depth);
+        let p = eyes_crossing(self.eyes, eyes, self.depth);
         let gravity_up = specific_force
             .filter(|f| f.norm() > 0.5 * G && f.norm() < 1.5 * G)
             .map(|f| f.normalize());
@@ -140,6 +162,7 @@ impl Best {
         self.torsion_relearned = Some(0);
         self.last_gyr = None;
         self.angular_accel = Vec3::zeros();
+        self.rays = [None; 2];
     }
 
     /// Holds the gyro bias (its integrators learn nothing) while `held`: after a seed, the first corrections
@@ -156,6 +179,20 @@ impl Best {
 
     pub fn gyro_bias(&self) -> Vec3 {
         self.state.bias
+    }
+
+    /// The estimated distance from the eyes' midpoint to the target, m.
+    pub fn range(&self) -> f64 {
+        (self.state.p - self.midpoint()).norm()
+    }
+
+    /// Each camera's calibration error as learnt (`calibration`), rad.
+    pub fn camera_calibration(&self) -> [Vec3; 2] {
+        self.calibration
+    }
+
+    fn midpoint(&self) -> Vec3 {
+        (self.eyes[0] + self.eyes[1]) / 2.0
     }
 
     /// Propagates by one IMU step and returns the eye angles to command now.
@@ -211,11 +248,12 @@ impl Best {
         let anchor = inv * (x.anchor - self.pivot) + self.pivot;
         let k = (s.dt / self.cfg.velocity_leak_s).min(1.0);
         if self.vision {
-            // The range is seen only through vergence (7 cm baseline): leak it, and its velocity, to the prior.
-            let mid = (self.eyes[0] + self.eyes[1]) / 2.0;
+            // The range is measured by the pairs (`observe`); only its velocity, which no frame measures, leaks,
+            // and the range itself only slowly to the prior (for when the cameras do not see it together).
+            let mid = self.midpoint();
             let sight = (p - mid).normalize();
             let range = (p - mid).norm();
-            p += k * (self.depth - range) * sight;
+            p += (s.dt / self.cfg.range_prior_s).min(1.0) * (self.depth - range) * sight;
             v -= k * v.dot(&sight) * sight;
         } else {
             // A second-order complementary filter: the accelerometer above 1/τ, the anchor below (so a bias
@@ -279,22 +317,16 @@ impl Best {
         let p = inv * (x.p - x.v * h - 0.5 * a * h * h);
         let up = inv * x.up;
         std::array::from_fn(|e| {
-            self.order
-                .decompose(&upright_look(&(p - self.eyes[e]), &up))
-                .angles
+            // The camera sees the target centred when its eye looks off by its calibration error.
+            let look =
+                upright_look(&(p - self.eyes[e]), &up) * Rot::new(self.calibration[e]).inverse();
+            self.order.decompose(&look).angles
         })
     }
 
     /// Applies a camera's measurement of the eye-in-head orientation that would hold the target centred and
     /// upright (`measured` = R_osm · R_pix at exposure), valid at data time `t`.
-    pub fn observe(
-        &mut self,
-        eye: usize,
-        t: f64,
-        measured: &Rot,
-        has_roll: bool,
-        depth: Option<f64>,
-    ) {
+    pub fn observe(&mut self, eye: usize, t: f64, measured: &Rot, has_roll: bool) {
         let Some(k) = self.history.iter().rposition(|(h, _)| h.t <= t) else {
             self.stale_observations += 1;
             return;
@@ -311,13 +343,47 @@ impl Best {
                 ..next
             },
         );
+        let measured = &(measured * Rot::new(self.calibration[eye]));
         let c = &self.cfg;
         let u = at_exposure.p - self.eyes[eye];
         let m = measured * Vec3::x();
-        let range = depth.unwrap_or(u.norm());
-        let dp = self.eyes[eye] + range * m - at_exposure.p;
+        let dp = self.eyes[eye] + u.norm() * m - at_exposure.p;
         let mut x = base;
         x.p += c.position_gain * dp;
+        let ray = Ray {
+            t,
+            origin: self.eyes[eye],
+            dir: m,
+            frame: *measured,
+        };
+        let pair = self.rays[1 - eye]
+            .take()
+            .filter(|r| (t - r.t).abs() <= c.stereo_max_skew_s);
+        self.rays[eye] = Some(ray);
+        if let Some(older) = pair {
+            // The other camera's ray, carried to this exposure (a world-fixed line, the head turning and moving
+            // at the rates of this step over the skew).
+            let older = carry(
+                &older,
+                next.gyr - at_exposure.bias,
+                at_exposure.v,
+                t - older.t,
+            );
+            if let Some(crossing) = ray_crossing(&[older, ray], self.depth) {
+                let mid = self.midpoint();
+                let (range, sight) = (
+                    (at_exposure.p - mid).norm(),
+                    (at_exposure.p - mid).normalize(),
+                );
+                x.p += c.range_gain * ((crossing - mid).norm() - range) * sight;
+                for (e, r) in [(1 - eye, older), (eye, ray)] {
+                    // The rotation in the image axes that takes the ray onto the crossing.
+                    let to = r.frame.inverse() * (crossing - r.origin).normalize();
+                    let off = Vec3::x().cross(&to);
+                    self.calibration[e] += c.disparity_gain * Vec3::new(0.0, off.y, off.z);
+                }
+            }
+        }
         x.anchor = x.p;
         x.v -= c.velocity_gain / c.frame_period_s * dp;
         // Torsion about the line of sight: corrects `up`, and its persistent part is gyro bias. (A yaw or pitch
@@ -358,29 +424,48 @@ impl Best {
     }
 }
 
-/// Where two eyes centred at `centres` and oriented `eyes` look (their +x): the middle of the shortest
-/// segment between their lines of sight; `depth` ahead of the centres' midpoint along their mean sight when
-/// the lines are (nearly) parallel, or meet behind the eyes or beyond ten times `depth`, where vergence
-/// says nothing.
-fn sight_crossing(centres: [Vec3; 2], eyes: &[Rot; 2], depth: f64) -> Vec3 {
-    let (d0, d1) = (eyes[0] * Vec3::x(), eyes[1] * Vec3::x());
-    let mid = (centres[0] + centres[1]) / 2.0;
-    let prior = mid + depth * (d0 + d1).normalize();
-    let w = centres[0] - centres[1];
+/// `ray` carried `dt` later: a line fixed in the world, seen from a head that turns at `w` and moves at `v`
+/// (head frame).
+fn carry(ray: &Ray, w: Vec3, v: Vec3, dt: f64) -> Ray {
+    let inv = rodrigues(&w, dt).inverse();
+    Ray {
+        t: ray.t + dt,
+        origin: inv * (ray.origin - v * dt),
+        dir: inv * ray.dir,
+        frame: inv * ray.frame,
+    }
+}
+
+/// Where eyes centred at `centres` and oriented `eyes` look (their +x): `ray_crossing` of their lines of
+/// sight, or `depth` ahead of the centres' midpoint along their mean sight where vergence says nothing.
+fn eyes_crossing(centres: [Vec3; 2], eyes: &[Rot; 2], depth: f64) -> Vec3 {
+    let rays = [0, 1].map(|e| Ray {
+        t: 0.0,
+        origin: centres[e],
+        dir: eyes[e] * Vec3::x(),
+        frame: eyes[e],
+    });
+    ray_crossing(&rays, depth).unwrap_or_else(|| {
+        (centres[0] + centres[1]) / 2.0 + depth * (rays[0].dir + rays[1].dir).normalize()
+    })
+}
+
+/// The middle of the shortest segment between two rays; `None` when they are (nearly) parallel, or meet
+/// behind the eyes or beyond ten times `depth`, where vergence says nothing.
+fn ray_crossing(rays: &[Ray; 2], depth: f64) -> Option<Vec3> {
+    let [(o0, d0), (o1, d1)] = rays.map(|r| (r.origin, r.dir));
+    let w = o0 - o1;
     let b = d0.dot(&d1);
     let det = 1.0 - b * b;
     if det < 1e-12 {
-        return prior;
+        return None;
     }
     let (t0, t1) = (
         (b * d1.dot(&w) - d0.dot(&w)) / det,
         (d1.dot(&w) - b * d0.dot(&w)) / det,
     );
     let range = (t0 + t1) / 2.0;
-    if !(range > 0.1 * depth && range < 10.0 * depth) {
-        return prior;
-    }
-    (centres[0] + t0 * d0 + centres[1] + t1 * d1) / 2.0
+    (range > 0.1 * depth && range < 10.0 * depth).then(|| (o0 + t0 * d0 + o1 + t1 * d1) / 2.0)
 }
 
 #[cfg(test)]
@@ -406,19 +491,19 @@ mod tests {
             Vec3::new(0.4, 0.15, -0.1),
             Vec3::new(3.0, -0.5, 0.4),
         ] {
-            let got = sight_crossing(centres, &at(p), cfg.target_depth_m);
+            let got = eyes_crossing(centres, &at(p), cfg.target_depth_m);
             assert!((got - p).norm() < 1e-9, "{p:?}: {got:?}");
         }
         // Parallel, or diverging: the configured depth along the mean sight.
         let ahead = [Rot::identity(); 2];
         let mid = (centres[0] + centres[1]) / 2.0;
-        let got = sight_crossing(centres, &ahead, 1.5);
+        let got = eyes_crossing(centres, &ahead, 1.5);
         assert!((got - (mid + Vec3::new(1.5, 0.0, 0.0))).norm() < 1e-9);
         let apart = [
             Rot::from_scaled_axis(Vec3::new(0.0, 0.0, 0.05)),
             Rot::identity(),
         ];
-        let got = sight_crossing(centres, &apart, 1.5);
+        let got = eyes_crossing(centres, &apart, 1.5);
         assert!(((got - mid).norm() - 1.5).abs() < 1e-9, "{got:?}");
     }
 
@@ -535,7 +620,7 @@ mod tests {
             if k % 4 == 0 {
                 for e in 0..2 {
                     let m = upright_look(&(truth - b.eyes[e]), &Vec3::z());
-                    b.observe(e, t - 0.07, &m, true, None);
+                    b.observe(e, t - 0.07, &m, true);
                 }
             }
         }
@@ -567,7 +652,7 @@ mod tests {
             if k % 4 == 0 {
                 for e in 0..2 {
                     let m = upright_look(&(truth - b.eyes[e]), &Vec3::z());
-                    b.observe(e, t - 0.07, &m, true, None);
+                    b.observe(e, t - 0.07, &m, true);
                 }
             }
             if k > 300 {
@@ -607,11 +692,11 @@ mod tests {
             on_time.step(&s);
             late.step(&s);
             if t_late.is_none() && s.t >= t_exp {
-                on_time.observe(0, t_exp, &measured, true, None);
+                on_time.observe(0, t_exp, &measured, true);
                 t_late = Some(s.t + 0.15);
             }
             if t_late.is_some_and(|t| s.t >= t) {
-                late.observe(0, t_exp, &measured, true, None);
+                late.observe(0, t_exp, &measured, true);
                 t_late = Some(f64::INFINITY);
             }
         }

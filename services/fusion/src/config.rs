@@ -77,6 +77,17 @@ pub struct BestConfig {
     pub startup_s: f64,
     /// The start-up estimate is discarded if any gyro axis moved more than this, deg/s.
     pub startup_max_rate_deg_s: f64,
+    /// Share of a stereo pair's range innovation applied (the range where the two cameras' rays cross
+    /// against the estimate's).
+    pub range_gain: f64,
+    /// Time constant of the range's pull to `target_depth_m` while vision is on, s: a weak prior for when
+    /// the two cameras do not see the target together.
+    pub range_prior_s: f64,
+    /// Two cameras' frames exposed at most this far apart are a stereo pair, s.
+    pub stereo_max_skew_s: f64,
+    /// Share of each camera's offset from its pair's crossing learnt per pair as the camera's own
+    /// calibration error (the rays of two calibrated cameras meet; a vertical disparity says they are not).
+    pub disparity_gain: f64,
 }
 
 impl Validate for FusionConfig {
@@ -124,6 +135,10 @@ impl Validate for FusionConfig {
                 0.0,
                 100.0,
             ),
+            ("range_gain", b.range_gain, 0.0, 1.0),
+            ("range_prior_s", b.range_prior_s, 0.1, 1e6),
+            ("stereo_max_skew_s", b.stereo_max_skew_s, 0.0, 0.1),
+            ("disparity_gain", b.disparity_gain, 0.0, 1.0),
         ];
         for (k, v, lo, hi) in checks {
             in_range(k, v, lo, hi).map_err(|e| e.within("best"))?;

@@ -173,6 +173,11 @@ impl Fusion {
         self.best.gyro_bias().into()
     }
 
+    /// The target's distance from the eyes' midpoint as `best` has estimated it, m.
+    pub fn target_range(&self) -> f64 {
+        self.best.range()
+    }
+
     /// Takes over eyes that the drives hold at `angles` (per eye, in joint order) instead of starting at
     /// the home pose. Every law starts from them (`Best::seed`, `Paper::seed`, `Okr::seed`), and the
     /// commands start there: for `takeover.min_s`, and after it until they have caught up, each joint's
@@ -299,10 +304,9 @@ impl Fusion {
         self.okr.observe(e, &measured);
         match self.scheme {
             Scheme::Paper => self.paper.observe(e, &measured, depth),
-            Scheme::Best => {
-                self.best
-                    .observe(e, obs.t_ns as f64 * 1e-9, &measured, obs.has_roll, depth)
-            }
+            Scheme::Best => self
+                .best
+                .observe(e, obs.t_ns as f64 * 1e-9, &measured, obs.has_roll),
             _ => {}
         }
     }
