@@ -17,10 +17,6 @@ use crate::config::{BestConfig, FusionConfig};
 use gaze_common::geometry::{JointOrder, Rot, Vec3, rodrigues};
 use std::collections::VecDeque;
 
-/// Time constant of the angular acceleration's low-pass, s: passes the head's motion (≤ 5 Hz), not the gyro
-/// noise differentiated at 60 Hz.
-const ANGULAR_ACCEL_FILTER_S: f64 = 0.01;
-
 /// Standard gravity, m/s².
 pub const G: f64 = 9.80665;
 
@@ -297,7 +293,7 @@ impl Best {
     /// Low-passed angular acceleration from successive gyro samples (their difference alone is mostly noise).
     fn track_angular_accel(&mut self, s: &ImuStep) {
         if let Some(prev) = self.last_gyr {
-            let k = (s.dt / ANGULAR_ACCEL_FILTER_S).min(1.0);
+            let k = (s.dt / self.cfg.angular_accel_time_constant_s).min(1.0);
             self.angular_accel += k * ((s.gyr - prev) / s.dt - self.angular_accel);
         }
         self.last_gyr = Some(s.gyr);

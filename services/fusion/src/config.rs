@@ -83,6 +83,9 @@ pub struct BestConfig {
     /// Time constant of the range's pull to `target_depth_m` while vision is on, s: a weak prior for when
     /// the two cameras do not see the target together.
     pub range_prior_s: f64,
+    /// Time constant of the low-pass on the angular acceleration (successive gyro samples' difference) that
+    /// the command's prediction uses, s.
+    pub angular_accel_time_constant_s: f64,
     /// Two cameras' frames exposed at most this far apart are a stereo pair, s.
     pub stereo_max_skew_s: f64,
     /// Share of each camera's offset from its pair's crossing learnt per pair as the camera's own
@@ -134,6 +137,12 @@ impl Validate for FusionConfig {
                 b.startup_max_rate_deg_s,
                 0.0,
                 100.0,
+            ),
+            (
+                "angular_accel_time_constant_s",
+                b.angular_accel_time_constant_s,
+                1e-3,
+                10.0,
             ),
             ("range_gain", b.range_gain, 0.0, 1.0),
             ("range_prior_s", b.range_prior_s, 0.1, 1e6),
