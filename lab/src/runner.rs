@@ -128,6 +128,8 @@ pub struct OfflineRun {
     pub truth: Vec<Truth>,
     /// `best`'s estimate of the target's distance from the eyes' midpoint, m.
     pub law_range_m: Vec<f64>,
+    /// The actuation delay the law predicted over at the end (`Fusion::actuation_delay_s`), s.
+    pub law_actuation_delay_s: f64,
 }
 
 /// Runs one scheme on the unit the seed draws within the plant's tolerances.
@@ -183,6 +185,7 @@ pub fn run_unit(
     let mut run = OfflineRun {
         truth: Vec::with_capacity(samples),
         law_range_m: Vec::with_capacity(samples),
+        law_actuation_delay_s: f64::NAN,
     };
     let mut command_seq = 0u64;
     while let Some(Scheduled { t_ns, ev, .. }) = q.heap.pop() {
@@ -270,5 +273,6 @@ pub fn run_unit(
             }
         }
     }
+    run.law_actuation_delay_s = fusion.actuation_delay_s();
     run
 }

@@ -152,6 +152,7 @@ impl Setup {
                 OfflineRun {
                     truth: r.truth,
                     law_range_m: Vec::new(),
+                    law_actuation_delay_s: f64::NAN,
                 },
             ));
         }

@@ -70,6 +70,11 @@ pub fn single(setup: &Setup, o: &SingleOptions, out: &Path) -> Result<(), LabErr
         let depth = depth_estimate(r, &setup.plant, setup.exp.steady_after_s);
         if let (Scheme::Best, Some(d)) = (s, depth) {
             doc["modes"][s.name()]["depth_estimate_m"] = serde_json::to_value(d)?;
+            doc["modes"][s.name()]["actuation_delay_s"] = json!(r.law_actuation_delay_s);
+            println!(
+                "best   actuation delay {:.1} ms",
+                1e3 * r.law_actuation_delay_s
+            );
             println!(
                 "best   depth estimate {:.3} m (true {:.3} m, RMS error {:.1} %), within 10 % from {:.1} s",
                 d.mean_m,

@@ -177,6 +177,16 @@ impl Best {
         self.state.bias
     }
 
+    /// The delay from a command's publication to the shaft that the command is predicted over, beyond the
+    /// half period of sample-and-hold, s: `actuation_delay_s` until a measurement says otherwise.
+    pub fn set_actuation_delay(&mut self, s: f64) {
+        self.actuation_s = s.max(0.0);
+    }
+
+    pub fn actuation_delay_s(&self) -> f64 {
+        self.actuation_s
+    }
+
     /// The estimated distance from the eyes' midpoint to the target, m.
     pub fn range(&self) -> f64 {
         (self.state.p - self.midpoint()).norm()

@@ -86,6 +86,12 @@ pub struct BestConfig {
     /// Time constant of the low-pass on the angular acceleration (successive gyro samples' difference) that
     /// the command's prediction uses, s.
     pub angular_accel_time_constant_s: f64,
+    /// The actuation delay is measured from the commands and the encoders (`actuation`), forgetting over this
+    /// long, s; absent: `actuation_delay_s` is used as configured.
+    #[serde(default)]
+    pub actuation_memory_s: Option<f64>,
+    /// The configured delay's weight against the measurement: as many encoder reads at 1 rad/s.
+    pub actuation_prior_weight: f64,
     /// Two cameras' frames exposed at most this far apart are a stereo pair, s.
     pub stereo_max_skew_s: f64,
     /// Share of each camera's offset from its pair's crossing learnt per pair as the camera's own
@@ -144,6 +150,7 @@ impl Validate for FusionConfig {
                 1e-3,
                 10.0,
             ),
+            ("actuation_prior_weight", b.actuation_prior_weight, 0.0, 1e6),
             ("range_gain", b.range_gain, 0.0, 1.0),
             ("range_prior_s", b.range_prior_s, 0.1, 1e6),
             ("stereo_max_skew_s", b.stereo_max_skew_s, 0.0, 0.1),
@@ -151,6 +158,9 @@ impl Validate for FusionConfig {
         ];
         for (k, v, lo, hi) in checks {
             in_range(k, v, lo, hi).map_err(|e| e.within("best"))?;
+        }
+        if let Some(m) = b.actuation_memory_s {
+            in_range("actuation_memory_s", m, 0.5, 1e4).map_err(|e| e.within("best"))?;
         }
         Ok(())
     }

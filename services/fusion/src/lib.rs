@@ -10,6 +10,7 @@
 //! drives hold (`Fusion::seed`: a restart), from where they are, its commands joining the law's at a bounded
 //! rate.
 
+pub mod actuation;
 pub mod aim;
 pub mod best;
 pub mod config;
@@ -20,6 +21,7 @@ pub mod service;
 
 pub use config::FusionConfig;
 
+use actuation::ActuationDelay;
 use best::{Best, ImuStep};
 use encoders::EncoderHistory;
 use gaze_common::geometry::{JointOrder, Rot, Vec3, from_wxyz};
@@ -107,6 +109,8 @@ pub struct Fusion {
     paper: Paper,
     okr: Okr,
     encoders: EncoderHistory,
+    /// The delay from a command to the encoders, measured (`actuation`); `None`: the configured one is used.
+    actuation: Option<ActuationDelay>,
     /// The eyes' pose at start (looking at the target), where `off` keeps them.
     home: [[f64; 3]; 2],
     last: [[f64; 3]; 2],
@@ -144,6 +148,13 @@ impl Fusion {
             paper: Paper::new(cfg),
             okr,
             encoders: EncoderHistory::default(),
+            actuation: cfg.best.actuation_memory_s.map(|memory| {
+                ActuationDelay::new(
+                    cfg.actuation_delay_s + cfg.imu_period_s / 2.0,
+                    cfg.best.actuation_prior_weight,
+                    memory,
+                )
+            }),
             home,
             last: home,
             clock: SampleClock::new(cfg.imu_period_s),
@@ -171,6 +182,12 @@ impl Fusion {
     /// The gyro bias `best` has estimated, rad/s (head frame).
     pub fn gyro_bias(&self) -> [f64; 3] {
         self.best.gyro_bias().into()
+    }
+
+    /// The delay from publication to shaft `best` predicts over (`actuation_delay_s`: configured or
+    /// measured), s.
+    pub fn actuation_delay_s(&self) -> f64 {
+        self.best.actuation_delay_s()
     }
 
     /// The target's distance from the eyes' midpoint as `best` has estimated it, m.
@@ -313,6 +330,12 @@ impl Fusion {
 
     /// Encoder feedback from the motor service; applies the observations that waited for it.
     pub fn motor_state(&mut self, st: &gaze_common::msg::MotorState) {
+        if let Some(a) = &mut self.actuation {
+            a.motor_state(st);
+            // The measured delay includes the half period that the law adds for sample-and-hold.
+            self.best
+                .set_actuation_delay(a.estimate_s() - self.nominal_dt / 2.0);
+        }
         if !self.encoders.push(st) {
             return;
         }
@@ -356,6 +379,9 @@ impl Fusion {
             rates: std::array::from_fn(|j| (out[e][j] - self.last[e][j]) / dt),
         });
         self.last = out;
+        if let Some(a) = &mut self.actuation {
+            a.command(t_ns, out);
+        }
         self.seq += 1;
         EyeCommand {
             seq: self.seq,
