@@ -85,13 +85,45 @@ pub struct Best {
     pub stale_observations: u64,
 }
 
+/// The start-up average of the gyro and the accelerometer, head still.
 #[derive(Debug, Clone, Default)]
-struct Startup {
+pub(crate) struct Startup {
     elapsed: f64,
     n: f64,
     gyr_sum: Vec3,
     acc_sum: Vec3,
     done: bool,
+}
+
+impl Startup {
+    /// Adds a sample of the `window_s` average; `Some((gyro mean, specific force mean))` at the sample that
+    /// completes it. A sample that turns faster than `max_rate_deg_s` ends it unlearnt at once (`done`): the
+    /// head moves, and a law that starts under motion (a restart) must follow it from the first sample.
+    pub(crate) fn add(
+        &mut self,
+        s: &ImuStep,
+        window_s: f64,
+        max_rate_deg_s: f64,
+    ) -> Option<(Vec3, Vec3)> {
+        if s.gyr.amax().to_degrees() > max_rate_deg_s {
+            self.done = true;
+            return None;
+        }
+        self.elapsed += s.dt;
+        self.n += 1.0;
+        self.gyr_sum += s.gyr;
+        self.acc_sum += s.acc;
+        if self.elapsed < window_s {
+            return None;
+        }
+        self.done = true;
+        Some((self.gyr_sum / self.n, self.acc_sum / self.n))
+    }
+
+    /// Still averaging: the head has been still since the start and the window is not over.
+    pub(crate) fn running(&self, window_s: f64) -> bool {
+        !self.done && window_s > 0.0
+    }
 }
 
 impl Best {
@@ -203,7 +235,7 @@ impl Best {
 
     /// Propagates by one IMU step and returns the eye angles to command now.
     pub fn step(&mut self, s: &ImuStep) -> [[f64; 3]; 2] {
-        let still = !self.startup.done && self.cfg.startup_s > 0.0 && self.accumulate_startup(s);
+        let still = self.startup.running(self.cfg.startup_s) && self.accumulate_startup(s);
         if !still {
             self.state = self.propagate(&self.state, s);
         }
@@ -219,27 +251,18 @@ impl Best {
         self.command(s)
     }
 
-    /// Averages the gyro and the accelerometer over the start-up window, holding the state still; true
-    /// while it does. A sample that turns faster than `startup_max_rate_deg_s` ends it unlearnt at once: the
-    /// head moves, and a law that starts under motion (a restart) must follow it from the first sample.
+    /// Averages the gyro and the accelerometer over the start-up window (`Startup`), holding the state
+    /// still; true while it does.
     fn accumulate_startup(&mut self, s: &ImuStep) -> bool {
-        let st = &mut self.startup;
-        if s.gyr.amax().to_degrees() > self.cfg.startup_max_rate_deg_s {
-            st.done = true;
-            return false;
-        }
-        st.elapsed += s.dt;
-        st.n += 1.0;
-        st.gyr_sum += s.gyr;
-        st.acc_sum += s.acc;
-        if st.elapsed >= self.cfg.startup_s {
-            st.done = true;
-            self.state.bias = st.gyr_sum / st.n;
-            self.state.up = (st.acc_sum / st.n).normalize();
+        let (window, max_rate) = (self.cfg.startup_s, self.cfg.startup_max_rate_deg_s);
+        let learnt = self.startup.add(s, window, max_rate);
+        if let Some((gyr, acc)) = learnt {
+            self.state.bias = gyr;
+            self.state.up = acc.normalize();
             // Older states know nothing of this: an observation must not re-propagate from them.
             self.history.clear();
         }
-        true
+        learnt.is_some() || !self.startup.done
     }
 
     fn propagate(&self, x: &State, s: &ImuStep) -> State {

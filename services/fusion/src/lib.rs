@@ -3,7 +3,8 @@
 //! messages and publish what it returns.
 //!
 //! Schemes (`Scheme`): `off` (eyes fixed in the head), `okr` (vision alone), `vor` (aVOR + lVOR, no vision),
-//! `paper` (Labutov et al. 2008 as written, `paper.rs`) and `best` (our estimator, `best.rs`). The service decides
+//! `paper` (Labutov et al. 2008 as written, `paper.rs`, all three reflexes), its configurations as the paper ran
+//! them (`paper-fig6`: the aVOR alone; `paper-fig7`: the lVOR and the OKR) and `best` (our estimator, `best.rs`). The service decides
 //! from deadlines whether the IMU and vision are alive (`set_inputs`); the law degrades accordingly.
 //!
 //! A law starts with the eyes at the home pose (looking at the configured target), or, taking over eyes the
@@ -37,17 +38,42 @@ pub enum Scheme {
     Okr,
     Vor,
     Paper,
+    /// The paper's Fig. 6: the aVOR alone.
+    PaperFig6,
+    /// The paper's Fig. 7: the lVOR and the OKR.
+    PaperFig7,
     Best,
 }
 
 impl Scheme {
-    pub const ALL: [Scheme; 5] = [
+    pub const ALL: [Scheme; 7] = [
         Scheme::Off,
         Scheme::Okr,
         Scheme::Vor,
         Scheme::Paper,
+        Scheme::PaperFig6,
+        Scheme::PaperFig7,
         Scheme::Best,
     ];
+
+    /// The paper's reflexes this scheme runs (`None`: not the paper's law).
+    fn paper_reflexes(self) -> Option<paper::Reflexes> {
+        let all = paper::Reflexes {
+            avor: true,
+            lvor: true,
+            okr: true,
+        };
+        match self {
+            Scheme::Paper => Some(all),
+            Scheme::PaperFig6 => Some(paper::Reflexes {
+                lvor: false,
+                okr: false,
+                ..all
+            }),
+            Scheme::PaperFig7 => Some(paper::Reflexes { avor: false, ..all }),
+            _ => None,
+        }
+    }
 
     pub fn name(self) -> &'static str {
         match self {
@@ -55,6 +81,8 @@ impl Scheme {
             Scheme::Okr => "okr",
             Scheme::Vor => "vor",
             Scheme::Paper => "paper",
+            Scheme::PaperFig6 => "paper-fig6",
+            Scheme::PaperFig7 => "paper-fig7",
             Scheme::Best => "best",
         }
     }
@@ -67,7 +95,7 @@ impl std::fmt::Display for Scheme {
 }
 
 #[derive(Debug, thiserror::Error)]
-#[error("unknown scheme `{0}`: expected one of off, okr, vor, paper, best")]
+#[error("unknown scheme `{0}`: expected one of off, okr, vor, paper, paper-fig6, paper-fig7, best")]
 pub struct UnknownScheme(String);
 
 impl std::str::FromStr for Scheme {
@@ -145,7 +173,7 @@ impl Fusion {
             imu_ok: true,
             vision_ok: true,
             best,
-            paper: Paper::new(cfg),
+            paper: Paper::new(cfg, scheme.paper_reflexes().unwrap_or_default()),
             okr,
             encoders: EncoderHistory::default(),
             actuation: cfg.best.actuation_memory_s.map(|memory| {
@@ -223,8 +251,8 @@ impl Fusion {
         let (imu, vision) = match self.scheme {
             Scheme::Off => (false, false),
             Scheme::Okr => (false, self.vision_ok),
-            Scheme::Vor => (self.imu_ok, false),
-            Scheme::Paper | Scheme::Best => (self.imu_ok, self.vision_ok),
+            Scheme::Vor | Scheme::PaperFig6 => (self.imu_ok, false),
+            Scheme::Paper | Scheme::PaperFig7 | Scheme::Best => (self.imu_ok, self.vision_ok),
         };
         match (imu, vision) {
             (true, true) => Mode::Full,
@@ -259,7 +287,9 @@ impl Fusion {
         // Every law that may be asked for keeps its state current, so a mode change is seamless.
         let inertial = match self.scheme {
             Scheme::Best | Scheme::Vor => Some(self.best.step(&step)),
-            Scheme::Paper => Some(self.paper.step(&step, orientation.as_ref())),
+            Scheme::Paper | Scheme::PaperFig6 | Scheme::PaperFig7 => {
+                Some(self.paper.step(&step, orientation.as_ref()))
+            }
             Scheme::Off | Scheme::Okr => None,
         };
         match (self.mode(), inertial) {
@@ -320,7 +350,7 @@ impl Fusion {
         let depth = (obs.depth_m > 0.0).then_some(obs.depth_m);
         self.okr.observe(e, &measured);
         match self.scheme {
-            Scheme::Paper => self.paper.observe(e, &measured, depth),
+            Scheme::Paper | Scheme::PaperFig7 => self.paper.observe(e, &measured, depth),
             Scheme::Best => self
                 .best
                 .observe(e, obs.t_ns as f64 * 1e-9, &measured, obs.has_roll),

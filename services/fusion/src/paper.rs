@@ -12,13 +12,27 @@
 //! The eyes are counter-rotated as if they sat on the IMU: the lever arm is the paper's future work.
 
 use crate::aim::upright_look;
-use crate::best::{G, ImuStep};
+use crate::best::{G, ImuStep, Startup};
 use crate::config::FusionConfig;
 use gaze_common::geometry::{JointOrder, Rot, Vec3, rodrigues};
+
+/// Which of the paper's reflexes run (its experiments ran them apart: Fig. 6 the aVOR, Fig. 7 lVOR + OKR).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Reflexes {
+    pub avor: bool,
+    pub lvor: bool,
+    pub okr: bool,
+}
 
 #[derive(Debug, Clone)]
 pub struct Paper {
     order: JointOrder,
+    reflexes: Reflexes,
+    /// The gyro zeroed at start, head still, as any gyro is (the aVOR alone has no vision to correct a bias).
+    startup: Startup,
+    startup_s: f64,
+    startup_max_rate_deg_s: f64,
+    bias: Vec3,
     depth: f64,
     leak_s: f64,
     /// Eye-in-head orientation from the aVOR, per eye.
@@ -31,11 +45,16 @@ pub struct Paper {
 }
 
 impl Paper {
-    pub fn new(cfg: &FusionConfig) -> Self {
+    pub fn new(cfg: &FusionConfig, reflexes: Reflexes) -> Self {
         let p0 = cfg.initial_target();
         let anchor = [p0 - cfg.eye_offset(0), p0 - cfg.eye_offset(1)];
         Self {
             order: cfg.joint_order,
+            reflexes,
+            startup: Startup::default(),
+            startup_s: cfg.best.startup_s,
+            startup_max_rate_deg_s: cfg.best.startup_max_rate_deg_s,
+            bias: Vec3::zeros(),
             depth: cfg.target_depth_m,
             leak_s: cfg.paper.velocity_leak_s,
             eye: anchor.map(|a| upright_look(&a, &Vec3::z())),
@@ -47,10 +66,22 @@ impl Paper {
 
     /// `orientation`: the sensor's orientation output (world ← sensor), if it has one.
     pub fn step(&mut self, s: &ImuStep, orientation: Option<&Rot>) -> [[f64; 3]; 2] {
-        let inv = rodrigues(&s.gyr, s.dt).inverse();
+        if self.startup.running(self.startup_s)
+            && let Some((gyr, _)) = self
+                .startup
+                .add(s, self.startup_s, self.startup_max_rate_deg_s)
+        {
+            self.bias = gyr;
+        }
+        let inv = rodrigues(&(s.gyr - self.bias), s.dt).inverse();
         for e in 0..2 {
-            self.eye[e] = inv * self.eye[e];
+            if self.reflexes.avor {
+                self.eye[e] = inv * self.eye[e];
+            }
             self.anchor[e] = inv * self.anchor[e];
+        }
+        if !self.reflexes.lvor {
+            return self.eye.map(|r| self.order.decompose(&r).angles);
         }
         let world = orientation.copied().unwrap_or_else(Rot::identity);
         let a = world * s.acc - G * Vec3::z();
@@ -76,6 +107,9 @@ impl Paper {
 
     /// A camera's `measured` = R_osm · R_pix: the eye is reset to it and the displacement to zero.
     pub fn observe(&mut self, eye: usize, measured: &Rot, depth: Option<f64>) {
+        if !self.reflexes.okr {
+            return;
+        }
         self.eye[eye] = *measured;
         self.anchor[eye] = depth.unwrap_or(self.depth) * (measured * Vec3::x());
         self.disp = Vec3::zeros();
