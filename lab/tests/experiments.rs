@@ -4,6 +4,7 @@
 use gaze_common::config::load;
 use gaze_eval::metrics::{self, MetricsSpec, ModeMetrics};
 use gaze_fusion::{FusionConfig, Scheme};
+use gaze_lab::depth::depth_estimate;
 use gaze_lab::runner::{RunOptions, run};
 use gaze_plant::PlantConfig;
 use gaze_plant::camera::ObservationModel;
@@ -74,7 +75,7 @@ fn measure(
     for &s in [Scheme::Off].iter().chain(schemes) {
         let mut vision = ObservationModel::new(plant.camera.clone(), ChaCha8Rng::seed_from_u64(9));
         let truth = run(plant, fusion, exp, &opts, s, &mut vision);
-        let m = metrics::compute(&truth, &spec);
+        let m = metrics::compute(&truth.truth, &spec);
         let base = *off.get_or_insert(m.residual_rms_deg);
         let m = m.with_baseline(base);
         eprintln!(
@@ -160,6 +161,48 @@ fn a_run_is_deterministic_from_its_seed() {
         )
     };
     let (a, b, c) = (go(11), go(11), go(12));
-    assert_eq!(a, b);
-    assert_ne!(a, c);
+    assert_eq!(a.truth, b.truth);
+    assert_eq!(a.law_range_m, b.law_range_m);
+    assert_ne!(a.truth, c.truth);
+}
+
+/// The law is not told the target's distance: with its prior at 1 m it measures 0.4 and 0.6 m with its eyes,
+/// within 10 % from 3 s on, and 2 m within 15 %; the stereo pairs do it (without them it stays more than 20 % off).
+#[test]
+fn best_measures_the_target_distance_with_its_eyes() {
+    let (p, f, mut e) = configs("lvor-okr");
+    assert_eq!(f.target_depth_m, 1.0);
+    let opts = RunOptions {
+        freq_hz: 0.25,
+        amplitude_scale: 1.0,
+        duration_s: 16.0,
+        seed: 3,
+        imu_rate_hz: None,
+        truth_period_s: 0.005,
+    };
+    let go = |f: &FusionConfig, e: &Experiment| {
+        let mut vision = ObservationModel::new(p.camera.clone(), ChaCha8Rng::seed_from_u64(9));
+        let r = run(&p, f, e, &opts, Scheme::Best, &mut vision);
+        depth_estimate(&r, &p, e.steady_after_s).unwrap()
+    };
+    for d in [0.4, 0.6, 2.0] {
+        e.target_distance_m = d;
+        let est = go(&f, &e);
+        eprintln!("{d} m: {est:?}");
+        if d < 1.0 {
+            assert!(est.within_10pct_from_s <= 3.0, "{d} m: {est:?}");
+            assert!(est.max_error_frac < 0.1, "{d} m: {est:?}");
+        } else {
+            // At 2 m a camera's principal point 0.5 px off is 5 % of range through a 7 cm baseline: vergence
+            // is calibration-limited there (motion parallax is not; not used yet).
+            assert!(est.rms_error_frac < 0.15, "{d} m: {est:?}");
+        }
+        let mut blind = f.clone();
+        blind.best.range_gain = 0.0;
+        let unpaired = go(&blind, &e);
+        assert!(
+            unpaired.rms_error_frac > 0.2,
+            "{d} m without pairs: {unpaired:?}"
+        );
+    }
 }
