@@ -44,6 +44,7 @@ fn ideal(plant: &mut PlantConfig, fusion: &mut FusionConfig) {
     fusion.imu_latency_s = 0.0;
     // Commands are held between samples: aim half a period ahead.
     fusion.actuation_delay_s = 0.5 / IDEAL_RATE_HZ;
+    fusion.servo_bandwidth_hz = plant.servo.bandwidth_hz;
 }
 
 /// The ideal plant's IMU and command rate: fast, so that sample-and-hold costs nothing.
@@ -204,5 +205,34 @@ fn best_measures_the_target_distance_with_its_eyes() {
             unpaired.rms_error_frac > 0.2,
             "{d} m without pairs: {unpaired:?}"
         );
+    }
+}
+
+/// Past the paper's band, at constant peak velocity (the sweep's 63°/s): at 3 Hz `best` still takes out most
+/// of the motion, and at 8 Hz (the loop's bandwidth; at the drive's acceleration limit) and 10 Hz it never adds
+/// to it.
+#[test]
+fn best_helps_at_3_hz_and_never_amplifies_at_8_and_10() {
+    let (p, f, e) = configs("avor-roll");
+    for (freq, bound) in [(3.0, 0.15), (8.0, 1.0), (10.0, 1.0)] {
+        let opts = RunOptions {
+            freq_hz: freq,
+            amplitude_scale: 1.0 / freq,
+            duration_s: 14.0,
+            seed: 3,
+            imu_rate_hz: None,
+            truth_period_s: 0.005,
+        };
+        let spec = MetricsSpec {
+            steady_from_s: 7.0,
+            ..gaze_lab::runner::metrics_spec(&e, &p, Some(freq))
+        };
+        let rms = |s| {
+            let mut vision = ObservationModel::new(p.camera.clone(), ChaCha8Rng::seed_from_u64(9));
+            metrics::compute(&run(&p, &f, &e, &opts, s, &mut vision).truth, &spec).residual_rms_deg
+        };
+        let ratio = rms(Scheme::Best) / rms(Scheme::Off);
+        eprintln!("{freq} Hz: best ratio {ratio:.3}");
+        assert!(ratio <= bound, "{freq} Hz: best ratio {ratio}");
     }
 }

@@ -17,6 +17,13 @@ use crate::config::{BestConfig, FusionConfig};
 use gaze_common::geometry::{JointOrder, Rot, Vec3, rodrigues};
 use std::collections::VecDeque;
 
+/// The step of the finite differences that give each joint's rate from the state's, s: short, so that the
+/// rotation's curvature stays local.
+const SERVO_DERIVATIVE_STEP_S: f64 = 0.005;
+
+/// The highest frequency a joint's motion is predicted at, rad/s (10 Hz: the roll-off is below it).
+const MAX_PREDICTED_W: f64 = std::f64::consts::TAU * 10.0;
+
 /// Standard gravity, m/s².
 pub const G: f64 = 9.80665;
 
@@ -62,7 +69,16 @@ pub struct Best {
     /// The neck's pivot relative to the IMU, head frame.
     pivot: Vec3,
     latency_s: f64,
+    /// Publication → the drive's position loop taking the target: the bus and the profile generator, s.
     actuation_s: f64,
+    /// The position loop's lag, 2ζ/ωn, s, and its damping ζ: the command goes through the loop's inverse.
+    servo_lag_s: f64,
+    servo_damping: f64,
+    /// config/fusion.toml's loop bandwidth, Hz.
+    believed_bandwidth_hz: f64,
+    /// The drives' speed and acceleration limits (their profile generators'), rad/s and rad/s².
+    max_speed: f64,
+    max_accel: f64,
     period_s: f64,
     state: State,
     /// Steps with the state after each, oldest first.
@@ -74,8 +90,8 @@ pub struct Best {
     /// After a seed: the torsion observations applied since (see `observe`); `None` once their gain is
     /// down to `torsion_gain`.
     torsion_relearned: Option<u32>,
-    last_gyr: Option<Vec3>,
-    angular_accel: Vec3,
+    /// Each joint's predictor (`command`).
+    harmonic: [[crate::predict::Harmonic; 3]; 2],
     /// Each camera's newest ray, until the other camera's pairs with it.
     rays: [Option<Ray>; 2],
     /// Each camera's calibration error as learnt: a rotation vector in its image axes (about y and z) that
@@ -136,6 +152,11 @@ impl Best {
             pivot: Vec3::from(cfg.neck_pivot_m),
             latency_s: cfg.imu_latency_s,
             actuation_s: cfg.actuation_delay_s,
+            servo_lag_s: cfg.servo_lag_s(),
+            servo_damping: cfg.servo_damping,
+            believed_bandwidth_hz: cfg.servo_bandwidth_hz,
+            max_speed: cfg.servo_max_speed_rad_s,
+            max_accel: cfg.servo_max_accel_rad_s2,
             period_s: cfg.imu_period_s,
             state: State {
                 p: cfg.initial_target(),
@@ -149,8 +170,7 @@ impl Best {
             vision: true,
             bias_held: false,
             torsion_relearned: None,
-            last_gyr: None,
-            angular_accel: Vec3::zeros(),
+            harmonic: Default::default(),
             rays: [None; 2],
             calibration: [Vec3::zeros(); 2],
             stale_observations: 0,
@@ -188,8 +208,6 @@ impl Best {
         };
         self.history.clear();
         self.torsion_relearned = Some(0);
-        self.last_gyr = None;
-        self.angular_accel = Vec3::zeros();
         self.rays = [None; 2];
     }
 
@@ -209,14 +227,24 @@ impl Best {
         self.state.bias
     }
 
-    /// The delay from a command's publication to the shaft that the command is predicted over, beyond the
-    /// half period of sample-and-hold, s: `actuation_delay_s` until a measurement says otherwise.
-    pub fn set_actuation_delay(&mut self, s: f64) {
-        self.actuation_s = s.max(0.0);
+    /// The measured delay from a command's publication to the shaft, beyond the half period of
+    /// sample-and-hold, s: what `actuation_delay_s` (the bus and the profile) leaves of it is the position
+    /// loop's lag, 2ζ/ωn, taken within a factor of 4 of the believed loop's (a drive that does not follow,
+    /// clipped at its limits, measures no loop at all).
+    pub fn set_measured_delay(&mut self, s: f64) {
+        let believed =
+            2.0 * self.servo_damping / (std::f64::consts::TAU * self.believed_bandwidth_hz);
+        self.servo_lag_s = (s - self.actuation_s).clamp(believed / 4.0, 4.0 * believed);
     }
 
+    /// Publication to shaft as the law commands for it (the bus, the profile and the loop's lag), s.
     pub fn actuation_delay_s(&self) -> f64 {
-        self.actuation_s
+        self.actuation_s + self.servo_lag_s
+    }
+
+    /// The drives' position loop as the law models it: −3 dB bandwidth (ωn for its damping), Hz.
+    pub fn servo_bandwidth_hz(&self) -> f64 {
+        2.0 * self.servo_damping / self.servo_lag_s / std::f64::consts::TAU
     }
 
     /// The estimated distance from the eyes' midpoint to the target, m.
@@ -247,7 +275,6 @@ impl Best {
         {
             self.history.pop_front();
         }
-        self.track_angular_accel(s);
         self.command(s)
     }
 
@@ -322,27 +349,62 @@ impl Best {
         }
     }
 
-    /// Eye angles for the state predicted to when the command takes effect.
-    /// Low-passed angular acceleration from successive gyro samples (their difference alone is mostly noise).
-    fn track_angular_accel(&mut self, s: &ImuStep) {
-        if let Some(prev) = self.last_gyr {
-            let k = (s.dt / self.cfg.angular_accel_time_constant_s).min(1.0);
-            self.angular_accel += k * ((s.gyr - prev) / s.dt - self.angular_accel);
-        }
-        self.last_gyr = Some(s.gyr);
-    }
-
-    fn command(&self, s: &ImuStep) -> [[f64; 3]; 2] {
+    /// The command: each joint's desired angle predicted to when the drive's loop takes the command
+    /// (`predict::Harmonic`), through the loop's inverse (a 2nd-order loop θ = ωn²/(s² + 2ζωn s + ωn²) c is
+    /// followed exactly by c = θ + (2ζ/ωn) θ' + θ''/ωn²), the derivatives those of the prediction. Where the
+    /// drive cannot follow, the oscillation is commanded smaller and in phase (`within_reach`): the error is then
+    /// at most the motion's.
+    fn command(&mut self, s: &ImuStep) -> [[f64; 3]; 2] {
         // The command is held for a period: aim at the middle of it. A sample that came late is that much older
         // when its command is sent.
         let h = self.latency_s + s.delay + self.actuation_s + self.period_s / 2.0;
+        let d = SERVO_DERIVATIVE_STEP_S;
+        let lag = self.servo_lag_s;
+        let inv_w2 = (lag / (2.0 * self.servo_damping)).powi(2);
+        // The gyro's mean over the period is the rate half a period ago: each joint's angle and rate then.
+        let base = -self.period_s / 2.0;
+        let [before, now, after] = [base - d, base, base + d].map(|h| self.angles_at(s, h));
+        std::array::from_fn(|e| {
+            std::array::from_fn(|j| {
+                let rate = (after[e][j] - before[e][j]) / (2.0 * d);
+                self.harmonic[e][j].update(now[e][j], rate, s.dt, self.cfg.prediction_window_s);
+                let hj = self.harmonic[e][j];
+                let p = hj.predict(now[e][j], rate, h - base, MAX_PREDICTED_W);
+                let c = p.angle + lag * p.rate + inv_w2 * p.accel;
+                let centre = hj.centre();
+                centre + self.within_reach(&hj) * (c - centre)
+            })
+        })
+    }
+
+    /// The share of a joint's oscillation to command: all of it where the drive follows; less where its speed
+    /// or acceleration limit would clip the command (with a 20 % margin: a clipped profile lags, and a late
+    /// eye adds to the motion); nothing where the loop's phase is beyond what its model knows (above
+    /// `prediction_rolloff` of the loop's bandwidth, the believed one or the measured if lower, falling to
+    /// zero at 1.5 times that).
+    fn within_reach(&self, h: &crate::predict::Harmonic) -> f64 {
+        let (w, amp) = (h.frequency(MAX_PREDICTED_W), h.amplitude());
+        // The loop's inverse commands this many times the motion.
+        let wn = 2.0 * self.servo_damping / self.servo_lag_s;
+        let inverse = (1.0 - (w / wn).powi(2)).hypot(2.0 * self.servo_damping * w / wn);
+        let reach = amp * inverse;
+        let limits = if reach > 0.0 && w > 0.0 {
+            (0.8 * self.max_speed / (w * reach)).min(0.8 * self.max_accel / (w * w * reach))
+        } else {
+            1.0
+        };
+        let bandwidth = self.servo_bandwidth_hz().min(self.believed_bandwidth_hz);
+        let band = std::f64::consts::TAU * bandwidth * self.cfg.prediction_rolloff;
+        let phase = (1.0 - (w - band) / (0.5 * band)).clamp(0.0, 1.0);
+        limits.min(phase).min(1.0)
+    }
+
+    /// The eye angles for the state moved `h` on at the step's rates (the predictor works in joint space).
+    fn angles_at(&self, s: &ImuStep, h: f64) -> [[f64; 3]; 2] {
         let x = &self.state;
         let w = s.gyr - x.bias;
         let a = s.acc - G * x.up;
-        // Constant angular acceleration over the horizon: at 0.45 Hz, 10° a constant rate would miss by 0.1°.
-        // The gyro's mean over a period is the rate half a period before its end.
-        let rate = w + self.angular_accel * (self.period_s / 2.0);
-        let inv = Rot::new(rate * h + 0.5 * self.angular_accel * h * h).inverse();
+        let inv = Rot::new(w * h).inverse();
         let p = inv * (x.p - x.v * h - 0.5 * a * h * h);
         let up = inv * x.up;
         std::array::from_fn(|e| {

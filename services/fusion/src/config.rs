@@ -21,8 +21,15 @@ pub struct FusionConfig {
     pub neck_pivot_m: [f64; 3],
     /// Time from the end of the IMU's averaging window to the `t_ns` stamp of the sample (transmission), s.
     pub imu_latency_s: f64,
-    /// Time from publishing a command to the shaft being where it was sent: bus + profile + loop lag, s.
+    /// Time from publishing a command to the drive's position loop taking it: the bus and the profile, s.
     pub actuation_delay_s: f64,
+    /// The drives' position loop: −3 dB bandwidth, Hz, and damping (a 2nd-order loop), which the law
+    /// commands through the inverse of; the measured delay (`best.actuation_memory_s`) replaces the bandwidth.
+    pub servo_bandwidth_hz: f64,
+    pub servo_damping: f64,
+    /// The drives' speed and acceleration limits at the output (the profile generator's), rad/s, rad/s².
+    pub servo_max_speed_rad_s: f64,
+    pub servo_max_accel_rad_s2: f64,
     /// Joint limits per eye joint, degrees (in joint order), symmetric.
     pub limit_deg: [f64; 3],
     pub paper: PaperConfig,
@@ -83,9 +90,11 @@ pub struct BestConfig {
     /// Time constant of the range's pull to `target_depth_m` while vision is on, s: a weak prior for when
     /// the two cameras do not see the target together.
     pub range_prior_s: f64,
-    /// Time constant of the low-pass on the angular acceleration (successive gyro samples' difference) that
-    /// the command's prediction uses, s.
-    pub angular_accel_time_constant_s: f64,
+    /// Window over which each joint's predictor averages its motion's centre, excursion and rate, s.
+    pub prediction_window_s: f64,
+    /// Above this share of the drives' loop bandwidth the commanded oscillation rolls off, to nothing at 1.5
+    /// times it: the loop's phase there is beyond what its model knows.
+    pub prediction_rolloff: f64,
     /// The actuation delay is measured from the commands and the encoders (`actuation`), forgetting over this
     /// long, s; absent: `actuation_delay_s` is used as configured.
     #[serde(default)]
@@ -113,6 +122,20 @@ impl Validate for FusionConfig {
         }
         in_range("imu_latency_s", self.imu_latency_s, 0.0, 0.2)?;
         in_range("actuation_delay_s", self.actuation_delay_s, 0.0, 0.3)?;
+        in_range("servo_bandwidth_hz", self.servo_bandwidth_hz, 0.5, 200.0)?;
+        in_range("servo_damping", self.servo_damping, 0.2, 2.0)?;
+        in_range(
+            "servo_max_speed_rad_s",
+            self.servo_max_speed_rad_s,
+            0.01,
+            100.0,
+        )?;
+        in_range(
+            "servo_max_accel_rad_s2",
+            self.servo_max_accel_rad_s2,
+            0.1,
+            1e5,
+        )?;
         for (j, v) in self.limit_deg.iter().enumerate() {
             in_range(&format!("limit_deg[{j}]"), *v, 1.0, 89.0)?;
         }
@@ -144,12 +167,8 @@ impl Validate for FusionConfig {
                 0.0,
                 100.0,
             ),
-            (
-                "angular_accel_time_constant_s",
-                b.angular_accel_time_constant_s,
-                1e-3,
-                10.0,
-            ),
+            ("prediction_window_s", b.prediction_window_s, 0.1, 100.0),
+            ("prediction_rolloff", b.prediction_rolloff, 0.1, 10.0),
             ("actuation_prior_weight", b.actuation_prior_weight, 0.0, 1e6),
             ("range_gain", b.range_gain, 0.0, 1.0),
             ("range_prior_s", b.range_prior_s, 0.1, 1e6),
@@ -167,6 +186,11 @@ impl Validate for FusionConfig {
 }
 
 impl FusionConfig {
+    /// The drives' position loop's lag at low frequency, 2ζ/ωn, s.
+    pub fn servo_lag_s(&self) -> f64 {
+        2.0 * self.servo_damping / (std::f64::consts::TAU * self.servo_bandwidth_hz)
+    }
+
     pub fn eye_offset(&self, eye: usize) -> Vec3 {
         Vec3::from(self.eye_offset_m[eye])
     }

@@ -17,6 +17,7 @@ pub mod best;
 pub mod config;
 pub mod encoders;
 pub mod paper;
+pub mod predict;
 pub mod sample_clock;
 pub mod service;
 
@@ -178,7 +179,7 @@ impl Fusion {
             encoders: EncoderHistory::default(),
             actuation: cfg.best.actuation_memory_s.map(|memory| {
                 ActuationDelay::new(
-                    cfg.actuation_delay_s + cfg.imu_period_s / 2.0,
+                    cfg.actuation_delay_s + cfg.servo_lag_s() + cfg.imu_period_s / 2.0,
                     cfg.best.actuation_prior_weight,
                     memory,
                 )
@@ -364,7 +365,7 @@ impl Fusion {
             a.motor_state(st);
             // The measured delay includes the half period that the law adds for sample-and-hold.
             self.best
-                .set_actuation_delay(a.estimate_s() - self.nominal_dt / 2.0);
+                .set_measured_delay(a.estimate_s() - self.nominal_dt / 2.0);
         }
         if !self.encoders.push(st) {
             return;
@@ -722,6 +723,9 @@ mod tests {
         cfg.neck_pivot_m = [0.0; 3];
         cfg.imu_latency_s = 0.0;
         cfg.actuation_delay_s = 0.0;
+        // A loop that follows at once (its lag 1.1 ms, which the command leads by), and no measuring of it.
+        cfg.servo_bandwidth_hz = 200.0;
+        cfg.best.actuation_memory_s = None;
         cfg.limit_deg = [80.0; 3];
         let dt = cfg.imu_period_s;
         let g_world = Vec3::new(0.0, 0.0, best::G);
@@ -742,11 +746,11 @@ mod tests {
                 s.quat = gaze_common::geometry::to_wxyz(&mid);
                 c = f.step_imu(&s);
             }
-            // Ours aims half a held command period ahead (at the last rate).
+            // Ours aims half a held command period and the loop's lag ahead (at the last rate).
             let t = 119.0 * dt;
             let w = Vec3::new(0.6 * (3.0 * t).cos(), 0.3 * (2.0 * t).sin(), 0.2);
             if scheme == Scheme::Vor {
-                head *= rodrigues(&w, dt / 2.0);
+                head *= rodrigues(&w, dt / 2.0 + cfg.servo_lag_s());
             }
             let gaze = head * cfg.joint_order.compose(c.eyes[0].angles);
             let want = match scheme {
