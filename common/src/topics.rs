@@ -328,6 +328,9 @@ pub mod heartbeat {
         /// motion takes over where the eyes are), 0 while it waits for one or after it started from the
         /// home pose because none came.
         pub const STARTED_FROM_MOTOR: &str = "started_from_motor";
+        /// Times the target was lost while the tracker published (`[vision] lost_after_frames` frames
+        /// without it found: VOR only until it is found again).
+        pub const TARGET_LOSSES: &str = "target_losses";
     }
 
     /// gaze-tracker's counters.

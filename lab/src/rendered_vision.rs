@@ -8,8 +8,8 @@ use gaze_common::geometry::Vec3;
 use gaze_common::msg::TargetObs;
 use gaze_plant::PlantConfig;
 use gaze_plant::camera::{View, Vision};
-use gaze_plant::camera_render::{camera_pose, camera_renderer, exposure_poses, scene};
-use gaze_plant::render::{Renderer, Scene};
+use gaze_plant::camera_render::{camera_pose, camera_renderer, exposure_poses, render_view};
+use gaze_plant::render::Renderer;
 use gaze_tracker::{Algo, Tracker};
 
 /// Renderer + tracker as a `Vision` for the offline runner.
@@ -20,7 +20,6 @@ pub struct RenderedVision {
     /// Each camera's, made at its first view (which brings its intrinsics).
     renderers: [Option<Renderer>; 2],
     tracker: Tracker,
-    scene: Scene,
     frame: Vec<u8>,
     seq: u64,
 }
@@ -33,7 +32,6 @@ impl RenderedVision {
             target: *target,
             seed,
             renderers: [None, None],
-            scene: scene(target),
             frame: Vec::new(),
             seq: 0,
         }
@@ -57,8 +55,7 @@ impl Vision for RenderedVision {
         } else {
             vec![camera_pose(view)]
         };
-        r.render_exposure_yuyv(&poses, &self.scene, &mut self.frame)
-            .ok()?;
+        render_view(r, view, &poses, &mut self.frame).ok()?;
         let header = r.frame_header(view.eye as u32, view.frame_seq, view.t_ns);
         let mut obs = self.tracker.process(&header, &self.frame).ok()?;
         self.seq += 1;

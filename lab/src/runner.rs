@@ -26,10 +26,12 @@ use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
 /// What the metrics of a run of `exp` on `plant` count: from the experiment's steady time, on its axis in the
-/// plant's gimbal order, with gain and phase fitted at `freq_hz` (`None`: not fitted).
+/// plant's gimbal order, with gain and phase fitted at `freq_hz` (`None`: not fitted), the slip in °/s
+/// through the cameras' focal length.
 pub fn metrics_spec(exp: &Experiment, plant: &PlantConfig, freq_hz: Option<f64>) -> MetricsSpec {
     MetricsSpec::new(exp.steady_after_s, freq_hz, exp.axis_index().unwrap_or(2))
         .with_order(plant.joint_order)
+        .with_focal_px(plant.camera.intrinsics().fx)
 }
 
 /// The cameras' observation model of an offline run (`gaze_plant::camera::ObservationModel`), its noise
@@ -164,7 +166,8 @@ pub fn run_unit(
         exp.ramp_s,
         opts.duration_s,
     );
-    let mut plant = Plant::with_unit(pc.clone(), *unit, stimulus, exp.target_distance_m);
+    let mut plant = Plant::with_unit(pc.clone(), *unit, stimulus, exp.target_distance_m)
+        .with_target_changes(&exp.target_change);
     let mut imu = ImuModel::new(pc.imu.clone(), ChaCha8Rng::seed_from_u64(opts.seed))
         .with_axes(unit.gyro, unit.acc);
     let mut jitter = Jitter::new(&pc, opts.seed);

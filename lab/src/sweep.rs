@@ -31,12 +31,15 @@ pub fn sweep(setup: &Setup, o: &SweepOptions, out: &Path) -> Result<(), LabError
             let runs = setup.run_all(&o.modes, &opts);
             for (s, mm) in setup.metrics(&runs, Some(f)) {
                 println!(
-                    "{rate:5} Hz imu  f {f:5.2} Hz {:6} ratio {:7.4} gain {:>6} phase {:>7}",
+                    "{rate:5} Hz imu  f {f:5.2} Hz {:6} ratio {:7.4} gain {:>6} phase {:>7} slip {:>6} °/s",
                     s.name(),
                     mm.residual_ratio,
                     mm.gain.map(|g| format!("{g:.3}")).unwrap_or("-".into()),
                     mm.phase_deg
                         .map(|p| format!("{p:.1}"))
+                        .unwrap_or("-".into()),
+                    mm.retinal_slip_rms_deg_s
+                        .map(|v| format!("{v:.2}"))
                         .unwrap_or("-".into())
                 );
                 rows.push(json!({

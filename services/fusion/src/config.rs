@@ -1,7 +1,7 @@
 //! `config/fusion.toml`: what the control law knows about the robot (geometry, timing) and its gains.
 //! Angles in the file are degrees (the edge of the system); the law works in radians.
 
-use gaze_common::config::{Invalid, Validate, in_range};
+use gaze_common::config::{Invalid, Validate, in_range, in_range_u};
 use gaze_common::geometry::{JointOrder, Vec3};
 use serde::Deserialize;
 
@@ -35,6 +35,16 @@ pub struct FusionConfig {
     pub paper: PaperConfig,
     pub best: BestConfig,
     pub takeover: TakeoverConfig,
+    pub vision: VisionConfig,
+}
+
+/// When vision stops counting though the tracker still publishes.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VisionConfig {
+    /// The target is lost (the law goes VOR-only) once this many frames of a camera have come since any
+    /// camera last found it; it is back with the next frame that finds it.
+    pub lost_after_frames: u32,
 }
 
 /// A fusion that starts while the drives hold the eyes (a restart) starts from their targets: how its
@@ -144,6 +154,13 @@ impl Validate for FusionConfig {
         let t = &self.takeover;
         in_range("rate_deg_s", t.rate_deg_s, 1.0, 1000.0).map_err(|e| e.within("takeover"))?;
         in_range("min_s", t.min_s, 0.0, 10.0).map_err(|e| e.within("takeover"))?;
+        in_range_u(
+            "lost_after_frames",
+            self.vision.lost_after_frames.into(),
+            1,
+            1000,
+        )
+        .map_err(|e| e.within("vision"))?;
         let b = &self.best;
         let checks = [
             ("history_s", b.history_s, 0.05, 5.0),
@@ -269,6 +286,19 @@ mod tests {
                 "",
                 "(top level)",
                 "missing field `target_depth_m`",
+            ),
+            // Frames to lose the target: at least one, a whole number.
+            (
+                "lost_after_frames = 4",
+                "lost_after_frames = 0",
+                "vision.lost_after_frames",
+                "allowed 1 to 1000",
+            ),
+            (
+                "lost_after_frames = 4",
+                "lost_after_frames = 2.5",
+                "vision.lost_after_frames",
+                "expected u32",
             ),
         ];
         for (from, to, key, allowed) in cases {

@@ -4,8 +4,10 @@
 //!
 //! Schemes (`Scheme`): `off` (eyes fixed in the head), `okr` (vision alone), `vor` (aVOR + lVOR, no vision),
 //! `paper` (Labutov et al. 2008 as written, `paper.rs`, all three reflexes), its configurations as the paper ran
-//! them (`paper-fig6`: the aVOR alone; `paper-fig7`: the lVOR and the OKR) and `best` (our estimator, `best.rs`). The service decides
-//! from deadlines whether the IMU and vision are alive (`set_inputs`); the law degrades accordingly.
+//! them (`paper-fig6`: the aVOR alone; `paper-fig7`: the lVOR and the OKR) and `best` (our estimator,
+//! `best.rs`). The service decides from deadlines whether the IMU and vision are alive (`set_inputs`); the law
+//! itself counts the frames that do not find the target (`observe`: `[vision] lost_after_frames`); it degrades
+//! accordingly.
 //!
 //! A law starts with the eyes at the home pose (looking at the configured target), or, taking over eyes the
 //! drives hold (`Fusion::seed`: a restart), from where they are, its commands joining the law's at a bounded
@@ -116,6 +118,8 @@ pub struct FusionCounters {
     pub observations_rejected: u64,
     pub observations_stale: u64,
     pub commands_held_invalid: u64,
+    /// Times the target was lost: `lost_after_frames` frames with no camera finding it.
+    pub target_losses: u64,
 }
 
 /// Observations that wait for the encoder reading of their exposure: four frames of both cameras (0.27 s at
@@ -134,6 +138,12 @@ pub struct Fusion {
     limits: [f64; 3],
     imu_ok: bool,
     vision_ok: bool,
+    /// Frames that lose the target (`[vision] lost_after_frames`).
+    lost_after_frames: u32,
+    /// Per camera, its frames since any camera last found the target.
+    unseen: [u32; 2],
+    /// Vision is up but has not found the target for `lost_after_frames` frames: VOR only.
+    target_lost: bool,
     best: Best,
     paper: Paper,
     okr: Okr,
@@ -173,6 +183,9 @@ impl Fusion {
             limits: cfg.limits_rad(),
             imu_ok: true,
             vision_ok: true,
+            lost_after_frames: cfg.vision.lost_after_frames,
+            unseen: [0; 2],
+            target_lost: false,
             best,
             paper: Paper::new(cfg, scheme.paper_reflexes().unwrap_or_default()),
             okr,
@@ -245,15 +258,24 @@ impl Fusion {
         self.imu_ok = imu_ok;
         self.vision_ok = vision_ok;
         self.best
-            .set_vision(vision_ok && self.scheme == Scheme::Best);
+            .set_vision(self.sees_target() && self.scheme == Scheme::Best);
+    }
+
+    /// Whether the target is lost though vision is up (`[vision] lost_after_frames`).
+    pub fn target_lost(&self) -> bool {
+        self.target_lost
+    }
+
+    fn sees_target(&self) -> bool {
+        self.vision_ok && !self.target_lost
     }
 
     pub fn mode(&self) -> Mode {
         let (imu, vision) = match self.scheme {
             Scheme::Off => (false, false),
-            Scheme::Okr => (false, self.vision_ok),
+            Scheme::Okr => (false, self.sees_target()),
             Scheme::Vor | Scheme::PaperFig6 => (self.imu_ok, false),
-            Scheme::Paper | Scheme::PaperFig7 | Scheme::Best => (self.imu_ok, self.vision_ok),
+            Scheme::Paper | Scheme::PaperFig7 | Scheme::Best => (self.imu_ok, self.sees_target()),
         };
         match (imu, vision) {
             (true, true) => Mode::Full,
@@ -313,22 +335,20 @@ impl Fusion {
         self.emit(angles, t_ns, imu_seq, self.nominal_dt)
     }
 
-    /// A tracker's observation, stamped at its frame's exposure.
+    /// A tracker's observation, stamped at its frame's exposure. One that does not find the target (or
+    /// whose values are not finite) counts towards losing it.
     pub fn observe(&mut self, obs: &TargetObs) {
         let finite = obs.direction.iter().all(|v| v.is_finite()) && obs.depth_m.is_finite();
-        let Some(eye) = obs
-            .found
-            .then(|| gaze_common::msg::Eye::from_u32(obs.camera))
-            .flatten()
-        else {
+        let Some(eye) = gaze_common::msg::Eye::from_u32(obs.camera) else {
             self.counters.observations_rejected += 1;
             return;
         };
-        if !finite {
+        let e = eye.index();
+        self.count_frame(e, obs.found && finite);
+        if !obs.found || !finite {
             self.counters.observations_rejected += 1;
             return;
         }
-        let e = eye.index();
         // Where the eye pointed at the exposure must be known, not guessed from an older reading: vision
         // compared with stale proprioception turns the eye's own motion into a target motion, and the loop
         // that corrects it oscillates. A frame that is newer than the last encoder reading waits for one.
@@ -341,6 +361,23 @@ impl Fusion {
             return;
         }
         self.apply(e, obs);
+    }
+
+    /// A frame of camera `e`, `found` or not: the target is lost once `lost_after_frames` frames of one
+    /// camera have come since any camera found it (so a camera that stops publishing cannot hold it), and is
+    /// back with the next found.
+    fn count_frame(&mut self, e: usize, found: bool) {
+        if found {
+            self.unseen = [0; 2];
+        } else {
+            self.unseen[e] = self.unseen[e].saturating_add(1);
+        }
+        let lost = self.unseen.iter().any(|&n| n >= self.lost_after_frames);
+        if lost != self.target_lost {
+            self.target_lost = lost;
+            self.counters.target_losses += u64::from(lost);
+            self.set_inputs(self.imu_ok, self.vision_ok);
+        }
     }
 
     fn apply(&mut self, e: usize, obs: &TargetObs) {
@@ -474,6 +511,70 @@ mod tests {
         assert_eq!(Fusion::new(&cfg, Scheme::Off).mode(), Mode::Hold);
         assert_eq!(Fusion::new(&cfg, Scheme::Okr).mode(), Mode::OkrOnly);
         assert_eq!(Fusion::new(&cfg, Scheme::Vor).mode(), Mode::VorOnly);
+    }
+
+    /// A frame of `camera` at `t_ns` that found the target or not.
+    fn frame(camera: u32, found: bool, t_ns: u64) -> TargetObs {
+        TargetObs {
+            t_ns,
+            camera,
+            found,
+            ..TargetObs::default()
+        }
+    }
+
+    #[test]
+    fn frames_that_do_not_find_the_target_go_vor_only_and_a_found_one_comes_back() {
+        let cfg = config();
+        let n = u64::from(cfg.vision.lost_after_frames);
+        for scheme in [Scheme::Best, Scheme::Paper] {
+            let mut f = Fusion::new(&cfg, scheme);
+            // Both cameras miss it, frame after frame: lost with the n-th frame, not before.
+            for k in 1..n {
+                for camera in [0, 1] {
+                    f.observe(&frame(camera, false, k * 66_666_667));
+                    assert_eq!(f.mode(), Mode::Full, "{scheme}: frame {k}");
+                }
+            }
+            f.observe(&frame(0, false, n * 66_666_667));
+            assert_eq!(f.mode(), Mode::VorOnly, "{scheme}");
+            assert!(f.target_lost());
+            f.observe(&frame(1, false, (n + 1) * 66_666_667));
+            assert_eq!(f.counters().target_losses, 1, "one loss, however long");
+            f.observe(&frame(1, true, (n + 2) * 66_666_667));
+            assert_eq!(f.mode(), Mode::Full, "{scheme}: found again");
+            // The tracker stopping (the service's deadline) still degrades on its own.
+            f.set_inputs(true, false);
+            assert_eq!(f.mode(), Mode::VorOnly);
+            f.set_inputs(true, true);
+            assert_eq!(f.mode(), Mode::Full);
+        }
+        // OKR alone has nothing else: it holds while the target is lost.
+        let mut okr = Fusion::new(&cfg, Scheme::Okr);
+        for k in 1..=n {
+            okr.observe(&frame(0, false, k));
+        }
+        assert_eq!(okr.mode(), Mode::Hold);
+    }
+
+    /// One camera that still finds the target keeps vision (the other may have it at its image's edge); a
+    /// camera that falls silent cannot keep the target found.
+    #[test]
+    fn the_target_is_lost_only_when_no_camera_finds_it() {
+        let cfg = config();
+        let n = u64::from(cfg.vision.lost_after_frames);
+        let mut f = Fusion::new(&cfg, Scheme::Best);
+        for k in 1..=3 * n {
+            f.observe(&frame(0, false, k));
+            f.observe(&frame(1, true, k));
+        }
+        assert_eq!(f.mode(), Mode::Full);
+        for k in 1..=n {
+            assert_eq!(f.mode(), Mode::Full, "frame {k}");
+            f.observe(&frame(0, false, 3 * n + k));
+        }
+        assert_eq!(f.mode(), Mode::VorOnly, "the right camera is silent");
+        assert_eq!(f.counters().target_losses, 1);
     }
 
     #[test]

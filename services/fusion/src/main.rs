@@ -29,7 +29,8 @@ struct Args {
     #[arg(long, env = "GAZE_IMU_DEADLINE_MS", default_value_t = 50)]
     imu_deadline_ms: u64,
     /// Vision is lost when no observation arrives for this long (4 frame periods at 15 fps: a tracker swap,
-    /// which pauses the stream for at most 2, never trips it).
+    /// which pauses the stream for at most 2, never trips it). A tracker that publishes without finding the
+    /// target is alive: the law counts its frames instead (`[vision] lost_after_frames` in the config).
     #[arg(long, env = "GAZE_VISION_DEADLINE_MS", default_value_t = 270)]
     vision_deadline_ms: u64,
     /// Commands in OKR-only and hold modes (no IMU to pace them) are issued at this rate.

@@ -4,8 +4,10 @@
 //! Each IMU sample runs the law and publishes an `EyeCommand` carrying the sample's seq and time.
 //! Observations are taken as they come, from the active tracker only. A stream that misses its deadline
 //! switches the law to a degraded mode (no IMU → OKR only, no vision → VOR only, neither → hold), and back
-//! when it returns: the IMU with its next sample, vision with its next observation that found the target
-//! (one that did not still counts, and still keeps the vision deadline from passing). Without the IMU to
+//! when it returns: the IMU with its next sample, vision with its next observation that found the target.
+//! An observation that did not find it keeps the vision deadline from passing (the tracker is alive), and
+//! the law counts it: `[vision] lost_after_frames` of them with no camera finding the target are VOR only
+//! too (`Fusion::observe`, the same in the offline runner), until one finds it again. Without the IMU to
 //! pace them, commands are issued at the loop's tick.
 //!
 //! The active tracker: the supervisor publishes it on `active_tracker`, a topic only it can publish (see
@@ -152,7 +154,15 @@ where
         if obs.found && !self.vision_ok {
             self.set_inputs(self.imu_ok, true);
         }
+        let lost = self.fusion.target_lost();
         self.fusion.observe(obs);
+        if self.fusion.target_lost() != lost {
+            tracing::info!(
+                target_lost = !lost,
+                mode = self.fusion.mode().name(),
+                "mode change"
+            );
+        }
     }
 
     /// No observation within the deadline.
@@ -174,11 +184,14 @@ where
         }
     }
 
-    /// Sends the heartbeat, with the mode: starting until it commands, then running only with both inputs.
+    /// Sends the heartbeat, with the mode: starting until it commands, then running only with both inputs
+    /// and the target found.
     pub fn beat(&mut self) -> Result<(), BusError> {
         let (state, from_motor) = match self.start {
             Start::Waiting { .. } => (ProcState::Starting, false),
-            Start::Commanding { from_motor } if self.imu_ok && self.vision_ok => {
+            Start::Commanding { from_motor }
+                if self.imu_ok && self.vision_ok && !self.fusion.target_lost() =>
+            {
                 (ProcState::Running, from_motor)
             }
             Start::Commanding { from_motor } => (ProcState::Degraded, from_motor),
@@ -200,6 +213,7 @@ where
                     self.active_tracker.map_or(u64::MAX, u64::from),
                 ),
                 (counter::STARTED_FROM_MOTOR, u64::from(from_motor)),
+                (counter::TARGET_LOSSES, self.fusion.counters().target_losses),
             ],
         );
         self.health.publish(beat)
@@ -433,7 +447,7 @@ mod tests {
         assert_eq!(svc.mode(), Mode::VorOnly);
         svc.observation(&obs(2, true));
         assert_eq!(svc.mode(), Mode::Full);
-        // Once vision is up, only the deadline takes it down: losing the target does not.
+        // One frame that misses the target is not a loss.
         svc.observation(&obs(2, false));
         assert_eq!(svc.mode(), Mode::Full);
         let h = beat(&mut svc);
@@ -443,6 +457,43 @@ mod tests {
                 count(&h, counter::VISION_LOSSES)
             ),
             (4, 1)
+        );
+    }
+
+    /// A tracker that goes on publishing without finding the target keeps the stream alive, but after
+    /// `lost_after_frames` frames the law is VOR only, the heartbeat degraded and the loss counted; the next
+    /// frame that finds it brings full mode back.
+    #[test]
+    fn frames_that_do_not_find_the_target_degrade_to_vor_and_a_found_one_recovers() {
+        let (mut svc, _) = service();
+        svc.imu_sample(&imu(1));
+        svc.observation(&obs(2, true));
+        let n = config().vision.lost_after_frames;
+        for k in 1..=n {
+            assert_eq!(svc.mode(), Mode::Full, "frame {k}");
+            svc.observation(&obs(2, false));
+        }
+        assert_eq!(svc.mode(), Mode::VorOnly);
+        svc.imu_sample(&imu(2));
+        assert_eq!(svc.commands.last().unwrap().mode, Mode::VorOnly as u32);
+        let h = beat(&mut svc);
+        assert_eq!(h.state, ProcState::Degraded as u32);
+        assert_eq!(
+            (
+                count(&h, counter::TARGET_LOSSES),
+                count(&h, counter::VISION_LOSSES)
+            ),
+            (1, 0),
+            "the stream never stopped"
+        );
+        svc.observation(&obs(2, true));
+        assert_eq!(svc.mode(), Mode::Full);
+        svc.imu_sample(&imu(3));
+        assert_eq!(svc.commands.last().unwrap().mode, Mode::Full as u32);
+        let h = beat(&mut svc);
+        assert_eq!(
+            (h.state, count(&h, counter::TARGET_LOSSES)),
+            (ProcState::Running as u32, 1)
         );
     }
 

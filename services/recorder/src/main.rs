@@ -49,6 +49,10 @@ enum Command {
         /// Residual RMS (deg) of the eyes-fixed run of the same stimulus, for the residual ratio.
         #[arg(long)]
         baseline_rms_deg: Option<f64>,
+        /// The cameras' focal length, px per radian at the image centre (config/tracker.toml `fx`), for
+        /// the retinal slip in °/s.
+        #[arg(long)]
+        focal_px: Option<f64>,
     },
 }
 
@@ -100,6 +104,7 @@ fn main() -> anyhow::Result<()> {
             freq,
             axis,
             baseline_rms_deg,
+            focal_px,
         }) => {
             let out = out.unwrap_or_else(|| {
                 let first = &recordings[0];
@@ -117,6 +122,7 @@ fn main() -> anyhow::Result<()> {
                 freq_hz: freq,
                 axis: axis.joint(),
                 baseline_rms_deg,
+                focal_px,
             };
             let m = write_report(&recordings, &out, &spec)?;
             summary::print(&m, &out);

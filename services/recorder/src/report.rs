@@ -280,6 +280,9 @@ pub struct StabilizationSpec {
     pub axis: usize,
     /// Residual RMS of the eyes-fixed run of the same stimulus, for the residual ratio.
     pub baseline_rms_deg: Option<f64>,
+    /// The cameras' focal length, px per radian at the image centre (config/tracker.toml `fx`), for the
+    /// retinal slip in °/s; without it only px/s.
+    pub focal_px: Option<f64>,
 }
 
 impl Default for StabilizationSpec {
@@ -289,6 +292,7 @@ impl Default for StabilizationSpec {
             freq_hz: None,
             axis: 2,
             baseline_rms_deg: None,
+            focal_px: None,
         }
     }
 }
@@ -384,10 +388,9 @@ fn stabilization(rec: &Recording, spec: &StabilizationSpec) -> Option<Value> {
     if rec.truth_msgs.is_empty() {
         return None;
     }
-    let m = compute(
-        &rec.truth_msgs,
-        &MetricsSpec::new(spec.steady_from_s, spec.freq_hz, spec.axis),
-    );
+    let mut metrics_spec = MetricsSpec::new(spec.steady_from_s, spec.freq_hz, spec.axis);
+    metrics_spec.focal_px = spec.focal_px;
+    let m = compute(&rec.truth_msgs, &metrics_spec);
     let mut v = match spec.baseline_rms_deg {
         Some(off) => serde_json::to_value(m.with_baseline(off)),
         None => serde_json::to_value(m),

@@ -40,6 +40,7 @@ fn make_recording(path: &Path) {
             eye_in_head: [[0.0, 0.0, eye_space - head]; 2],
             gaze_error: [eye_space.abs(), 2.0 * eye_space.abs()],
             gaze_error_ypr: [[0.0, 0.0, eye_space], [0.0, 0.0, 2.0 * eye_space]],
+            retinal_slip_px_s: [40.0, 20.0],
             ..Default::default()
         }))
         .unwrap();
@@ -107,7 +108,7 @@ fn report_writes_metrics_and_plots() {
             out.to_str().unwrap(),
         ])
         .args(["--freq", "0.5", "--axis", "roll"])
-        .args(["--baseline-rms-deg", "7.0710678"])
+        .args(["--baseline-rms-deg", "7.0710678", "--focal-px", "400"])
         .status()
         .unwrap();
     assert!(status.success());
@@ -153,6 +154,10 @@ fn report_writes_metrics_and_plots() {
         "{s}"
     );
     assert!(s["gain"].as_f64().is_some(), "{s}");
+    // The worse eye's slip, 40 px/s, through 400 px per radian.
+    let slip = s["retinal_slip_rms_deg_s"].as_f64().unwrap();
+    assert!((slip - 0.1f64.to_degrees()).abs() < 1e-9, "{s}");
+    assert_eq!(s["retinal_slip_p99_deg_s"].as_f64(), Some(slip));
 
     for png in ["timeseries.png", "gaze_error.png", "latency.png"] {
         assert!(is_png(&out.join(png)), "{png} missing or empty");
@@ -179,6 +184,11 @@ fn a_recording_cut_short_is_reported_up_to_the_cut() {
     assert!(m.files[0].cut.is_some() && !m.files[0].finished);
     let truth = m.channels["/truth"].count;
     assert!(truth > 0 && truth < 240, "{truth}");
+    let s = m.stabilization.as_ref().unwrap();
+    assert!(
+        s["retinal_slip_rms_deg_s"].is_null(),
+        "no focal length given: px/s only: {s}"
+    );
     assert!(dir.join("timeseries.png").exists());
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -63,6 +63,8 @@ pub struct View {
     pub camera: Rot,
     pub position: Vec3,
     pub target: Vec3,
+    /// False while the experiment hides the target: no camera finds it.
+    pub target_visible: bool,
     /// The frame's stamp (the exposure's middle, as the camera reports it).
     pub t_ns: u64,
     pub frame_seq: u64,
@@ -81,7 +83,7 @@ pub trait Vision {
 
 /// The camera + tracker as a measurement model: pinhole projection through the camera's true intrinsics,
 /// pixel noise and quantization, back to a direction through the believed ones, a noisy roll of the triangle;
-/// `found = false` when the target leaves the image.
+/// `found = false` when the target leaves the image or is hidden.
 pub struct ObservationModel {
     p: CameraParams,
     k: Intrinsics,
@@ -126,6 +128,9 @@ impl Vision for ObservationModel {
             camera: view.eye as u32,
             ..TargetObs::default()
         };
+        if !view.target_visible {
+            return Some(obs);
+        }
         let Some(px) = view.intrinsics.direction_to_pixel(&d) else {
             return Some(obs);
         };
@@ -182,6 +187,7 @@ mod tests {
             camera,
             position: Vec3::zeros(),
             target: Vec3::new(1.0, 0.0, 0.0),
+            target_visible: true,
             t_ns: 5,
             frame_seq: 1,
             intrinsics: params(0.0, 0.0).intrinsics(),
@@ -270,5 +276,23 @@ mod tests {
         let mut m = ObservationModel::new(params(0.0, 0.0), ChaCha8Rng::seed_from_u64(3));
         assert!(!m.observe(&view(rz(1.0))).unwrap().found);
         assert!(!m.observe(&view(rz(3.0))).unwrap().found);
+    }
+
+    /// A hidden target in the middle of the image is not found, and hiding it does not shift the noise of
+    /// the frames after it.
+    #[test]
+    fn a_hidden_target_is_not_found_and_the_noise_stream_goes_on() {
+        let mut hidden = ObservationModel::new(params(0.5, 0.0), ChaCha8Rng::seed_from_u64(4));
+        let mut seen = ObservationModel::new(params(0.5, 0.0), ChaCha8Rng::seed_from_u64(4));
+        let v = view(Rot::identity());
+        let o = hidden
+            .observe(&View {
+                target_visible: false,
+                ..v
+            })
+            .unwrap();
+        assert!(!o.found && o.t_ns == 5, "{o:?}");
+        seen.observe(&v).unwrap();
+        assert_eq!(hidden.observe(&v), seen.observe(&v));
     }
 }

@@ -1,10 +1,11 @@
-//! The plant's cameras through the renderer: each camera's renderer, the screen with the target on it, a
-//! view's pose as the renderer takes it, and the poses over its exposure (motion blur). The live simulator
-//! publishes what they render; the lab's rendered vision hands it to the real tracker in process.
+//! The plant's cameras through the renderer: each camera's renderer, a view rendered (the target where the
+//! view has it, on a screen at its distance, not drawn while hidden), a view's pose as the renderer takes
+//! it, and the poses over its exposure (motion blur). The live simulator publishes what they render; the
+//! lab's rendered vision hands it to the real tracker in process.
 
 use crate::PlantConfig;
 use crate::camera::View;
-use crate::render::{RenderConfig, Renderer, Scene};
+use crate::render::{RenderConfig, RenderError, Renderer, Scene};
 use gaze_common::geometry::{Intrinsics, Rot, Vec3};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 
@@ -30,12 +31,27 @@ pub fn camera_renderer(
     Renderer::new(rc)
 }
 
-/// The paper's target (a triangle with a red dot at its centroid) at the plant's target position.
-pub fn scene(target: &Vec3) -> Scene {
+/// The paper's target (a triangle with a red dot at its centroid) where the view has it, shown unless the
+/// view hides it.
+pub fn scene(view: &View) -> Scene {
     Scene {
-        centre_m: [target.y, target.z],
+        visible: view.target_visible,
+        centre_m: [view.target.y, view.target.z],
         ..Scene::default()
     }
+}
+
+/// Renders the exposure of `view` seen from `poses` (its `camera_pose`, or its `exposure_poses`) into
+/// `out`: the screen stands at the target's distance (a target that steps nearer brings its screen along)
+/// with the target on it where the view has it.
+pub fn render_view(
+    renderer: &mut Renderer,
+    view: &View,
+    poses: &[Isometry3<f64>],
+    out: &mut [u8],
+) -> Result<(), RenderError> {
+    renderer.set_screen_distance(view.target.x);
+    renderer.render_exposure_yuyv(poses, &scene(view), out)
 }
 
 /// A camera pose as the renderer takes it.
@@ -85,12 +101,52 @@ mod tests {
             camera: Rot::identity(),
             position: Vec3::zeros(),
             target: Vec3::new(1.0, 0.0, 0.0),
+            target_visible: true,
             t_ns: 0,
             frame_seq: 0,
             intrinsics: Intrinsics::from_hfov(320, 240, 45f64.to_radians()),
             angular_velocity,
             velocity: Vec3::zeros(),
         }
+    }
+
+    /// Pixels of the centre row that are red (the target's dot).
+    fn red_on_centre_row(r: &mut Renderer, view: &View) -> usize {
+        let mut f = vec![0u8; r.frame_bytes()];
+        render_view(r, view, &[camera_pose(view)], &mut f).unwrap();
+        let k = r.config().intrinsics;
+        let (w, v) = (k.width as usize, k.cy.round() as usize);
+        (0..w)
+            .filter(|&u| f[(v * w + (u & !1)) * 2 + 3] > 150)
+            .count()
+    }
+
+    #[test]
+    fn a_rendered_view_brings_the_screen_to_the_target_and_hides_what_the_view_hides() {
+        let mut r = Renderer::new(RenderConfig {
+            noise_luma: 0.0,
+            noise_chroma: 0.0,
+            ..RenderConfig::default()
+        });
+        let far = red_on_centre_row(&mut r, &view(Vec3::zeros()));
+        let near = red_on_centre_row(
+            &mut r,
+            &View {
+                target: Vec3::new(0.5, 0.0, 0.0),
+                ..view(Vec3::zeros())
+            },
+        );
+        // The dot (2.5 cm across) spans 9.7 px at 1 m and 19.3 px at 0.5 m (fx 386 px), give or take the
+        // pixel pair that shares a chroma sample at each edge.
+        assert!(
+            (8..=13).contains(&far) && (17..=22).contains(&near),
+            "{far} {near}"
+        );
+        let hidden = View {
+            target_visible: false,
+            ..view(Vec3::zeros())
+        };
+        assert_eq!(red_on_centre_row(&mut r, &hidden), 0);
     }
 
     #[test]

@@ -1,6 +1,7 @@
 //! An experiment file (`config/experiments/NAME.toml`): the stimulus, its timing, the axis the metrics fit,
-//! the target distance and the frequencies of a sweep. The live simulator plays its stimulus; the lab's
-//! offline runner, live runs and sweeps read the rest.
+//! the target distance, what happens to the target (`[[target_change]]`) and the frequencies of a sweep. The
+//! live simulator plays its stimulus and target changes; the lab's offline runner, live runs and sweeps read
+//! the rest.
 
 use crate::stimulus::Component;
 use gaze_common::config::{Invalid, Validate, in_range};
@@ -24,7 +25,64 @@ pub struct Experiment {
     /// Default stimulus frequency (`--freq` overrides it).
     pub freq_hz: f64,
     pub stimulus: Vec<Component>,
+    /// What happens to the target, in time order (none: it stays where it started, always seen).
+    #[serde(default)]
+    pub target_change: Vec<TargetChange>,
     pub sweep: Sweep,
+}
+
+/// `[[target_change]]`: at `at_s` the target steps (to another distance, sideways, up) and/or is hidden for
+/// a while (the cameras do not find it, as when it leaves the image). Directions and distances are seen
+/// from the eyes' midpoint at rest (as `target_distance_m`); the steps are relative to where the target
+/// was, the distance is absolute.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TargetChange {
+    /// When, s from the start of the run (as `duration_s`).
+    pub at_s: f64,
+    /// The target moves along its line of sight to this distance, m.
+    pub distance_m: Option<f64>,
+    /// The target steps sideways by this angle, degrees, positive to the left (about the world's z).
+    pub yaw_deg: Option<f64>,
+    /// The target steps up by this angle, degrees, positive up.
+    pub pitch_deg: Option<f64>,
+    /// The target is hidden for this long from `at_s`, s.
+    pub hidden_s: Option<f64>,
+}
+
+impl TargetChange {
+    /// When the target is seen again (`at_s` for a change that hides nothing).
+    pub fn visible_again_s(&self) -> f64 {
+        self.at_s + self.hidden_s.unwrap_or(0.0)
+    }
+
+    /// Whether it moves the target.
+    pub fn moves(&self) -> bool {
+        self.distance_m.is_some() || self.yaw_deg.is_some() || self.pitch_deg.is_some()
+    }
+
+    fn validate(&self, duration_s: f64) -> Result<(), Invalid> {
+        in_range("at_s", self.at_s, 0.0, duration_s)?;
+        if let Some(d) = self.distance_m {
+            in_range("distance_m", d, 0.1, 100.0)?;
+        }
+        if let Some(a) = self.yaw_deg {
+            in_range("yaw_deg", a, -60.0, 60.0)?;
+        }
+        if let Some(a) = self.pitch_deg {
+            in_range("pitch_deg", a, -60.0, 60.0)?;
+        }
+        if let Some(h) = self.hidden_s {
+            in_range("hidden_s", h, 0.001, duration_s)?;
+        }
+        if !self.moves() && self.hidden_s.is_none() {
+            return Err(Invalid::new(
+                "",
+                "a change needs at least one of distance_m, yaw_deg, pitch_deg, hidden_s",
+            ));
+        }
+        Ok(())
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -53,6 +111,24 @@ impl Validate for Experiment {
         for (i, c) in self.stimulus.iter().enumerate() {
             c.validate()
                 .map_err(|e| e.within(&format!("stimulus[{i}]")))?;
+        }
+        let mut previous: Option<&TargetChange> = None;
+        for (i, c) in self.target_change.iter().enumerate() {
+            let within = |e: Invalid| e.within(&format!("target_change[{i}]"));
+            c.validate(self.duration_s).map_err(within)?;
+            if let Some(p) = previous
+                && c.at_s < p.visible_again_s()
+            {
+                return Err(within(Invalid::new(
+                    "at_s",
+                    format!(
+                        "{} is before the change before it is over ({} s): changes come in time order, one at a time",
+                        c.at_s,
+                        p.visible_again_s()
+                    ),
+                )));
+            }
+            previous = Some(c);
         }
         for (i, f) in self.sweep.freqs_hz.iter().enumerate() {
             in_range(&format!("sweep.freqs_hz[{i}]"), *f, 0.001, 50.0)?;
@@ -91,5 +167,109 @@ impl Experiment {
     /// gain and phase can be fitted at that one frequency.
     pub fn single_frequency(&self) -> bool {
         self.stimulus.iter().all(|c| c.freq_hz.is_none())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use gaze_common::config::{ConfigError, parse};
+    use std::path::Path;
+
+    const FILE: &str = "config/experiments/combined.toml";
+
+    /// The combined experiment with `extra` appended.
+    fn with(extra: &str) -> Result<Experiment, ConfigError> {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+        let text = std::fs::read_to_string(dir.join(FILE)).unwrap();
+        parse(&format!("{text}\n{extra}"), Path::new(FILE))
+    }
+
+    #[test]
+    fn every_shipped_experiment_loads() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/experiments");
+        let mut n = 0;
+        for entry in std::fs::read_dir(dir).unwrap() {
+            let path = entry.unwrap().path();
+            let e: Experiment = gaze_common::config::load(&path).unwrap();
+            assert!(e.duration_s > 0.0);
+            n += 1;
+        }
+        assert!(n >= 5, "{n} experiments");
+        assert!(with("").unwrap().target_change.is_empty());
+    }
+
+    #[test]
+    fn target_changes_are_read_in_order() {
+        let e = with(
+            "[[target_change]]\nat_s = 20.0\nhidden_s = 2.0\n\
+             [[target_change]]\nat_s = 22.0\ndistance_m = 0.5\nyaw_deg = -5.0\npitch_deg = 1.0\n",
+        )
+        .unwrap();
+        let [hide, step] = &e.target_change[..] else {
+            panic!("{e:?}")
+        };
+        assert_eq!(
+            (hide.at_s, hide.hidden_s, hide.moves()),
+            (20.0, Some(2.0), false)
+        );
+        assert_eq!(hide.visible_again_s(), 22.0);
+        assert_eq!(
+            (step.distance_m, step.yaw_deg, step.pitch_deg, step.hidden_s),
+            (Some(0.5), Some(-5.0), Some(1.0), None)
+        );
+    }
+
+    #[test]
+    fn bad_target_changes_name_the_change_the_key_and_what_is_allowed() {
+        let cases = [
+            (
+                "at_s = 50.0\nhidden_s = 1.0",
+                "target_change[0].at_s",
+                "allowed 0 to 40",
+            ),
+            (
+                "at_s = 5.0\ndistance_m = 0.05",
+                "target_change[0].distance_m",
+                "allowed 0.1 to 100",
+            ),
+            (
+                "at_s = 5.0\nyaw_deg = 90.0",
+                "target_change[0].yaw_deg",
+                "allowed -60 to 60",
+            ),
+            (
+                "at_s = 5.0\npitch_deg = nan",
+                "target_change[0].pitch_deg",
+                "allowed -60 to 60",
+            ),
+            (
+                "at_s = 5.0\nhidden_s = 0.0",
+                "target_change[0].hidden_s",
+                "allowed 0.001 to 40",
+            ),
+            (
+                "at_s = 5.0",
+                "target_change[0]",
+                "at least one of distance_m, yaw_deg",
+            ),
+            (
+                "at_s = 5.0\nhide_s = 1.0",
+                "target_change[0].hide_s",
+                "hidden_s",
+            ),
+            (
+                "at_s = 5.0\nhidden_s = 2.0\n[[target_change]]\nat_s = 6.0\nyaw_deg = 5.0",
+                "target_change[1].at_s",
+                "before the change before it is over (7 s)",
+            ),
+        ];
+        for (change, key, allowed) in cases {
+            let e = with(&format!("[[target_change]]\n{change}\n")).unwrap_err();
+            let s = e.to_string();
+            assert!(s.starts_with(FILE), "{change:?}: {s}");
+            assert_eq!(e.key(), Some(key), "{change:?}: {s}");
+            assert!(s.contains(allowed), "{change:?} says {allowed}: {s}");
+        }
     }
 }

@@ -1,6 +1,7 @@
 //! gaze-plant: the simulated robot as pure code. The plant: a head on a neck on a moving platform, two eyes on
 //! servo gimbals, an IMU off the eyes, cameras, and the target on a screen; the stimulus that moves it
-//! (`stimulus`, from an `experiment` file); the camera renderer (`render`, `camera_render`). How one robot
+//! (`stimulus`, from an `experiment` file), and where the target goes and when it is hidden (`target`, from
+//! the same file); the camera renderer (`render`, `camera_render`). How one robot
 //! differs from its drawings (`unit`: geometry, camera intrinsics, IMU axes, gear backlash and friction) and
 //! the jitter of its data paths (`timing`) are drawn from the run's seed. No clock and no IO: the caller
 //! advances it, so the lab's offline runner and the live simulator (gaze-sim) step the same model.
@@ -15,10 +16,12 @@ pub mod imu;
 pub mod render;
 pub mod servo;
 pub mod stimulus;
+pub mod target;
 pub mod timing;
 pub mod unit;
 
 use camera::{CameraParams, View};
+use experiment::TargetChange;
 use gaze_common::config::{Invalid, Validate, in_range};
 use gaze_common::geometry::{
     Intrinsics, JointOrder, Rot, Vec3, look_rotation, rotation_angle, to_wxyz,
@@ -28,6 +31,7 @@ use imu::{ImuParams, ImuTruth};
 use serde::Deserialize;
 use servo::{Servo, ServoParams};
 use stimulus::Stimulus;
+use target::TargetPath;
 use unit::{Tolerances, Unit};
 
 /// Standard gravity, m/s².
@@ -136,7 +140,7 @@ pub struct Plant {
     cfg: PlantConfig,
     unit: Unit,
     stimulus: Stimulus,
-    target: Vec3,
+    target: TargetPath,
     /// Each camera's true intrinsics.
     k: [Intrinsics; 2],
     /// Each camera's line of sight in its own frame: the ray through the image centre the tracker aims at
@@ -145,17 +149,25 @@ pub struct Plant {
     servos: [[Servo; 3]; 2],
     t: f64,
     last_pixel: [Option<[f64; 2]>; 2],
+    /// Where the target was at the last truth sample: a step of the target is no slip of the image.
+    last_truth_target: Vec3,
     last_truth_t: f64,
     truth_seq: u64,
     /// Live simulation: the emulated Faulhaber drives move the eyes, not `servos`.
     driven_eyes: Option<[[f64; 3]; 2]>,
 }
 
-/// The target, `target_distance_m` ahead of the eyes' midpoint at rest (world frame).
-pub fn target_position(cfg: &PlantConfig, target_distance_m: f64) -> Vec3 {
+/// The eyes' midpoint at rest as drawn (world frame): where the target's distance and directions are seen
+/// from.
+pub fn rest_midpoint(cfg: &PlantConfig) -> Vec3 {
     let neck = Vec3::from(cfg.geometry.neck_to_imu_m);
     let eye = |e: usize| neck + Vec3::from(cfg.geometry.imu_to_eye_m[e]);
-    (eye(0) + eye(1)) / 2.0 + Vec3::new(target_distance_m, 0.0, 0.0)
+    (eye(0) + eye(1)) / 2.0
+}
+
+/// The target, `target_distance_m` ahead of the eyes' midpoint at rest (world frame).
+pub fn target_position(cfg: &PlantConfig, target_distance_m: f64) -> Vec3 {
+    rest_midpoint(cfg) + Vec3::new(target_distance_m, 0.0, 0.0)
 }
 
 /// Each eye's true centre relative to the IMU: the drawing plus the unit's error, head frame, m.
@@ -194,14 +206,22 @@ impl Plant {
             cfg,
             unit,
             stimulus,
-            target,
+            target: TargetPath::still(target),
             servos,
             t: 0.0,
             last_pixel: [None; 2],
+            last_truth_target: target,
             last_truth_t: 0.0,
             truth_seq: 0,
             driven_eyes: None,
         }
+    }
+
+    /// The target moves and hides as `changes` say (an experiment's `target_change`, validated: in time
+    /// order), from where it starts.
+    pub fn with_target_changes(mut self, changes: &[TargetChange]) -> Self {
+        self.target = TargetPath::new(rest_midpoint(&self.cfg), self.target.start(), changes);
+        self
     }
 
     /// Hands the eyes to an outside actuator (the live simulator's emulated drives): from now on the true
@@ -222,8 +242,14 @@ impl Plant {
         self.t
     }
 
+    /// Where the target is now.
     pub fn target(&self) -> Vec3 {
-        self.target
+        self.target.at(self.t).position
+    }
+
+    /// Whether the cameras can see the target now (a change may hide it).
+    pub fn target_visible(&self) -> bool {
+        self.target.at(self.t).visible
     }
 
     /// The stimulus (neck angles, platform position) at `t`.
@@ -327,11 +353,13 @@ impl Plant {
             self.camera_at(&head, e, std::array::from_fn(|j| q[j] + dq[j] * s))
         };
         let (before, after) = (at(-h), at(h));
+        let target = self.target.at(self.t);
         View {
             eye,
             camera,
             position,
-            target: self.target,
+            target: target.position,
+            target_visible: target.visible,
             t_ns,
             frame_seq,
             intrinsics: self.k[e],
@@ -344,27 +372,32 @@ impl Plant {
     pub fn truth(&mut self) -> Truth {
         let head = self.head_pose(self.t);
         let o = self.cfg.joint_order;
+        let target = self.target();
         let mut tr = Truth {
             seq: self.truth_seq,
             t_ns: to_ns(self.t),
             sim_time_s: self.t,
             head_quat: to_wxyz(&head.0),
             head_pos: head.1.into(),
-            target_pos: self.target.into(),
+            target_pos: target.into(),
             ..Truth::default()
         };
+        if target != self.last_truth_target {
+            self.last_pixel = [None; 2];
+            self.last_truth_target = target;
+        }
         let ypr = JointOrder::Zyx.decompose(&head.0).angles;
         tr.head_rpy = [ypr[2], ypr[1], ypr[0]];
         let dt = self.t - self.last_truth_t;
         for e in 0..2 {
             let (cam, pos) = self.camera(&head, e);
-            let reference = look_rotation(&(self.target - pos));
+            let reference = look_rotation(&(target - pos));
             let err = reference.inverse() * cam * self.line_of_sight[e];
             tr.eye_quat[e] = to_wxyz(&cam);
             tr.eye_in_head[e] = self.eye_in_head(e);
             tr.gaze_error[e] = rotation_angle(&err);
             tr.gaze_error_ypr[e] = o.decompose(&err).angles;
-            let px = self.k[e].direction_to_pixel(&(cam.inverse() * (self.target - pos)));
+            let px = self.k[e].direction_to_pixel(&(cam.inverse() * (target - pos)));
             tr.retinal_slip_px_s[e] = match (px, self.last_pixel[e]) {
                 (Some(a), Some(b)) if dt > 0.0 => ((a[0] - b[0]).hypot(a[1] - b[1])) / dt,
                 _ => 0.0,
@@ -501,6 +534,43 @@ mod tests {
             v.velocity.norm() > 0.0,
             "the eye, off the roll axis, swings"
         );
+    }
+
+    /// A target that steps nearer mid-run: truth, views and the error are of where it is now; the eyes that
+    /// stay put are off by the vergence the step asks for, and the step itself is no retinal slip.
+    #[test]
+    fn a_target_change_moves_what_the_truth_and_the_cameras_see() {
+        use experiment::TargetChange;
+        let change = |at_s, distance_m, hidden_s| TargetChange {
+            at_s,
+            distance_m,
+            yaw_deg: None,
+            pitch_deg: None,
+            hidden_s,
+        };
+        let mut p = Plant::new(config(), Stimulus::new(&[], 1.0, 1.0, 0.0, 0.0, 10.0), 1.0)
+            .with_target_changes(&[change(1.0, Some(0.5), None), change(2.0, None, Some(0.5))]);
+        let far = p.target();
+        p.advance_to(0.995);
+        let before = p.truth();
+        assert!(before.gaze_error.iter().all(|e| *e < 1e-12));
+        p.advance_to(1.0);
+        let after = p.truth();
+        let mid = rest_midpoint(&config());
+        assert!((p.target() - (mid + Vec3::new(0.5, 0.0, 0.0))).norm() < 1e-12);
+        assert_eq!(after.target_pos, <[f64; 3]>::from(p.target()));
+        assert_ne!(p.target(), far);
+        // Each eye 3.5 cm off the midline now converges on 0.5 m instead of 1 m: atan(0.035/0.5) − atan(0.035/1).
+        let want = 0.07f64.atan() - 0.035f64.atan();
+        for e in 0..2 {
+            assert!((after.gaze_error[e] - want).abs() < 1e-3, "{after:?}");
+            assert_eq!(after.retinal_slip_px_s[e], 0.0, "a step is not slip");
+        }
+        assert!(p.view(Eye::Left, 0, 0).target_visible);
+        p.advance_to(2.2);
+        assert!(!p.target_visible() && !p.view(Eye::Right, 0, 0).target_visible);
+        p.advance_to(2.5);
+        assert!(p.target_visible());
     }
 
     #[test]

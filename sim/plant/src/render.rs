@@ -235,6 +235,11 @@ impl Renderer {
         &self.cfg
     }
 
+    /// Moves the screen (and the target on it) to `distance_m` along x between frames.
+    pub fn set_screen_distance(&mut self, distance_m: f64) {
+        self.cfg.screen.distance_m = distance_m;
+    }
+
     /// Changes the light on the screen between frames (a moving shadow, a dimmer room). The sensor's
     /// vignetting stays as configured.
     pub fn set_lighting(&mut self, lighting: Lighting) {

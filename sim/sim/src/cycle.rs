@@ -8,8 +8,7 @@
 use gaze_common::health::HEARTBEAT_PERIOD_NS;
 use gaze_common::msg::{EYE_JOINT_BASE, Eye, JOINTS, NeckCommand, Truth};
 use gaze_plant::Plant;
-use gaze_plant::camera_render::camera_pose;
-use nalgebra::Isometry3;
+use gaze_plant::camera::View;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -76,8 +75,8 @@ pub struct Exposure {
     /// The exposure's middle: the frame's stamp.
     pub t_ns: u64,
     pub publish_ns: u64,
-    /// The camera's pose at `t_ns`, as the renderer takes it.
-    pub pose: Isometry3<f64>,
+    /// What the camera saw at `t_ns`: its pose, and where the target was and whether it was hidden.
+    pub view: View,
 }
 
 /// Where the cycle publishes.
@@ -184,7 +183,7 @@ impl Cycle {
                     seq: self.frame_seq[e],
                     t_ns: now,
                     publish_ns: now + self.timing.readout_ns,
-                    pose: camera_pose(&self.plant.view(eye, now, self.frame_seq[e])),
+                    view: self.plant.view(eye, now, self.frame_seq[e]),
                 });
                 self.frame_seq[e] += 1;
                 self.next_exposure[e] += self.timing.frame_period_ns;
@@ -345,6 +344,44 @@ mod tests {
             }
         }
         assert_eq!(c.counters().frames, 58);
+    }
+
+    /// The experiment's target changes play on stimulus time: an exposure while the target is hidden
+    /// carries it hidden (the renderer leaves it out), and after a step truth and frames have it moved.
+    #[test]
+    fn frames_and_truth_follow_the_target_changes_on_stimulus_time() {
+        use gaze_plant::experiment::TargetChange;
+        let changes = [TargetChange {
+            at_s: 0.3,
+            distance_m: Some(0.5),
+            yaw_deg: None,
+            pitch_deg: None,
+            hidden_s: Some(0.3),
+        }];
+        let clock = StimulusClock::default();
+        let timing = Timing::new(60.0, 30.0, 0.03, 0.01);
+        let mid = gaze_plant::rest_midpoint(plant().config());
+        let mut c = Cycle::new(plant().with_target_changes(&changes), clock, timing, START);
+        let mut out = Recorded::default();
+        // At a heartbeat's time, so the stimulus starts exactly then.
+        let command_at = START + 100 * MS;
+        run(&mut c, &mut out, START + 1_000 * MS, Some(command_at));
+        let sim_s = |t_ns: u64| t_ns.saturating_sub(command_at) as f64 * 1e-9;
+        let (mut hidden, mut seen_after) = (0, 0);
+        for (x, _) in &out.frames {
+            let t = sim_s(x.t_ns);
+            let inside = x.t_ns >= command_at && (0.3..0.6).contains(&t);
+            assert_eq!(x.view.target_visible, !inside, "exposure at {t} s");
+            hidden += usize::from(inside);
+            if t >= 0.6 {
+                assert!(((x.view.target - mid).norm() - 0.5).abs() < 1e-9, "{x:?}");
+                seen_after += 1;
+            }
+        }
+        assert!(hidden >= 16 && seen_after >= 10, "{hidden} {seen_after}");
+        let last = out.truth.last().unwrap();
+        let at = gaze_common::geometry::Vec3::from(last.target_pos);
+        assert!(((at - mid).norm() - 0.5).abs() < 1e-9, "{last:?}");
     }
 
     #[test]

@@ -10,8 +10,8 @@ use gaze_common::topics::{HEALTH, NECK_COMMAND, TRUTH};
 use gaze_emu::faulhaber::FaulhaberBus;
 use gaze_emu::xsens::EmuHandle;
 use gaze_plant::PlantConfig;
-use gaze_plant::camera_render::{renderer, scene};
-use gaze_plant::render::{RenderError, Renderer, Scene};
+use gaze_plant::camera_render::{camera_pose, render_view, renderer};
+use gaze_plant::render::{RenderError, Renderer};
 
 /// The process name on the bus and in heartbeats.
 pub const PROCESS: &str = "sim";
@@ -31,15 +31,14 @@ pub struct BusPorts<'a> {
     heartbeat: Heartbeat,
     cameras: [FramePub; 2],
     renderers: [Renderer; 2],
-    scene: Scene,
     /// The emulators, whose counters go into the heartbeat.
     imu: &'a EmuHandle,
     motors: &'a FaulhaberBus,
 }
 
 impl<'a> BusPorts<'a> {
-    /// Opens the publishers; each camera renders the screen with the target at `target`, with its own noise
-    /// seed from `seed`.
+    /// Opens the publishers; each camera renders the screen with the target (starting at `target`; each
+    /// frame where its exposure saw it), with its own noise seed from `seed`.
     pub fn open(
         bus: &Bus,
         plant: &PlantConfig,
@@ -60,7 +59,6 @@ impl<'a> BusPorts<'a> {
                 bus.frame_publisher(Eye::Right, frame_bytes)?,
             ],
             renderers,
-            scene: scene(target),
             imu,
             motors,
         })
@@ -86,7 +84,7 @@ impl Outputs for BusPorts<'_> {
         let header = renderer.frame_header(x.eye as u32, x.seq, x.t_ns);
         let mut result = Ok(());
         self.cameras[e].send_with(header, |buf| {
-            result = renderer.render_yuyv(&x.pose, &self.scene, buf)
+            result = render_view(renderer, &x.view, &[camera_pose(&x.view)], buf)
         })?;
         Ok(result?)
     }

@@ -6,7 +6,8 @@
 //!   drives are the eyes (their shafts are the eyes' true angles) and the neck; their faults are typed into
 //!   `RUN_DIR/motor-faults` (`echo "power-cycle 2" > …`);
 //! - the two cameras are rendered from the eyes' true poses and published on `camera/left|right` (V4L2 can't
-//!   be emulated here), a readout delay after their exposure;
+//!   be emulated here), a readout delay after their exposure, with the target where the experiment's
+//!   `[[target_change]]`s put it (hidden ones not drawn);
 //! - the experiment's neck stimulus is sent as `neck_command`, so the neck goes over the motor bus as on the
 //!   robot; `truth` carries the gaze error for metrics (no controller reads it).
 //!
@@ -94,7 +95,8 @@ fn main() -> Result<()> {
     let freq = args.freq.unwrap_or(exp.freq_hz);
     let duration = args.duration.unwrap_or(exp.duration_s);
     let stimulus = || Stimulus::new(&exp.stimulus, freq, 1.0, exp.settle_s, exp.ramp_s, duration);
-    let plant = Plant::new(plant_cfg.clone(), stimulus(), exp.target_distance_m);
+    let plant = Plant::new(plant_cfg.clone(), stimulus(), exp.target_distance_m)
+        .with_target_changes(&exp.target_change);
     let clock = StimulusClock::default();
 
     // The motor bus: eye drives start where the plant's eyes look at the target.

@@ -1,0 +1,18 @@
+//! `gaze top`: a live terminal dashboard of a running set. Per process, the supervisor's status (pid, state,
+//! restarts, CPU %, heartbeat age) with its resident memory and placement; the live figures of the last
+//! seconds (fusion mode, wire to wire, gaze error and retinal slip where the simulator publishes truth, the
+//! motor bus); keys that send the CLI's control requests (restart, swap).
+//!
+//! The pure parts — the set file as the dashboard reads it (`set`), the table (`table`), the figures
+//! (`figures`), the keys (`keys`), when to hold ports (`follow`) and the screen (`view`) — are apart from
+//! the IO: the ports (`link`), the control requests (`control`) and `/proc` (`proc`).
+
+pub mod control;
+pub mod figures;
+pub mod follow;
+pub mod keys;
+pub mod link;
+pub mod proc;
+pub mod set;
+pub mod table;
+pub mod view;

@@ -1,0 +1,137 @@
+//! The process table: the supervisor's status rows, with what `/proc` says of each pid (resident memory,
+//! where it runs) and where its set means it to run. Pure: rows in, cells out.
+
+use crate::set::{Actual, SetView};
+use gaze_supervisor::control::StatusRow;
+
+/// What `/proc` said of one pid.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Observed {
+    pub rss_kib: Option<u64>,
+    pub actual: Option<Actual>,
+}
+
+pub const HEADER: [&str; 8] = [
+    "NAME",
+    "PID",
+    "STATE",
+    "RESTARTS",
+    "CPU %",
+    "RSS MiB",
+    "HEARTBEAT",
+    "PLACEMENT",
+];
+
+/// One row's cells, in `HEADER` order. `observed`: `/proc` of the row's pid, if it was read.
+pub fn cells(row: &StatusRow, observed: Option<&Observed>, set: &SetView) -> [String; 8] {
+    let dash = || "-".to_string();
+    let rss = observed
+        .and_then(|o| o.rss_kib)
+        .map_or_else(dash, |k| format!("{:.1}", k as f64 / 1024.0));
+    let heartbeat = row
+        .heartbeat_age_ms
+        .map_or_else(dash, |ms| format!("{ms:.0} ms ago"));
+    let placement = match set.process(&row.name) {
+        None => format!("? (not in {})", set.file.display()),
+        Some(p) => {
+            let meant = p.placement.label();
+            match observed.and_then(|o| o.actual.as_ref()) {
+                Some(actual) if !p.placement.agrees(actual) => {
+                    format!("{meant}, but {}", actual.label())
+                }
+                _ => meant,
+            }
+        }
+    };
+    [
+        row.name.clone(),
+        if row.pid == 0 {
+            dash()
+        } else {
+            row.pid.to_string()
+        },
+        row.state.to_string(),
+        row.restarts.to_string(),
+        format!("{:.1}", row.cpu_percent),
+        rss,
+        heartbeat,
+        placement,
+    ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use gaze_supervisor::config;
+    use std::path::Path;
+
+    fn set() -> SetView {
+        let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/sim.toml");
+        SetView::new(
+            Path::new("config/sim.toml"),
+            &config::load(&file).unwrap(),
+            Ok(16.7),
+        )
+    }
+
+    fn row(name: &str, pid: u32, state: &'static str) -> StatusRow {
+        StatusRow {
+            name: name.into(),
+            pid,
+            state,
+            restarts: 2,
+            cpu_percent: 1.3,
+            heartbeat_age_ms: Some(37.0),
+        }
+    }
+
+    #[test]
+    fn a_running_process_with_its_memory_and_placement() {
+        let seen = Observed {
+            rss_kib: Some(10_240),
+            actual: Some(Actual {
+                cpus_allowed: "1".into(),
+                fifo_priority: Some(31),
+            }),
+        };
+        let c = cells(&row("fusion", 4242, "running"), Some(&seen), &set());
+        assert_eq!(
+            c,
+            [
+                "fusion",
+                "4242",
+                "running",
+                "2",
+                "1.3",
+                "10.0",
+                "37 ms ago",
+                "cpu 1 fifo 31"
+            ]
+        );
+    }
+
+    #[test]
+    fn what_is_unknown_or_different_is_said() {
+        // Running without the priority its set asks for.
+        let seen = Observed {
+            rss_kib: None,
+            actual: Some(Actual {
+                cpus_allowed: "1".into(),
+                fifo_priority: None,
+            }),
+        };
+        let c = cells(&row("motor", 7, "running"), Some(&seen), &set());
+        assert_eq!(c[5], "-");
+        assert_eq!(c[7], "cpu 1 fifo 32, but runs cpus 1 other");
+        // Failed: no pid, no heartbeat, nothing read from /proc.
+        let failed = StatusRow {
+            heartbeat_age_ms: None,
+            ..row("imu", 0, "failed")
+        };
+        let c = cells(&failed, None, &set());
+        assert_eq!((&*c[1], &*c[6], &*c[7]), ("-", "-", "cpu 1 fifo 30"));
+        // A process the set file does not have: the wrong --config.
+        let c = cells(&row("camera-left", 9, "running"), None, &set());
+        assert_eq!(c[7], "? (not in config/sim.toml)");
+    }
+}
