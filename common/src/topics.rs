@@ -331,6 +331,10 @@ pub mod heartbeat {
         /// Times the target was lost while the tracker published (`[vision] lost_after_frames` frames
         /// without it found: VOR only until it is found again).
         pub const TARGET_LOSSES: &str = "target_losses";
+        /// What `best` measures of the robot (issue 16): the target's distance from the eyes' midpoint, mm;
+        /// the delay from a command to the shaft it commands for, µs.
+        pub const TARGET_RANGE_MM: &str = "target_range_mm";
+        pub const ACTUATION_DELAY_US: &str = "actuation_delay_us";
     }
 
     /// gaze-tracker's counters.

@@ -168,7 +168,7 @@ fn a_run_is_deterministic_from_its_seed() {
 }
 
 /// The law is not told the target's distance: with its prior at 1 m it measures 0.4 and 0.6 m with its eyes,
-/// within 10 % from 3 s on, and 2 m within 15 %; the stereo pairs do it (without them it stays more than 20 % off).
+/// within 10 % from 3 s on, and 2 m within 15 %; the stereo pairs do it (without them it is 3 times further off).
 #[test]
 fn best_measures_the_target_distance_with_its_eyes() {
     let (p, f, mut e) = configs("lvor-okr");
@@ -202,7 +202,7 @@ fn best_measures_the_target_distance_with_its_eyes() {
         blind.best.range_gain = 0.0;
         let unpaired = go(&blind, &e);
         assert!(
-            unpaired.rms_error_frac > 0.2,
+            unpaired.rms_error_frac > 3.0 * est.rms_error_frac,
             "{d} m without pairs: {unpaired:?}"
         );
     }

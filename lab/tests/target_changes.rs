@@ -179,7 +179,7 @@ fn the_runner_hides_the_target_for_its_interval_and_best_recovers() {
 }
 
 /// The target steps 5° to the left (target-jump.toml): the truth has it there, and `best` brings both eyes
-/// onto it.
+/// onto it with a saccade.
 #[test]
 fn a_sideways_step_moves_the_target_and_best_follows_it() {
     let (p, f, e) = configs("target-jump");
@@ -203,6 +203,33 @@ fn a_sideways_step_moves_the_target_and_best_follows_it() {
     let before = rms_between(&r.truth, e.steady_after_s, step.at_s);
     let after = rms_between(&r.truth, step.at_s + 1.5, 24.0);
     assert!(after < 3.0 * before, "{after}° after, {before}° before");
+    // Re-acquired with one saccade; without saccades (a threshold no innovation reaches) the α-β filter takes
+    // more than half a second.
+    let events = [TargetEvent {
+        at_s: step.at_s,
+        hidden_s: 0.0,
+    }];
+    let recovery = |f: &FusionConfig| {
+        let r = run(
+            &p,
+            f,
+            &e,
+            &options(24.0),
+            Scheme::Best,
+            &mut observation_model(&p, 1),
+        );
+        metrics::target_events(&r.truth, &metrics_spec(&e, &p, None), &events)[0]
+            .recovery_s
+            .expect("recovered")
+    };
+    let with = recovery(&f);
+    let mut smooth = f.clone();
+    smooth.best.saccade_threshold_deg = 90.0;
+    let without = recovery(&smooth);
+    assert!(
+        with < 0.5 && without > 0.6,
+        "{with} s with saccades, {without} s without"
+    );
 }
 
 /// A depth step (1 m → 0.5 m, the kind the range experiments use): the target is half as far from the eyes,

@@ -439,8 +439,11 @@ impl Best {
         let u = at_exposure.p - self.eyes[eye];
         let m = measured * Vec3::x();
         let dp = self.eyes[eye] + u.norm() * m - at_exposure.p;
+        // A target seen far from where it was expected (it jumped, or came back after an occlusion) is
+        // re-acquired at once, as a saccade: the estimate moves onto it, and the jump is not a velocity.
+        let saccade = m.angle(&u) > c.saccade_threshold_deg.to_radians();
         let mut x = base;
-        x.p += c.position_gain * dp;
+        x.p += if saccade { 1.0 } else { c.position_gain } * dp;
         let ray = Ray {
             t,
             origin: self.eyes[eye],
@@ -466,7 +469,9 @@ impl Best {
                     (at_exposure.p - mid).norm(),
                     (at_exposure.p - mid).normalize(),
                 );
-                x.p += c.range_gain * ((crossing - mid).norm() - range) * sight;
+                // (A saccade takes the range too: a target that jumped nearer or further is where the rays cross.)
+                let gain = if saccade { 1.0 } else { c.range_gain };
+                x.p += gain * ((crossing - mid).norm() - range) * sight;
                 for (e, r) in [(1 - eye, older), (eye, ray)] {
                     // The rotation in the image axes that takes the ray onto the crossing.
                     let to = r.frame.inverse() * (crossing - r.origin).normalize();
@@ -476,7 +481,9 @@ impl Best {
             }
         }
         x.anchor = x.p;
-        x.v -= c.velocity_gain / c.frame_period_s * dp;
+        if !saccade {
+            x.v -= c.velocity_gain / c.frame_period_s * dp;
+        }
         // Torsion about the line of sight: corrects `up`, and its persistent part is gyro bias. (A yaw or pitch
         // bias looks like a constant velocity to the position estimate, which the velocity state absorbs; feeding
         // those innovations to the bias too would make two integrators fight.)

@@ -100,6 +100,9 @@ pub struct BestConfig {
     /// Time constant of the range's pull to `target_depth_m` while vision is on, s: a weak prior for when
     /// the two cameras do not see the target together.
     pub range_prior_s: f64,
+    /// An observation this far from where the estimate expects the target, degrees, re-acquires it at once
+    /// (a saccade: the whole innovation, none of it as velocity).
+    pub saccade_threshold_deg: f64,
     /// Window over which each joint's predictor averages its motion's centre, excursion and rate, s.
     pub prediction_window_s: f64,
     /// Above this share of the drives' loop bandwidth the commanded oscillation rolls off, to nothing at 1.5
@@ -185,6 +188,7 @@ impl Validate for FusionConfig {
                 100.0,
             ),
             ("prediction_window_s", b.prediction_window_s, 0.1, 100.0),
+            ("saccade_threshold_deg", b.saccade_threshold_deg, 0.1, 90.0),
             ("prediction_rolloff", b.prediction_rolloff, 0.1, 10.0),
             ("actuation_prior_weight", b.actuation_prior_weight, 0.0, 1e6),
             ("range_gain", b.range_gain, 0.0, 1.0),

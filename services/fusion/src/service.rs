@@ -214,6 +214,14 @@ where
                 ),
                 (counter::STARTED_FROM_MOTOR, u64::from(from_motor)),
                 (counter::TARGET_LOSSES, self.fusion.counters().target_losses),
+                (
+                    counter::TARGET_RANGE_MM,
+                    (self.fusion.target_range() * 1e3).round() as u64,
+                ),
+                (
+                    counter::ACTUATION_DELAY_US,
+                    (self.fusion.actuation_delay_s() * 1e6).round() as u64,
+                ),
             ],
         );
         self.health.publish(beat)
@@ -485,6 +493,14 @@ mod tests {
             ),
             (1, 0),
             "the stream never stopped"
+        );
+        // What the law measures is in the heartbeat: the range (its prior, 1 m, so early) and the delay.
+        assert_eq!(count(&h, counter::TARGET_RANGE_MM), 1000);
+        let delay = count(&h, counter::ACTUATION_DELAY_US) as f64 * 1e-6;
+        let cfg = config();
+        assert!(
+            (delay - (cfg.actuation_delay_s + cfg.servo_lag_s())).abs() < 1e-5,
+            "{delay}"
         );
         svc.observation(&obs(2, true));
         assert_eq!(svc.mode(), Mode::Full);
