@@ -266,7 +266,7 @@ mod tests {
             ),
             // Out of range, and NaN.
             (
-                "position_gain = 0.3",
+                "position_gain = 0.2",
                 "position_gain = 1.5",
                 "best.position_gain",
                 "allowed 0 to 1",
