@@ -209,6 +209,7 @@ impl Best {
         self.history.clear();
         self.torsion_relearned = Some(0);
         self.rays = [None; 2];
+        self.harmonic = Default::default();
     }
 
     /// Holds the gyro bias (its integrators learn nothing) while `held`: after a seed, the first corrections

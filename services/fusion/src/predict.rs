@@ -16,6 +16,11 @@ pub struct Harmonic {
     excursion2: f64,
     rate2: f64,
     started: bool,
+    /// How long it has averaged, s: until a window is full its frequency says nothing (a law started under
+    /// motion, a restart, would otherwise read its first steps' excursion as a fast oscillation and hold the
+    /// eyes), and the prediction is a constant rate's.
+    elapsed: f64,
+    window_s: f64,
 }
 
 /// A joint's predicted angle, rate and acceleration (rad, rad/s, rad/s²).
@@ -38,6 +43,8 @@ impl Harmonic {
             };
             return;
         }
+        self.elapsed += dt;
+        self.window_s = window_s;
         let k = (dt / window_s).min(1.0);
         self.centre += k * (angle - self.centre);
         let x = angle - self.centre;
@@ -55,10 +62,11 @@ impl Harmonic {
         (2.0 * self.excursion2).sqrt()
     }
 
-    /// The frequency of the joint's motion as its rate and excursion say, rad/s, within `[0, max]`.
+    /// The frequency of the joint's motion as its rate and excursion say, rad/s, within `[0, max]`; 0 until a
+    /// window is full.
     pub fn frequency(&self, max: f64) -> f64 {
-        if self.excursion2 <= 0.0 {
-            return max;
+        if self.elapsed < self.window_s || self.excursion2 <= 0.0 {
+            return 0.0;
         }
         (self.rate2 / self.excursion2).sqrt().min(max)
     }
@@ -110,6 +118,31 @@ mod tests {
             );
             assert!((p.rate - a * w * (w * (t + tau)).cos()).abs() < 0.05 * a * w);
         }
+    }
+
+    /// Started under motion (a restart), the predictor is a constant rate's until its window is full: its first
+    /// steps' excursion is not a fast oscillation (read as one, it held the restarted law's eyes still).
+    #[test]
+    fn started_under_motion_it_extrapolates_the_rate_until_its_window_is_full() {
+        let (w, a, dt) = (std::f64::consts::TAU * 0.25, 0.2, 1.0 / 60.0);
+        let mut h = Harmonic::default();
+        let mut t = 21.0;
+        for _ in 0..30 {
+            h.update(a * (w * t).sin(), a * w * (w * t).cos(), dt, 3.0);
+            t += dt;
+        }
+        assert_eq!(h.frequency(100.0), 0.0);
+        let (x, v) = (a * (w * t).sin(), a * w * (w * t).cos());
+        let p = h.predict(x, v, 0.05, 100.0);
+        assert!(
+            (p.angle - (x + 0.05 * v)).abs() < 1e-12 && p.rate == v,
+            "{p:?}"
+        );
+        for _ in 0..200 {
+            h.update(a * (w * t).sin(), a * w * (w * t).cos(), dt, 3.0);
+            t += dt;
+        }
+        assert!(h.frequency(100.0) > 0.0);
     }
 
     /// A joint at rest predicts rest; a joint moving steadily, a line (no curvature from noise).
