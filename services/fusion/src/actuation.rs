@@ -167,34 +167,46 @@ mod tests {
         assert!((est - 0.03).abs() < 0.002, "{est}");
     }
 
-    /// No motion, no information: the prior stays; reads of disabled or stale joints are not used.
-    #[test]
-    fn without_motion_or_usable_reads_the_prior_stays() {
+    /// 100 commands `command(k)`, each followed by a read of every joint at `angle(k)` with `status`.
+    fn fed(
+        command: impl Fn(u64) -> f64,
+        angle: impl Fn(u64) -> f64,
+        status: u32,
+    ) -> ActuationDelay {
         let mut d = ActuationDelay::new(0.05, 0.01, 10.0);
         for k in 0..100u64 {
             let t_ns = 1_000_000_000 + k * 16_666_667;
-            d.command(t_ns, [[0.1; 3]; 2]);
+            d.command(t_ns, [[command(k); 3]; 2]);
             let mut st = MotorState::default();
             for js in st.joints.iter_mut() {
                 js.read_ns = t_ns + 1;
-                js.angle = 0.3 * (k % 2) as f64;
-                js.status = joint_status::ENABLED;
+                js.angle = angle(k);
+                js.status = status;
             }
             d.motor_state(&st);
         }
-        assert_eq!(d.estimate_s(), 0.05);
-        let mut still = ActuationDelay::new(0.05, 0.01, 10.0);
-        for k in 0..100u64 {
-            let t_ns = 1_000_000_000 + k * 16_666_667;
-            still.command(t_ns, [[0.1; 3]; 2]);
-            let mut st = MotorState::default();
-            for js in st.joints.iter_mut() {
-                js.read_ns = t_ns + 1;
-                js.angle = 0.1;
-                js.status = joint_status::ENABLED | joint_status::FRESH;
-            }
-            still.motor_state(&st);
-        }
+        d
+    }
+
+    /// No motion, no information: the prior stays. Reads that are not fresh are not used, however far behind
+    /// a moving command they are (the same reads, fresh, pull the estimate off the prior).
+    #[test]
+    fn without_motion_or_usable_reads_the_prior_stays() {
+        let moving = |k: u64| 0.2 * (k as f64 * 0.1).sin();
+        let late = |k: u64| 0.2 * ((k as f64 - 6.0) * 0.1).sin();
+        let stale = fed(moving, late, joint_status::ENABLED);
+        assert_eq!(stale.estimate_s(), 0.05);
+        let fresh = fed(moving, late, joint_status::ENABLED | joint_status::FRESH);
+        assert!(
+            (fresh.estimate_s() - 0.05).abs() > 0.02,
+            "{}",
+            fresh.estimate_s()
+        );
+        let still = fed(
+            |_| 0.1,
+            |_| 0.1,
+            joint_status::ENABLED | joint_status::FRESH,
+        );
         assert!((still.estimate_s() - 0.05).abs() < 1e-9);
     }
 }

@@ -253,11 +253,6 @@ impl Best {
         (self.state.p - self.midpoint()).norm()
     }
 
-    /// Each camera's calibration error as learnt (`calibration`), rad.
-    pub fn camera_calibration(&self) -> [Vec3; 2] {
-        self.calibration
-    }
-
     fn midpoint(&self) -> Vec3 {
         (self.eyes[0] + self.eyes[1]) / 2.0
     }
