@@ -132,6 +132,21 @@ pub struct FrameHeader {
     pub bytes_used: u32,
 }
 
+impl FrameHeader {
+    /// A packed YUYV 4:2:2 frame of `width` × `height` (2 bytes a pixel, no row padding), seq, stamp and
+    /// camera 0: set them with struct update syntax.
+    pub fn yuyv(width: u32, height: u32) -> Self {
+        Self {
+            width,
+            height,
+            stride: 2 * width,
+            fourcc: FOURCC_YUYV,
+            bytes_used: 2 * width * height,
+            ..Self::default()
+        }
+    }
+}
+
 /// The fourcc of YUYV 4:2:2 as V4L2 encodes it.
 pub const FOURCC_YUYV: u32 = u32::from_le_bytes(*b"YUYV");
 /// The fourcc of Motion-JPEG.
@@ -398,12 +413,12 @@ impl ProcState {
     }
 }
 
-/// Counters a heartbeat can carry (the busiest process, gaze-motor, sends 19).
-pub const HEALTH_COUNTERS: usize = 24;
+/// Counters a heartbeat can carry (gaze-motor sends 19; a bridge with 10 routes, 31).
+pub const HEALTH_COUNTERS: usize = 32;
 
 /// Per-process heartbeat, published on `health` by every process.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("gaze.Health.v3")]
+#[type_name("gaze.Health.v4")]
 #[repr(C)]
 pub struct Health {
     pub seq: u64,
@@ -542,7 +557,7 @@ pub struct ControlRequest {
 }
 
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("gaze.ProcessStatus.v1")]
+#[type_name("gaze.ProcessStatus.v2")]
 #[repr(C)]
 pub struct ProcessStatus {
     pub name: Name32,
@@ -550,14 +565,15 @@ pub struct ProcessStatus {
     /// `ProcState` as u32.
     pub state: u32,
     pub restarts: u32,
-    pub _pad: u32,
+    /// Resident memory, KiB (saturating); 0 until it was read.
+    pub rss_kib: u32,
     pub cpu_percent: f64,
     /// ms since the last heartbeat; negative if none yet.
     pub heartbeat_age_ms: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("gaze.ControlResponse.v1")]
+#[type_name("gaze.ControlResponse.v2")]
 #[repr(C)]
 pub struct ControlResponse {
     pub ok: bool,
@@ -566,6 +582,12 @@ pub struct ControlResponse {
     pub processes: [ProcessStatus; MAX_PROCESSES],
     /// Human-readable result, NUL-padded UTF-8.
     pub message: [u8; 256],
+}
+
+impl ControlResponse {
+    pub fn processes(&self) -> &[ProcessStatus] {
+        &self.processes[..(self.n_processes as usize).min(MAX_PROCESSES)]
+    }
 }
 
 impl Default for ControlResponse {
@@ -577,6 +599,72 @@ impl Default for ControlResponse {
             processes: [ProcessStatus::default(); MAX_PROCESSES],
             message: [0; 256],
         }
+    }
+}
+
+/// The supervisor's process table, on `set_status` with each of its heartbeats: what a status request
+/// answers, for those who cannot ask (`gaze top --remote`, through the bridge; recordings).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("gaze.SetStatus.v1")]
+#[repr(C)]
+pub struct SetStatus {
+    pub seq: u64,
+    /// When the supervisor published it.
+    pub t_ns: u64,
+    pub n_processes: u32,
+    pub _pad: u32,
+    pub processes: [ProcessStatus; MAX_PROCESSES],
+    /// What a status answer says besides the rows (the safe state, once entered), NUL-padded UTF-8.
+    pub message: [u8; 256],
+}
+
+impl Default for SetStatus {
+    fn default() -> Self {
+        Self {
+            seq: 0,
+            t_ns: 0,
+            n_processes: 0,
+            _pad: 0,
+            processes: [ProcessStatus::default(); MAX_PROCESSES],
+            message: [0; 256],
+        }
+    }
+}
+
+impl SetStatus {
+    pub fn processes(&self) -> &[ProcessStatus] {
+        &self.processes[..(self.n_processes as usize).min(MAX_PROCESSES)]
+    }
+}
+
+// Recordings carry the rows in use, each state by name, and the message as text.
+impl Serialize for SetStatus {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        struct Row<'a>(&'a ProcessStatus);
+        impl Serialize for Row<'_> {
+            fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                let p = self.0;
+                let mut m = s.serialize_struct("ProcessStatus", 7)?;
+                m.serialize_field("name", &p.name)?;
+                m.serialize_field("pid", &p.pid)?;
+                m.serialize_field(
+                    "state",
+                    ProcState::from_u32(p.state).map_or("unknown", ProcState::name),
+                )?;
+                m.serialize_field("restarts", &p.restarts)?;
+                m.serialize_field("rss_kib", &p.rss_kib)?;
+                m.serialize_field("cpu_percent", &p.cpu_percent)?;
+                m.serialize_field("heartbeat_age_ms", &p.heartbeat_age_ms)?;
+                m.end()
+            }
+        }
+        let rows: Vec<Row> = self.processes().iter().map(Row).collect();
+        let mut m = s.serialize_struct("SetStatus", 4)?;
+        m.serialize_field("seq", &self.seq)?;
+        m.serialize_field("t_ns", &self.t_ns)?;
+        m.serialize_field("processes", &rows)?;
+        m.serialize_field("message", read_text(&self.message))?;
+        m.end()
     }
 }
 
@@ -599,6 +687,16 @@ pub fn read_text(field: &[u8]) -> &str {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_yuyv_header_is_packed_two_bytes_a_pixel() {
+        let h = FrameHeader::yuyv(320, 240);
+        assert_eq!(
+            (h.stride, h.bytes_used, h.fourcc),
+            (640, 153_600, FOURCC_YUYV)
+        );
+        assert_eq!((h.seq, h.t_ns, h.camera, h.dropped), (0, 0, 0, 0));
+    }
 
     #[test]
     fn name32_truncates_at_char_boundary() {

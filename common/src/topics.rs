@@ -114,6 +114,17 @@ pub const HEALTH: Topic<Health> = Topic::new(
         max_subscribers: SUBSCRIBERS,
     },
 );
+/// The supervisor's process table with each of its heartbeats (`SetStatus`), for observers that cannot send
+/// it a status request. History 1: an observer that starts late has the table at once.
+pub const SET_STATUS: Topic<SetStatus> = Topic::new(
+    "set_status",
+    Qos {
+        history: 1,
+        subscriber_buffer: 4,
+        max_publishers: 2,
+        max_subscribers: SUBSCRIBERS,
+    },
+);
 /// Simulator ground truth; metrics only.
 pub const TRUTH: Topic<Truth> = Topic::new(
     "truth",
@@ -218,6 +229,7 @@ macro_rules! for_each_message {
             Health: Health = HEALTH, "gaze.Health";
             Truth: Truth = TRUTH, "gaze.Truth";
             ActiveTracker: ActiveTracker = ACTIVE_TRACKER, "gaze.ActiveTracker";
+            SetStatus: SetStatus = SET_STATUS, "gaze.SetStatus";
         }
     };
 }
@@ -335,6 +347,10 @@ pub mod heartbeat {
         /// the delay from a command to the shaft it commands for, µs.
         pub const TARGET_RANGE_MM: &str = "target_range_mm";
         pub const ACTUATION_DELAY_US: &str = "actuation_delay_us";
+        /// `best`'s quick phases at the gimbal's stops (re-acquisitions included), and the IMU outages after
+        /// which it started again from where vision had moved the eyes (issue 17).
+        pub const QUICK_PHASES: &str = "quick_phases";
+        pub const IMU_RESUMES: &str = "imu_resumes";
     }
 
     /// gaze-tracker's counters.

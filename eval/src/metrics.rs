@@ -10,7 +10,9 @@
 //!
 //! A run whose target is hidden or steps (`TargetEvent`, from the experiment's `[[target_change]]`) is also
 //! judged per change (`target_events`): how fast the error grows while the target is hidden, and how long
-//! until it is back within twice the steady residual.
+//! until it is back within twice the steady residual. A run whose IMU falls silent (`ImuOutageEvent`, from
+//! the experiment's `[[imu_outage]]`) is judged per outage (`imu_outages`) the same way: the error during
+//! it, the residual in the second after it against the steady one, and the time back within twice that.
 
 use crate::percentiles::nearest_rank;
 use gaze_common::geometry::{JointOrder, Rot, geodesic};
@@ -241,7 +243,7 @@ pub fn target_events(
     spec: &MetricsSpec,
     events: &[TargetEvent],
 ) -> Vec<TargetEventMetrics> {
-    let error = |t: &Truth| t.gaze_error[0].max(t.gaze_error[1]).to_degrees();
+    let error = worse_error_deg;
     let first = events.first().map_or(f64::INFINITY, |e| e.at_s);
     let steady_rms_deg = rms(truth
         .iter()
@@ -274,16 +276,7 @@ pub fn target_events(
                 })
                 .flatten();
             let after: Vec<&Truth> = during(ev.seen_again_s(), until).collect();
-            let recovered = (0..after.len()).find(|&k| {
-                let window_end = after[k].sim_time_s + RECOVERY_WINDOW_S;
-                let window: Vec<f64> = after[k..]
-                    .iter()
-                    .take_while(|t| t.sim_time_s < window_end)
-                    .map(|t| error(t))
-                    .collect();
-                after.last().is_some_and(|l| l.sim_time_s >= window_end)
-                    && rms(window.into_iter()) <= RECOVERED_WITHIN * steady_rms_deg
-            });
+            let recovered = recovered_at(&after, steady_rms_deg);
             let recovery_s = recovered.map(|k| after[k].sim_time_s - ev.seen_again_s());
             let looked_until = recovered.map_or(until, |k| after[k].sim_time_s + RECOVERY_WINDOW_S);
             TargetEventMetrics {
@@ -293,6 +286,102 @@ pub fn target_events(
                 error_growth_deg_s,
                 recovery_s,
                 max_error_deg: during(ev.at_s, looked_until).map(error).fold(0.0, f64::max),
+            }
+        })
+        .collect()
+}
+
+/// The worse eye's gaze error at a sample, deg.
+fn worse_error_deg(t: &Truth) -> f64 {
+    t.gaze_error[0].max(t.gaze_error[1]).to_degrees()
+}
+
+/// The first of `after` (samples in time order) from which the error's RMS over `RECOVERY_WINDOW_S` is within
+/// `RECOVERED_WITHIN` × `steady_rms_deg` (the window whole inside `after`).
+fn recovered_at(after: &[&Truth], steady_rms_deg: f64) -> Option<usize> {
+    (0..after.len()).find(|&k| {
+        let window_end = after[k].sim_time_s + RECOVERY_WINDOW_S;
+        let window = after[k..]
+            .iter()
+            .take_while(|t| t.sim_time_s < window_end)
+            .map(|t| worse_error_deg(t));
+        after.last().is_some_and(|l| l.sim_time_s >= window_end)
+            && rms(window) <= RECOVERED_WITHIN * steady_rms_deg
+    })
+}
+
+/// An interval of a run in which the IMU sent nothing (an experiment's `[[imu_outage]]`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImuOutageEvent {
+    pub at_s: f64,
+    pub duration_s: f64,
+}
+
+impl ImuOutageEvent {
+    /// When the IMU sends again.
+    pub fn until_s(&self) -> f64 {
+        self.at_s + self.duration_s
+    }
+}
+
+/// The residual after an outage is judged over this long from the IMU's return, s.
+pub const AFTER_OUTAGE_S: f64 = 1.0;
+
+/// How a run took one IMU outage. The error is the worse eye's at each sample.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ImuOutageMetrics {
+    pub at_s: f64,
+    pub duration_s: f64,
+    /// RMS error from the steady time to the run's first outage, deg.
+    pub steady_rms_deg: f64,
+    /// RMS error while the IMU was silent, deg.
+    pub during_rms_deg: f64,
+    /// The largest error while it was silent, deg.
+    pub during_max_error_deg: f64,
+    /// RMS error over `AFTER_OUTAGE_S` from its return, deg, and that over `steady_rms_deg`.
+    pub after_rms_deg: f64,
+    pub after_ratio: f64,
+    /// From its return until the error's RMS over the next `RECOVERY_WINDOW_S` is within `RECOVERED_WITHIN` ×
+    /// `steady_rms_deg`, s; null if not before the run (or the next outage) ends.
+    pub recovery_s: Option<f64>,
+}
+
+/// Each of `outages` (in time order) that the run `truth` reached, judged on it; `spec` gives the steady time.
+pub fn imu_outages(
+    truth: &[Truth],
+    spec: &MetricsSpec,
+    outages: &[ImuOutageEvent],
+) -> Vec<ImuOutageMetrics> {
+    let first = outages.first().map_or(f64::INFINITY, |o| o.at_s);
+    let between = |from: f64, to: f64| {
+        truth
+            .iter()
+            .filter(move |t| t.sim_time_s >= from && t.sim_time_s < to)
+    };
+    let steady_rms_deg = rms(between(spec.steady_from_s, first).map(worse_error_deg));
+    let end_s = truth.last().map_or(f64::NEG_INFINITY, |t| t.sim_time_s);
+    outages
+        .iter()
+        .enumerate()
+        .filter(|(_, o)| o.at_s <= end_s)
+        .map(|(i, o)| {
+            let until = outages.get(i + 1).map_or(f64::INFINITY, |n| n.at_s);
+            let back = o.until_s();
+            let after_rms_deg =
+                rms(between(back, (back + AFTER_OUTAGE_S).min(until)).map(worse_error_deg));
+            let after: Vec<&Truth> = between(back, until).collect();
+            ImuOutageMetrics {
+                at_s: o.at_s,
+                duration_s: o.duration_s,
+                steady_rms_deg,
+                during_rms_deg: rms(between(o.at_s, back).map(worse_error_deg)),
+                during_max_error_deg: between(o.at_s, back)
+                    .map(worse_error_deg)
+                    .fold(0.0, f64::max),
+                after_rms_deg,
+                after_ratio: after_rms_deg / steady_rms_deg,
+                recovery_s: recovered_at(&after, steady_rms_deg)
+                    .map(|k| after[k].sim_time_s - back),
             }
         })
         .collect()
@@ -437,5 +526,43 @@ mod tests {
         let lost = run_with(|t| if t < 20.0 { steady } else { 3.0 * steady });
         let m = target_events(&lost, &MetricsSpec::new(5.0, None, 2), &events[..1]);
         assert_eq!(m[0].recovery_s, None);
+    }
+
+    #[test]
+    fn an_imu_outage_is_judged_by_the_error_during_it_the_second_after_and_the_time_back() {
+        let steady = 0.1f64.to_radians();
+        // Silent from 20 s to 25 s: the error grows to 1° (linearly), is 0.4° for 0.5 s after, then steady.
+        let truth = run_with(|t| {
+            if (20.0..25.0).contains(&t) {
+                steady + (0.9 * (t - 20.0) / 5.0).to_radians()
+            } else if (25.0..25.5).contains(&t) {
+                0.4f64.to_radians()
+            } else {
+                steady
+            }
+        });
+        let outages = [
+            ImuOutageEvent {
+                at_s: 20.0,
+                duration_s: 5.0,
+            },
+            ImuOutageEvent {
+                at_s: 60.0,
+                duration_s: 1.0,
+            },
+        ];
+        let m = imu_outages(&truth, &MetricsSpec::new(5.0, None, 2), &outages);
+        let [o] = &m[..] else {
+            panic!("the run ends before the second: {m:?}")
+        };
+        assert!((o.steady_rms_deg - 0.1).abs() < 1e-9, "{o:?}");
+        assert!((o.during_max_error_deg - 0.9998).abs() < 1e-3, "{o:?}");
+        assert!(o.during_rms_deg > 0.5 && o.during_rms_deg < 0.7, "{o:?}");
+        // Half the second after at 0.4°, half at 0.1°: √((0.16 + 0.01)/2).
+        let after = (0.085f64).sqrt();
+        assert!((o.after_rms_deg - after).abs() < 1e-3, "{o:?}");
+        assert!((o.after_ratio - after / 0.1).abs() < 1e-2, "{o:?}");
+        // Back once the next 0.2 s hold at most 8 samples of 0.4° in 40: √((8·0.16 + 32·0.01)/40) = 0.2°.
+        assert!((o.recovery_s.unwrap() - 0.46).abs() < 1e-6, "{o:?}");
     }
 }

@@ -108,6 +108,7 @@ mod tests {
                 .collect(),
             law_range_m: (0..400).map(|k| if k < 200 { 0.9 } else { 0.63 }).collect(),
             law_actuation_delay_s: 0.04,
+            law_gyro_bias: Vec::new(),
         };
         let d = depth_estimate(&run, &p, 3.0).unwrap();
         assert!((d.true_mean_m - 0.6).abs() < 1e-9, "{d:?}");

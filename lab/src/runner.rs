@@ -6,15 +6,21 @@
 //! bytes arrive; the encoders are read back after them. Each camera exposes at `fps`, and its observation
 //! reaches the fusion half an exposure plus `processing_delay_s` after the exposure's middle. The robot is a
 //! unit drawn from the seed (`gaze_plant::unit`), and each of these paths jitters (`gaze_plant::timing`).
+//!
+//! During an experiment's `[[imu_outage]]` the sensor measures on but its frames are lost; the law is driven
+//! as the live service drives it (`gaze_fusion::service`): once no sample has come for the service's IMU
+//! deadline it is told the IMU is lost and commands at the service's idle rate without it, and the first
+//! sample back restores the IMU before it is stepped.
 
 use gaze_common::geometry::to_wxyz;
 use gaze_common::msg::{
     EYE_JOINT_BASE, Eye, ImuSample, MotorState, TargetObs, Truth, imu_flags, joint_status,
 };
 use gaze_eval::metrics::MetricsSpec;
+use gaze_eval::range::RangeSpec;
 use gaze_fusion::{Fusion, FusionConfig, Scheme};
 use gaze_plant::camera::{ObservationModel, View, Vision};
-use gaze_plant::experiment::Experiment;
+use gaze_plant::experiment::{Experiment, imu_silent};
 use gaze_plant::imu::ImuModel;
 use gaze_plant::stimulus::Stimulus;
 use gaze_plant::timing::Jitter;
@@ -32,6 +38,17 @@ pub fn metrics_spec(exp: &Experiment, plant: &PlantConfig, freq_hz: Option<f64>)
     MetricsSpec::new(exp.steady_after_s, freq_hz, exp.axis_index().unwrap_or(2))
         .with_order(plant.joint_order)
         .with_focal_px(plant.camera.intrinsics().fx)
+}
+
+/// What the metrics beyond the eyes' range of a run of `exp` on `plant` count: from the experiment's steady
+/// time, at the plant's gimbal stops, the target lost outside its cameras' image.
+pub fn range_spec(exp: &Experiment, plant: &PlantConfig) -> RangeSpec {
+    RangeSpec::new(
+        exp.steady_after_s,
+        plant.joint_order,
+        plant.geometry.eye_stops_rad(),
+        plant.camera.intrinsics(),
+    )
 }
 
 /// The cameras' observation model of an offline run (`gaze_plant::camera::ObservationModel`), its noise
@@ -56,12 +73,26 @@ pub struct RunOptions {
     pub truth_period_s: f64,
 }
 
+/// gaze-fusion's IMU deadline (its `--imu-deadline-ms`, 50 ms: three periods at 60 Hz): no sample for this
+/// long and the service takes the IMU for lost.
+const IMU_DEADLINE_S: f64 = 0.05;
+/// Without the IMU the service commands at its idle rate (its `--idle-rate-hz`), Hz.
+const IDLE_RATE_HZ: f64 = 60.0;
+
 #[derive(Debug, Clone, Copy)]
 enum Event {
     Imu(u64),
+    /// The service's IMU deadline after the sample of this seq reached the law.
+    ImuDeadline(u64),
+    /// The service's idle tick: it commands without the IMU while the IMU is lost.
+    IdleTick,
     Exposure(Eye, u64),
     Observation(TargetObs),
-    Effect { eye: usize, joint: usize, rad: f64 },
+    Effect {
+        eye: usize,
+        joint: usize,
+        rad: f64,
+    },
     Readback,
     Truth,
 }
@@ -132,6 +163,8 @@ pub struct OfflineRun {
     pub law_range_m: Vec<f64>,
     /// The actuation delay the law predicted over at the end (`Fusion::actuation_delay_s`), s.
     pub law_actuation_delay_s: f64,
+    /// `best`'s gyro bias estimate at each truth sample (`Fusion::gyro_bias`, head frame), rad/s.
+    pub law_gyro_bias: Vec<[f64; 3]>,
 }
 
 /// Runs one scheme on the unit the seed draws within the plant's tolerances.
@@ -189,8 +222,35 @@ pub fn run_unit(
         truth: Vec::with_capacity(samples),
         law_range_m: Vec::with_capacity(samples),
         law_actuation_delay_s: f64::NAN,
+        law_gyro_bias: Vec::with_capacity(samples),
     };
     let mut command_seq = 0u64;
+    // The newest sample that reached the law, and whether the service's deadline has passed since.
+    let mut delivered = 0u64;
+    let mut imu_lost = false;
+    // A command's six joints go out one after another on the bus, the encoders are read back after them.
+    let send =
+        |q: &mut Queue, jitter: &mut Jitter, t_ns: u64, cmd: &gaze_common::msg::EyeCommand| {
+            let late = jitter.bus_write_s();
+            for e in 0..2 {
+                for j in 0..3 {
+                    let delay = pc.bus.command_delay_s(e * 3 + j) + late;
+                    let rad = cmd.eyes[e].angles[j];
+                    q.push(
+                        t_ns + (delay * 1e9) as u64,
+                        Event::Effect {
+                            eye: e,
+                            joint: j,
+                            rad,
+                        },
+                    );
+                }
+            }
+            q.push(
+                t_ns + ((pc.bus.readback_delay_s() + late) * 1e9) as u64,
+                Event::Readback,
+            );
+        };
     while let Some(Scheduled { t_ns, ev, .. }) = q.heap.pop() {
         if t_ns > end_ns {
             break;
@@ -210,31 +270,36 @@ pub fn run_unit(
                     mag: [0.0; 3],
                     quat: to_wxyz(&r.orientation),
                 };
-                let cmd = fusion.step_imu(&sample);
-                command_seq = cmd.seq;
-                let late = jitter.bus_write_s();
-                for e in 0..2 {
-                    for j in 0..3 {
-                        let delay = pc.bus.command_delay_s(e * 3 + j) + late;
-                        let rad = cmd.eyes[e].angles[j];
-                        q.push(
-                            t_ns + (delay * 1e9) as u64,
-                            Event::Effect {
-                                eye: e,
-                                joint: j,
-                                rad,
-                            },
-                        );
+                if !imu_silent(&exp.imu_outage, t_data) {
+                    if imu_lost {
+                        fusion.set_inputs(true, true);
+                        imu_lost = false;
                     }
+                    let cmd = fusion.step_imu(&sample);
+                    command_seq = cmd.seq;
+                    send(&mut q, &mut jitter, t_ns, &cmd);
+                    delivered = k;
+                    q.push(t_ns + (IMU_DEADLINE_S * 1e9) as u64, Event::ImuDeadline(k));
                 }
-                q.push(
-                    t_ns + ((pc.bus.readback_delay_s() + late) * 1e9) as u64,
-                    Event::Readback,
-                );
                 q.push(
                     to_ns((k + 1) as f64 * period + pc.imu.latency_s + jitter.imu_frame_s()),
                     Event::Imu(k + 1),
                 );
+            }
+            Event::ImuDeadline(k) => {
+                if k == delivered && !imu_lost {
+                    fusion.set_inputs(false, true);
+                    imu_lost = true;
+                    q.push(t_ns, Event::IdleTick);
+                }
+            }
+            Event::IdleTick => {
+                if imu_lost {
+                    let cmd = fusion.step_without_imu(t_ns);
+                    command_seq = cmd.seq;
+                    send(&mut q, &mut jitter, t_ns, &cmd);
+                    q.push(t_ns + (1e9 / IDLE_RATE_HZ) as u64, Event::IdleTick);
+                }
             }
             Event::Exposure(eye, n) => {
                 let stamp =
@@ -272,6 +337,7 @@ pub fn run_unit(
             Event::Truth => {
                 run.truth.push(plant.truth());
                 run.law_range_m.push(fusion.target_range());
+                run.law_gyro_bias.push(fusion.gyro_bias());
                 q.push(t_ns + (opts.truth_period_s * 1e9) as u64, Event::Truth);
             }
         }

@@ -153,6 +153,7 @@ impl Setup {
                     truth: r.truth,
                     law_range_m: Vec::new(),
                     law_actuation_delay_s: f64::NAN,
+                    law_gyro_bias: Vec::new(),
                 },
             ));
         }

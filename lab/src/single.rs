@@ -1,15 +1,21 @@
 //! `scripts/gaze experiment NAME`: every scheme on one stimulus, offline or live; writes `metrics.json`,
-//! `angles.png` and `gaze_error.png`. An experiment whose target is hidden or steps (`[[target_change]]`)
-//! has each change judged per scheme (`gaze_eval::metrics::target_events`), beside the drift of `vor` (VOR
-//! alone) over the same hidden interval: what the target's being hidden should cost at most.
+//! `angles.png` and `gaze_error.png`. Every scheme gets the figures beyond the eyes' range
+//! (`gaze_eval::range`: slow-phase residual, quick phases, time at a stop, time with the target out of the
+//! image). An experiment whose target is hidden or steps (`[[target_change]]`) has each change judged per
+//! scheme (`gaze_eval::metrics::target_events`), beside the drift of `vor` (VOR alone) over the same hidden
+//! interval: what the target's being hidden should cost at most. One whose IMU falls silent
+//! (`[[imu_outage]]`) has each outage judged per scheme (`gaze_eval::metrics::imu_outages`), with, offline,
+//! how far `best`'s gyro bias estimate moved over it.
 
 use crate::depth::depth_estimate;
 use crate::error::{LabError, write_json};
+use crate::runner::{OfflineRun, range_spec};
 use crate::schemes::Setup;
 use gaze_common::msg::Truth;
-use gaze_eval::metrics::{self, TargetEvent, TargetEventMetrics};
+use gaze_eval::metrics::{self, ImuOutageEvent, ImuOutageMetrics, TargetEvent, TargetEventMetrics};
 use gaze_eval::percentiles::Percentiles;
 use gaze_eval::plots::runs;
+use gaze_eval::range::{self, RangeMetrics};
 use gaze_fusion::Scheme;
 use gaze_plant::experiment::Experiment;
 use serde_json::{Value, json};
@@ -48,13 +54,44 @@ pub fn single(setup: &Setup, o: &SingleOptions, out: &Path) -> Result<(), LabErr
         .iter()
         .map(|(_, r)| metrics::target_events(&r.truth, &setup.spec(fit), &events))
         .collect();
+    let off_rms = m.first().map_or(f64::NAN, |(_, mm)| mm.residual_rms_deg);
+    let beyond: Vec<RangeMetrics> = runs
+        .iter()
+        .map(|(_, r)| range::compute(&r.truth, &range_spec(&setup.exp, &setup.plant)))
+        .collect();
+    // The first run is `off`, the eyes fixed in the head.
+    let off_speed = beyond
+        .first()
+        .map_or(f64::NAN, |b| b.slow_phase_eye_speed_deg_s);
+    let beyond: Vec<RangeMetrics> = beyond
+        .into_iter()
+        .map(|b| b.with_baseline(off_rms, off_speed))
+        .collect();
+    let outages = imu_outage_events(&setup.exp);
+    let outage_metrics: Vec<Vec<ImuOutageMetrics>> = runs
+        .iter()
+        .map(|(_, r)| metrics::imu_outages(&r.truth, &setup.spec(fit), &outages))
+        .collect();
     let modes: serde_json::Map<String, Value> = m
         .iter()
         .zip(&changes)
-        .map(|((s, mm), ch)| {
+        .zip(beyond.iter().zip(&outage_metrics).zip(&runs))
+        .map(|(((s, mm), ch), ((b, om), (_, r)))| {
             let mut v = serde_json::to_value(mm).unwrap_or(Value::Null);
+            if let (Value::Object(v), Ok(Value::Object(b))) = (&mut v, serde_json::to_value(b)) {
+                v.extend(b);
+            }
             if !events.is_empty() {
                 v["target_changes"] = serde_json::to_value(ch).unwrap_or(Value::Null);
+            }
+            if !outages.is_empty() {
+                v["imu_outages"] = serde_json::to_value(om).unwrap_or(Value::Null);
+                if *s == Scheme::Best {
+                    for (i, o) in outages.iter().enumerate() {
+                        v["imu_outages"][i]["law_gyro_bias_change_deg_s"] =
+                            json!(gyro_bias_change_deg_s(r, o));
+                    }
+                }
             }
             (s.to_string(), v)
         })
@@ -82,6 +119,25 @@ pub fn single(setup: &Setup, o: &SingleOptions, out: &Path) -> Result<(), LabErr
         "wall_time_s": wall,
         "modes": modes,
     });
+    let r = range_spec(&setup.exp, &setup.plant);
+    doc["range"] = json!({
+        "quick_phase_deg_s": r.quick_phase_rad_s.to_degrees(),
+        "quick_phase_margin_s": r.margin_s,
+        "at_stop_within_deg": r.at_stop_within_rad.to_degrees(),
+        "eye_stops_deg": setup.plant.geometry.eye_stops_deg,
+    });
+    if !outages.is_empty() {
+        doc["imu_outages"] = outages
+            .iter()
+            .map(|o| json!({"at_s": o.at_s, "duration_s": o.duration_s}))
+            .collect();
+        doc["after_outage_s"] = json!(metrics::AFTER_OUTAGE_S);
+    }
+    if !events.is_empty() || !outages.is_empty() {
+        doc["recovery"] = json!({
+            "window_s": metrics::RECOVERY_WINDOW_S, "within_steady_rms": metrics::RECOVERED_WITHIN,
+        });
+    }
     if !events.is_empty() {
         doc["target_changes"] = setup
             .exp
@@ -96,9 +152,6 @@ pub fn single(setup: &Setup, o: &SingleOptions, out: &Path) -> Result<(), LabErr
                 })
             })
             .collect();
-        doc["recovery"] = json!({
-            "window_s": metrics::RECOVERY_WINDOW_S, "within_steady_rms": metrics::RECOVERED_WITHIN,
-        });
     }
     for (s, r) in &runs {
         let depth = depth_estimate(r, &setup.plant, setup.exp.steady_after_s);
@@ -138,6 +191,51 @@ pub fn single(setup: &Setup, o: &SingleOptions, out: &Path) -> Result<(), LabErr
             optional(mm.retinal_slip_rms_deg_s, 2),
             optional(mm.retinal_slip_p99_deg_s, 2),
         );
+    }
+    for ((s, _), b) in runs.iter().zip(&beyond) {
+        let q = &b.quick_phases;
+        println!(
+            "{:6} slow phase {:8.4}° ratio {:7.4}  quick phases {:3} (mean {:>6} s, max {:>6} s)  at a stop {:6.2} s  target out of the image {:6.2} s",
+            s.name(),
+            b.slow_phase_rms_deg,
+            b.slow_phase_ratio,
+            q.count,
+            optional(q.mean_duration_s, 3),
+            optional(q.max_duration_s, 3),
+            b.time_at_stop_s,
+            b.time_lost_s
+        );
+    }
+    for (i, o) in outages.iter().enumerate() {
+        println!(
+            "IMU silent at {} s for {} s; back: RMS over {} s within {}× steady",
+            o.at_s,
+            o.duration_s,
+            metrics::RECOVERY_WINDOW_S,
+            metrics::RECOVERED_WITHIN
+        );
+        for (((s, r), om), _) in runs.iter().zip(&outage_metrics).zip(&beyond) {
+            if let Some(x) = om.get(i) {
+                let bias = if *s == Scheme::Best {
+                    format!(
+                        "  bias moved {} °/s",
+                        optional(gyro_bias_change_deg_s(r, o), 4)
+                    )
+                } else {
+                    String::new()
+                };
+                println!(
+                    "  {:6} during {:.3}° RMS (max {:.3}°)  1 s after {:.3}° = {:.2}× steady ({:.3}°)  back in {:>6} s{bias}",
+                    s.name(),
+                    x.during_rms_deg,
+                    x.during_max_error_deg,
+                    x.after_rms_deg,
+                    x.after_ratio,
+                    x.steady_rms_deg,
+                    optional(x.recovery_s, 3)
+                );
+            }
+        }
     }
     for (i, ev) in events.iter().enumerate() {
         let drift = if ev.hidden_s > 0.0 {
@@ -194,6 +292,29 @@ fn target_events(exp: &Experiment) -> Vec<TargetEvent> {
             hidden_s: c.hidden_s.unwrap_or(0.0),
         })
         .collect()
+}
+
+/// The experiment's IMU outages as the metrics take them.
+fn imu_outage_events(exp: &Experiment) -> Vec<ImuOutageEvent> {
+    exp.imu_outage
+        .iter()
+        .map(|o| ImuOutageEvent {
+            at_s: o.at_s,
+            duration_s: o.duration_s,
+        })
+        .collect()
+}
+
+/// How far `best`'s gyro bias estimate moved from the outage's start to `AFTER_OUTAGE_S` after the IMU's
+/// return, °/s (the norm of the change); `None` where the run did not record it (live) or did not reach it.
+fn gyro_bias_change_deg_s(run: &OfflineRun, o: &ImuOutageEvent) -> Option<f64> {
+    let at = |t_s: f64| {
+        let k = run.truth.iter().position(|t| t.sim_time_s >= t_s)?;
+        run.law_gyro_bias.get(k).copied()
+    };
+    let (before, after) = (at(o.at_s)?, at(o.until_s() + metrics::AFTER_OUTAGE_S)?);
+    let change = (0..3).map(|j| (after[j] - before[j]).powi(2)).sum::<f64>();
+    Some(change.sqrt().to_degrees())
 }
 
 /// `v` with `digits` decimals, or "-".

@@ -183,7 +183,7 @@ pub fn control_response(req: &ControlRequest) -> ControlResponse {
         pid: req.kind + 10,
         state: ProcState::Running as u32,
         restarts: req.kind,
-        _pad: 0,
+        rss_kib: 4096,
         cpu_percent: 1.5,
         heartbeat_age_ms: 12.25,
     };

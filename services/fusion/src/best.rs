@@ -13,8 +13,8 @@
 //! learnt as each camera's calibration error and taken out of its measurements and its eye's command.
 
 use crate::aim::upright_look;
-use crate::config::{BestConfig, FusionConfig};
-use gaze_common::geometry::{JointOrder, Rot, Vec3, rodrigues};
+use crate::config::{BestConfig, FusionConfig, QuickPhaseConfig};
+use gaze_common::geometry::{Axis, JointOrder, Rot, Vec3, rodrigues};
 use std::collections::VecDeque;
 
 /// The step of the finite differences that give each joint's rate from the state's, s: short, so that the
@@ -23,6 +23,10 @@ const SERVO_DERIVATIVE_STEP_S: f64 = 0.005;
 
 /// The highest frequency a joint's motion is predicted at, rad/s (10 Hz: the roll-off is below it).
 const MAX_PREDICTED_W: f64 = std::f64::consts::TAU * 10.0;
+
+/// An observation exposed this far past the newest IMU step cannot be placed on the estimator's time axis
+/// (the IMU is out): extrapolating the last rate over the gap would turn the state and learn a false bias.
+const MAX_OBSERVATION_AHEAD_S: f64 = 0.1;
 
 /// Standard gravity, m/s².
 pub const G: f64 = 9.80665;
@@ -97,8 +101,19 @@ pub struct Best {
     /// Each camera's calibration error as learnt: a rotation vector in its image axes (about y and z) that
     /// takes its measured line of sight onto where the pair's rays cross.
     calibration: [Vec3; 2],
-    /// Observations older than the history (dropped).
+    /// Observations older than the history or past the newest IMU step (dropped).
     pub stale_observations: u64,
+    /// Each joint's stop, rad (`FusionConfig::limit_deg`), and the quick phases' settings and amplitude.
+    limits: [f64; 3],
+    quick: QuickPhaseConfig,
+    quick_phase_rad: f64,
+    /// During a slow phase away from the target: the world point the eyes hold, head frame (carried by the
+    /// head's rotation as the anchor is, not corrected by vision: it is no target, only a place to look).
+    fixation: Option<Vec3>,
+    /// Data time until which the drives are still making the last quick phase, s.
+    quick_phase_until: f64,
+    /// Quick phases made, re-acquisitions included.
+    pub quick_phases: u64,
 }
 
 /// The start-up average of the gyro and the accelerometer, head still.
@@ -174,6 +189,14 @@ impl Best {
             rays: [None; 2],
             calibration: [Vec3::zeros(); 2],
             stale_observations: 0,
+            limits: cfg.limits_rad(),
+            quick: cfg.quick_phase.clone(),
+            quick_phase_rad: cfg
+                .quick_phase
+                .amplitude_rad(cfg.servo_max_speed_rad_s, cfg.servo_max_accel_rad_s2),
+            fixation: None,
+            quick_phase_until: f64::NEG_INFINITY,
+            quick_phases: 0,
         }
     }
 
@@ -187,7 +210,18 @@ impl Best {
     /// the drives last moved: the torsion observations that follow are applied as an average, not by
     /// `torsion_gain`, until their weight is down to it.
     pub fn seed(&mut self, eyes: &[Rot; 2], specific_force: Option<Vec3>) {
-        let p = eyes_crossing(self.eyes, eyes, self.depth);
+        self.seed_at(eyes, specific_force, self.depth);
+    }
+
+    /// After an IMU outage: the eyes were moved by vision alone, and the state (the target relative to the
+    /// head, the head's velocity and tilt) is as old as the outage. Starts again from where the eyes look,
+    /// at the range measured before, as `seed` does; the gyro bias is kept as it was.
+    pub fn resume(&mut self, eyes: &[Rot; 2], specific_force: Option<Vec3>) {
+        self.seed_at(eyes, specific_force, self.range());
+    }
+
+    fn seed_at(&mut self, eyes: &[Rot; 2], specific_force: Option<Vec3>, depth: f64) {
+        let p = eyes_crossing(self.eyes, eyes, depth);
         let gravity_up = specific_force
             .filter(|f| f.norm() > 0.5 * G && f.norm() < 1.5 * G)
             .map(|f| f.normalize());
@@ -210,6 +244,7 @@ impl Best {
         self.torsion_relearned = Some(0);
         self.rays = [None; 2];
         self.harmonic = Default::default();
+        self.fixation = None;
     }
 
     /// Holds the gyro bias (its integrators learn nothing) while `held`: after a seed, the first corrections
@@ -261,6 +296,9 @@ impl Best {
     pub fn step(&mut self, s: &ImuStep) -> [[f64; 3]; 2] {
         let still = self.startup.running(self.cfg.startup_s) && self.accumulate_startup(s);
         if !still {
+            self.fixation = self
+                .fixation
+                .map(|f| self.turned_about_neck(&self.state, f, s));
             self.state = self.propagate(&self.state, s);
         }
         self.history.push_back((*s, self.state));
@@ -296,8 +334,7 @@ impl Best {
         let a = s.acc - G * (rodrigues(&w, s.dt / 2.0).inverse() * x.up);
         let mut v = inv * (x.v + a * s.dt);
         let mut p = inv * (x.p - x.v * s.dt - 0.5 * a * s.dt * s.dt);
-        // The head turns about the neck: without the accelerometer, that still moves the IMU (lever arm).
-        let anchor = inv * (x.anchor - self.pivot) + self.pivot;
+        let anchor = self.turned_about_neck(x, x.anchor, s);
         let k = (s.dt / self.cfg.velocity_leak_s).min(1.0);
         if self.vision {
             // The range is measured by the pairs (`observe`); only its velocity, which no frame measures, leaks,
@@ -345,6 +382,13 @@ impl Best {
         }
     }
 
+    /// A world-fixed `point` (head frame) one step `s` later as the gyro alone sees it from state `x`: the
+    /// head turns about the neck, which moves the IMU too (the lever arm), and the accelerometer, which
+    /// drifts, is not trusted for it.
+    fn turned_about_neck(&self, x: &State, point: Vec3, s: &ImuStep) -> Vec3 {
+        rodrigues(&(s.gyr - x.bias), s.dt).inverse() * (point - self.pivot) + self.pivot
+    }
+
     /// The command: each joint's desired angle predicted to when the drive's loop takes the command
     /// (`predict::Harmonic`), through the loop's inverse (a 2nd-order loop θ = ωn²/(s² + 2ζωn s + ωn²) c is
     /// followed exactly by c = θ + (2ζ/ωn) θ' + θ''/ωn²), the derivatives those of the prediction. Where the
@@ -354,6 +398,7 @@ impl Best {
         // The command is held for a period: aim at the middle of it. A sample that came late is that much older
         // when its command is sent.
         let h = self.latency_s + s.delay + self.actuation_s + self.period_s / 2.0;
+        self.quick_phase(s, h);
         let d = SERVO_DERIVATIVE_STEP_S;
         let lag = self.servo_lag_s;
         let inv_w2 = (lag / (2.0 * self.servo_damping)).powi(2);
@@ -395,13 +440,82 @@ impl Best {
         limits.min(phase).min(1.0)
     }
 
+    /// Quick phases and the way back to the target (`QuickPhaseConfig`), decided on where the joints will be
+    /// when this step's command arrives (`h` on). Where looking at the target or the fixation would bring a
+    /// yaw or pitch joint within `stop_margin_deg` of its stop, the gaze turns by the quick phase's amplitude
+    /// towards the centre and holds the world point there; once looking at the target leaves every joint
+    /// `reacquire_margin_deg` further inside, it goes back to the target, a quick phase at a time. Each one
+    /// starts the predictors afresh (a jump is no oscillation) and waits for the drives to make it.
+    fn quick_phase(&mut self, s: &ImuStep, h: f64) {
+        if s.t < self.quick_phase_until {
+            return;
+        }
+        let stop = self.quick.stop_margin_deg.to_radians();
+        let reacquire = stop + self.quick.reacquire_margin_deg.to_radians();
+        let target = self.state.p;
+        let look = self.fixation.unwrap_or(target);
+        let amplitude = self.quick_phase_rad;
+        let fixation = if let Some((j, angle)) = self.nearest_stop(s, h, look, stop) {
+            Some(self.turn_gaze(look, j, -amplitude.copysign(angle)))
+        } else if let Some(f) = self.fixation
+            && self.nearest_stop(s, h, target, reacquire).is_none()
+        {
+            let mid = self.midpoint();
+            let (from, to) = (f - mid, target - mid);
+            let angle = from.angle(&to);
+            (angle > amplitude).then(|| {
+                let axis = nalgebra::Unit::new_normalize(from.cross(&to));
+                let share = amplitude / angle;
+                let range = from.norm() + share * (to.norm() - from.norm());
+                mid + range * (Rot::from_axis_angle(&axis, amplitude) * from.normalize())
+            })
+        } else {
+            return;
+        };
+        self.fixation = fixation;
+        self.harmonic = Default::default();
+        self.quick_phase_until = s.t + self.quick.duration_s + h;
+        self.quick_phases += 1;
+    }
+
+    /// Of the yaw and pitch joints of both eyes looking at `point` (head frame) `h` on, the one furthest past
+    /// `margin` inside its stop, with its angle (torsion, about the line of sight, holds the image upright and
+    /// only turns with the head's roll: it is clamped, not reset).
+    fn nearest_stop(&self, s: &ImuStep, h: f64, point: Vec3, margin: f64) -> Option<(usize, f64)> {
+        let axes = self.order.axes();
+        self.look_angles(s, h, point)
+            .iter()
+            .flat_map(|eye| eye.iter().copied().enumerate())
+            .filter(|&(j, a)| axes[j] != Axis::X && a.abs() > self.limits[j] - margin)
+            .max_by(|(i, a), (j, b)| {
+                (a.abs() - self.limits[*i]).total_cmp(&(b.abs() - self.limits[*j]))
+            })
+    }
+
+    /// `point` (head frame) as seen from the eyes' midpoint after joint `j` of the gaze turns by `delta`, rad.
+    fn turn_gaze(&self, point: Vec3, j: usize, delta: f64) -> Vec3 {
+        let mid = self.midpoint();
+        let d = point - mid;
+        let mut angles = self
+            .order
+            .decompose(&upright_look(&d, &self.state.up))
+            .angles;
+        angles[j] += delta;
+        mid + d.norm() * (self.order.compose(angles) * Vec3::x())
+    }
+
     /// The eye angles for the state moved `h` on at the step's rates (the predictor works in joint space).
     fn angles_at(&self, s: &ImuStep, h: f64) -> [[f64; 3]; 2] {
+        self.look_angles(s, h, self.fixation.unwrap_or(self.state.p))
+    }
+
+    /// The eye angles that look at `point` (head frame now) `h` on, the head moving at the step's rates.
+    fn look_angles(&self, s: &ImuStep, h: f64, point: Vec3) -> [[f64; 3]; 2] {
         let x = &self.state;
         let w = s.gyr - x.bias;
         let a = s.acc - G * x.up;
         let inv = Rot::new(w * h).inverse();
-        let p = inv * (x.p - x.v * h - 0.5 * a * h * h);
+        let p = inv * (point - x.v * h - 0.5 * a * h * h);
         let up = inv * x.up;
         std::array::from_fn(|e| {
             // The camera sees the target centred when its eye looks off by its calibration error.
@@ -418,6 +532,10 @@ impl Best {
             self.stale_observations += 1;
             return;
         };
+        if t - self.history[k].0.t > MAX_OBSERVATION_AHEAD_S {
+            self.stale_observations += 1;
+            return;
+        }
         // The state at exposure: from the last step before it, over the part of the next step before `t`.
         let base = self.history[k].1;
         // (Past the newest step, extrapolate with its rates.)
@@ -504,7 +622,8 @@ impl Best {
                 }
             };
             x.up = Rot::from_axis_angle(&nalgebra::Unit::new_unchecked(axis), gain * roll) * x.up;
-            if self.vision && !self.bias_held {
+            // (Not while the torsion is relearnt after a seed: those innovations are of the seed's pose.)
+            if self.vision && !self.bias_held && self.torsion_relearned.is_none() {
                 // A bias b turns the estimate by −b·t against the truth: the measurement appears turned by +b·t.
                 x.bias += c.bias_gain * c.frame_period_s * roll * axis;
             }
@@ -666,6 +785,73 @@ mod tests {
         assert_eq!(b.gyro_bias(), Vec3::zeros(), "nothing learnt");
         let turned = (p0.y.atan2(p0.x) - b.state.p.y.atan2(b.state.p.x)).abs();
         assert!((turned - w * dt).abs() < 1e-9, "{turned} rad");
+    }
+
+    /// A head that yaws 180° at 30°/s and back, far past the eyes' ±30°: the eyes never reach a stop; between
+    /// quick phases they hold their gaze still in the world (the slow phase), each quick phase turns it by at
+    /// most its amplitude, and once the head is back the eyes look at the target again.
+    #[test]
+    fn the_eyes_make_quick_phases_at_the_stops_and_come_back_to_the_target() {
+        let cfg = config();
+        let mut b = Best::new(&cfg);
+        b.set_vision(false);
+        let dt = cfg.imu_period_s;
+        let rate = 30f64.to_radians();
+        let (limit, amplitude) = (cfg.limits_rad()[0], b.quick_phase_rad);
+        let (mut head, mut last_gaze, mut last_count, mut since) = (0.0, None, 0, 0.0);
+        for k in 1..=900 {
+            // 6 s one way, 6 s back, 3 s still.
+            let w = match k {
+                ..=360 => rate,
+                361..=720 => -rate,
+                _ => 0.0,
+            };
+            let cmd = b.step(&ImuStep {
+                t: f64::from(k) * dt,
+                dt,
+                delay: 0.0,
+                gyr: Vec3::new(0.0, 0.0, w),
+                acc: Vec3::new(0.0, 0.0, G),
+            });
+            head += w * dt;
+            let eye_yaw = cmd[0][0];
+            assert!(
+                eye_yaw.abs() < limit - 0.5f64.to_radians(),
+                "step {k}: {eye_yaw}"
+            );
+            // Where the left eye looks in the world, its yaw in the head plus the head's.
+            let gaze = head + eye_yaw;
+            // (The lead overshoots where the head's rate steps, as any prediction does: not a slow phase's fault.)
+            let steady = b.quick_phases == last_count && !matches!(k, 361 | 721);
+            since = if steady { since + dt } else { 0.0 };
+            if let Some(g) = last_gaze {
+                let moved: f64 = gaze - g;
+                if since > 0.2 {
+                    assert!(
+                        moved.abs() < 0.05f64.to_radians(),
+                        "step {k}: slow phase moved {moved}"
+                    );
+                }
+                assert!(moved.abs() < amplitude + 0.02, "step {k}: jumped {moved}");
+            }
+            (last_gaze, last_count) = (Some(gaze), b.quick_phases);
+        }
+        // 180° at 80 % of 12° per quick phase, out and back.
+        assert!(b.quick_phases >= 20, "{} quick phases", b.quick_phases);
+        assert!(b.fixation.is_none(), "the target is re-acquired");
+        let ahead = b.step(&ImuStep {
+            t: 901.0 * dt,
+            dt,
+            delay: 0.0,
+            gyr: Vec3::zeros(),
+            acc: Vec3::new(0.0, 0.0, G),
+        });
+        let want = upright_look(&(cfg.initial_target() - cfg.eye_offset(0)), &Vec3::z());
+        let want = cfg.joint_order.decompose(&want).angles;
+        assert!(
+            (ahead[0][0] - want[0]).abs() < 0.2f64.to_radians(),
+            "{ahead:?} {want:?}"
+        );
     }
 
     #[test]

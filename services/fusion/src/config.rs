@@ -36,6 +36,37 @@ pub struct FusionConfig {
     pub best: BestConfig,
     pub takeover: TakeoverConfig,
     pub vision: VisionConfig,
+    pub quick_phase: QuickPhaseConfig,
+}
+
+/// `best`'s quick phases (vestibular nystagmus): when holding the gaze would drive a yaw or pitch joint into
+/// its stop, a fast movement re-centres it and the gaze holds a point of the world there; the target is
+/// re-acquired once it is back within reach.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct QuickPhaseConfig {
+    /// A quick phase starts when a joint's predicted angle comes this close to its stop, degrees.
+    pub stop_margin_deg: f64,
+    /// Each quick phase is as long as the drives at their speed and acceleration limits cover in this time
+    /// (its amplitude follows from it), s.
+    pub duration_s: f64,
+    /// The target is re-acquired once looking at it leaves every joint this much further from its stop than
+    /// `stop_margin_deg`, degrees (so that the gaze does not hop between the target and the stop).
+    pub reacquire_margin_deg: f64,
+}
+
+impl QuickPhaseConfig {
+    /// The amplitude of a quick phase: 80 % of what a drive at `max_speed` (rad/s) and `max_accel` (rad/s²)
+    /// covers from rest to rest in `duration_s` (the slow phase goes on under it), rad.
+    pub fn amplitude_rad(&self, max_speed: f64, max_accel: f64) -> f64 {
+        let t = self.duration_s;
+        let reach = if t * max_accel > 2.0 * max_speed {
+            max_speed * (t - max_speed / max_accel)
+        } else {
+            max_accel * (t / 2.0).powi(2)
+        };
+        0.8 * reach
+    }
 }
 
 /// When vision stops counting though the tracker still publishes.
@@ -164,6 +195,14 @@ impl Validate for FusionConfig {
             1000,
         )
         .map_err(|e| e.within("vision"))?;
+        let q = &self.quick_phase;
+        for (k, v, lo, hi) in [
+            ("stop_margin_deg", q.stop_margin_deg, 0.0, 20.0),
+            ("duration_s", q.duration_s, 0.01, 1.0),
+            ("reacquire_margin_deg", q.reacquire_margin_deg, 0.0, 20.0),
+        ] {
+            in_range(k, v, lo, hi).map_err(|e| e.within("quick_phase"))?;
+        }
         let b = &self.best;
         let checks = [
             ("history_s", b.history_s, 0.05, 5.0),
@@ -279,8 +318,8 @@ mod tests {
             ),
             // An array of the wrong length.
             (
-                "limit_deg = [35.0, 30.0, 25.0]",
-                "limit_deg = [35.0, 30.0]",
+                "limit_deg = [30.0, 30.0, 20.0]",
+                "limit_deg = [30.0, 30.0]",
                 "limit_deg",
                 "expected an array of length 3",
             ),

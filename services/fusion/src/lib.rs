@@ -120,6 +120,10 @@ pub struct FusionCounters {
     pub commands_held_invalid: u64,
     /// Times the target was lost: `lost_after_frames` frames with no camera finding it.
     pub target_losses: u64,
+    /// `best`'s quick phases at the gimbal's stops (`[quick_phase]`), re-acquisitions included.
+    pub quick_phases: u64,
+    /// IMU outages after which `best` started again from where vision had moved the eyes.
+    pub imu_resumes: u64,
 }
 
 /// Observations that wait for the encoder reading of their exposure: four frames of both cameras (0.27 s at
@@ -137,6 +141,10 @@ pub struct Fusion {
     latency_s: f64,
     limits: [f64; 3],
     imu_ok: bool,
+    /// The IMU went out (`set_inputs`) after the law had run on it: its next sample resumes `best` from the
+    /// eyes' pose (`Best::resume`).
+    imu_out: bool,
+    imu_seen: bool,
     vision_ok: bool,
     /// Frames that lose the target (`[vision] lost_after_frames`).
     lost_after_frames: u32,
@@ -182,6 +190,8 @@ impl Fusion {
             latency_s: cfg.imu_latency_s,
             limits: cfg.limits_rad(),
             imu_ok: true,
+            imu_out: false,
+            imu_seen: false,
             vision_ok: true,
             lost_after_frames: cfg.vision.lost_after_frames,
             unseen: [0; 2],
@@ -217,6 +227,7 @@ impl Fusion {
     pub fn counters(&self) -> FusionCounters {
         FusionCounters {
             observations_stale: self.best.stale_observations + self.observations_waited_out,
+            quick_phases: self.best.quick_phases,
             ..self.counters
         }
     }
@@ -255,6 +266,7 @@ impl Fusion {
     }
 
     pub fn set_inputs(&mut self, imu_ok: bool, vision_ok: bool) {
+        self.imu_out |= self.imu_seen && self.imu_ok && !imu_ok;
         self.imu_ok = imu_ok;
         self.vision_ok = vision_ok;
         self.best
@@ -296,6 +308,13 @@ impl Fusion {
             self.counters.imu_rejected += 1;
             return self.hold_or_okr(imu.t_ns, imu.seq);
         };
+        self.imu_seen = true;
+        if self.imu_ok && std::mem::take(&mut self.imu_out) {
+            // Vision alone moved the eyes while the IMU was out; the state is as old as the outage.
+            let eyes = self.last.map(|a| self.order.compose(a));
+            self.best.resume(&eyes, Some(Vec3::from(imu.acc)));
+            self.counters.imu_resumes += 1;
+        }
         let dt = time.dt;
         let step = ImuStep {
             t: time.t_ns as f64 * 1e-9 - self.latency_s,
@@ -555,6 +574,61 @@ mod tests {
             okr.observe(&frame(0, false, k));
         }
         assert_eq!(okr.mode(), Mode::Hold);
+    }
+
+    /// An IMU outage: the frames that come meanwhile are newer than any IMU step and are not applied to the
+    /// inertial state (that would carry the last rate over the gap); the eyes move by vision alone (OKR), and
+    /// the first sample after it starts `best` again from where they are, its gyro bias as it was.
+    #[test]
+    fn after_an_imu_outage_best_starts_again_from_the_eyes_with_its_bias() {
+        let cfg = config();
+        let dt = cfg.imu_period_s;
+        let mut f = Fusion::new(&cfg, Scheme::Best);
+        let gyr = Vec3::new(0.0, 0.0, 10f64.to_radians());
+        let up = Vec3::new(0.0, 0.0, best::G);
+        for k in 1..=120 {
+            f.step_imu(&sample(k, dt, gyr, up));
+        }
+        let before = f.gyro_bias();
+        let held = f.step_imu(&sample(121, dt, gyr, up)).eyes;
+        f.set_inputs(false, true);
+        assert_eq!(f.mode(), Mode::OkrOnly);
+        let stale = f.counters().observations_stale;
+        // One second without the IMU; both cameras keep finding the target.
+        let mut okr = held;
+        for k in 122..=181 {
+            let t_ns = sample(k, dt, gyr, up).t_ns;
+            for camera in [0, 1] {
+                f.observe(&TargetObs {
+                    direction: [0.01, 0.0, 0.0],
+                    ..frame(camera, true, t_ns)
+                });
+            }
+            okr = f.step_without_imu(t_ns).eyes;
+        }
+        assert!(
+            f.counters().observations_stale >= stale + 100,
+            "not applied to the state"
+        );
+        f.set_inputs(true, true);
+        let resumed = f.step_imu(&sample(182, dt, gyr, up)).eyes;
+        assert_eq!(f.counters().imu_resumes, 1);
+        assert_eq!(f.gyro_bias(), before);
+        // From where vision left the eyes, not where the state of a second ago would have them (20° apart).
+        for e in 0..2 {
+            let (from_okr, from_held) = (
+                (resumed[e].angles[0] - okr[e].angles[0]).abs(),
+                (resumed[e].angles[0] - held[e].angles[0]).abs(),
+            );
+            assert!(
+                from_okr < 1.5f64.to_radians(),
+                "eye {e}: {from_okr} rad from the OKR's"
+            );
+            assert!(
+                from_held > 5f64.to_radians(),
+                "eye {e}: {from_held} rad from the held"
+            );
+        }
     }
 
     /// One camera that still finds the target keeps vision (the other may have it at its image's edge); a

@@ -16,9 +16,10 @@ pub struct Harmonic {
     excursion2: f64,
     rate2: f64,
     started: bool,
-    /// How long it has averaged, s: until a window is full its frequency says nothing (a law started under
-    /// motion, a restart, would otherwise read its first steps' excursion as a fast oscillation and hold the
-    /// eyes), and the prediction is a constant rate's.
+    /// How long it has averaged, s: until its window is full, its frequency counts only once it has seen a
+    /// whole period at it (a law started under motion, a restart, would otherwise read its first steps'
+    /// excursion from where it started as a fast oscillation and hold the eyes: that reading is ω ≈ √3/t,
+    /// always more than t per period), and the prediction is a constant rate's.
     elapsed: f64,
     window_s: f64,
 }
@@ -63,12 +64,16 @@ impl Harmonic {
     }
 
     /// The frequency of the joint's motion as its rate and excursion say, rad/s, within `[0, max]`; 0 until a
-    /// window is full.
+    /// window is full or a period at it has been seen.
     pub fn frequency(&self, max: f64) -> f64 {
-        if self.elapsed < self.window_s || self.excursion2 <= 0.0 {
+        if self.excursion2 <= 0.0 {
             return 0.0;
         }
-        (self.rate2 / self.excursion2).sqrt().min(max)
+        let w = (self.rate2 / self.excursion2).sqrt().min(max);
+        if self.elapsed < self.window_s && self.elapsed * w < std::f64::consts::TAU {
+            return 0.0;
+        }
+        w
     }
 
     /// The joint `tau` ahead of `angle`, `rate` (now), at the estimated frequency (at most `max_w`).

@@ -214,6 +214,8 @@ where
                 ),
                 (counter::STARTED_FROM_MOTOR, u64::from(from_motor)),
                 (counter::TARGET_LOSSES, self.fusion.counters().target_losses),
+                (counter::QUICK_PHASES, self.fusion.counters().quick_phases),
+                (counter::IMU_RESUMES, self.fusion.counters().imu_resumes),
                 (
                     counter::TARGET_RANGE_MM,
                     (self.fusion.target_range() * 1e3).round() as u64,

@@ -1,13 +1,15 @@
 //! What the flush and sync policy costs the writer thread: one second of a running set's records (60 Hz
 //! IMU, commands, motor states and truth, 15 Hz observations, 7 heartbeating processes, 2 frames/s per
 //! camera) written, then flushed (chunk closed, loss counts, handed to the kernel), and every fifth second
-//! synced, as `writer::run` does with the defaults. Prints per-second figures; not a test.
+//! synced, as `writer::run` does with the defaults, with the transforms of config/view.toml's frames as the
+//! set's recorder writes them. Prints per-second figures; not a test.
 //!
 //! `cargo run --release -p gaze-recorder --example durability_cost [DIR] [SECONDS]` (default: the temp
 //! dir, 30 s of records).
 
 use gaze_common::health::Heartbeat;
 use gaze_common::msg::*;
+use gaze_present::frames::FramesOfView;
 use gaze_recorder::channel::{Channel, Record};
 use gaze_recorder::loss::LossCounters;
 use gaze_recorder::writer::McapSink;
@@ -99,7 +101,11 @@ fn main() {
     let dir = args.next().map_or_else(std::env::temp_dir, Into::into);
     let seconds: u64 = args.next().map_or(30, |s| s.parse().expect("SECONDS"));
     let path = dir.join(format!("durability-cost-{}.mcap", std::process::id()));
-    let (mut sink, path) = McapSink::create(&path, &BTreeMap::new()).unwrap();
+    let view = concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/view.toml");
+    let frames = gaze_common::config::load::<FramesOfView>(view.as_ref())
+        .unwrap()
+        .frames;
+    let (mut sink, path) = McapSink::create(&path, &BTreeMap::new(), Some(frames)).unwrap();
     let loss = LossCounters::new();
     let (mut writes, mut flushes, mut syncs) = (Vec::new(), Vec::new(), Vec::new());
     let mut records = 0;
@@ -127,10 +133,20 @@ fn main() {
     sink.finish(&loss.snapshot()).unwrap();
     let size = std::fs::metadata(&path).unwrap().len();
     println!(
-        "{seconds} s of records ({records}, {:.1} MB) in {}",
+        "{seconds} s of records ({records}, {:.1} MB, {:.0} kB/s) in {}",
         size as f64 / 1e6,
+        size as f64 / 1e3 / seconds as f64,
         path.display()
     );
+    let bytes = std::fs::read(&path).unwrap();
+    let mut per_topic: BTreeMap<String, usize> = BTreeMap::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        *per_topic.entry(m.channel.topic.clone()).or_default() += m.data.len();
+    }
+    for (topic, n) in per_topic {
+        println!("{topic:28} {:8.1} kB/s", n as f64 / 1e3 / seconds as f64);
+    }
     summary("write 1 s of records", writes);
     summary("flush (every 1 s)", flushes.clone());
     summary("sync_data (every 5 s)", syncs.clone());

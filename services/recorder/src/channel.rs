@@ -5,13 +5,13 @@
 //! from what `Record::to_json` writes. Non-finite floats (a NaN from a faulty IMU) are written as `null`:
 //! JSON has no NaN.
 //!
-//! Camera frames go on `foxglove.RawImage` channels (JSON, pixels base64): Foxglove's Image panel decodes
-//! `yuyv` RawImages itself, so the frames show as pictures, not as a byte dump; the alternative,
-//! CompressedImage, would mean encoding JPEG on the recorder.
+//! Camera frames are not JSON: they go, as every Foxglove channel of the file does, through
+//! `gaze_present` (`Record::present`), as protobuf `foxglove.RawImage` on the camera's topic, exactly as the
+//! live view serves them.
 
-use base64::Engine;
 use gaze_common::msg::*;
 use gaze_common::topics::{CAMERA, Message};
+use gaze_present::{Presenter, Sink};
 use serde_json::{Map, Value, json};
 
 /// Generates `Channel` (one per message topic of the catalogue, then the two cameras) and `Record` (one
@@ -39,7 +39,7 @@ macro_rules! channels {
                 }
             }
 
-            /// The schema name viewers key on.
+            /// The schema name viewers key on (the cameras': `gaze_present::Topic::Image`).
             pub fn schema_name(self) -> &'static str {
                 match self {
                     $(Channel::$variant => <$ty as Message>::SCHEMA,)*
@@ -50,7 +50,7 @@ macro_rules! channels {
             /// The JSON of a default message (`None` for the cameras), from which the schema is derived.
             fn example(self) -> Option<Value> {
                 match self {
-                    $(Channel::$variant => Some(Record::$variant($ty::default()).to_json()),)*
+                    $(Channel::$variant => Record::$variant($ty::default()).to_json(),)*
                     Channel::CameraLeft | Channel::CameraRight => None,
                 }
             }
@@ -99,12 +99,11 @@ macro_rules! channels {
                 }
             }
 
-            /// The message's JSON (its serde form; a non-finite float becomes `null`), or a frame's
-            /// `foxglove.RawImage`.
-            pub fn to_json(&self) -> Value {
+            /// The message's JSON (its serde form; a non-finite float becomes `null`); `None` for a frame.
+            pub fn to_json(&self) -> Option<Value> {
                 match self {
-                    $(Record::$variant(m) => serde_json::to_value(m).expect("messages serialize to JSON"),)*
-                    Record::Frame { eye, header, pixels } => raw_image_json(*eye, header, pixels),
+                    $(Record::$variant(m) => Some(serde_json::to_value(m).expect("messages serialize to JSON")),)*
+                    Record::Frame { .. } => None,
                 }
             }
         }
@@ -121,6 +120,41 @@ impl Record {
             Record::Health(h) => u64::from(h.pid),
             Record::Target(t) => u64::from(t.tracker_id),
             _ => 0,
+        }
+    }
+}
+
+impl Record {
+    /// Hands the record to the presentation of the set in Foxglove's schemas (`gaze_present`): a frame's
+    /// image is `pixels`, the others are its own (a frame's size is kept either way).
+    pub fn present<S: Sink>(&self, p: &mut Presenter, sink: &mut S) -> Result<(), S::Error> {
+        match self {
+            Record::Target(o) => p.target(o, sink),
+            Record::EyeCommand(c) => p.eye_command(c, sink),
+            Record::MotorState(m) => p.motor_state(m, sink),
+            Record::Truth(t) => p.truth(t, sink),
+            Record::Health(h) => {
+                p.health(h);
+                Ok(())
+            }
+            Record::ActiveTracker(a) => {
+                p.active_tracker(a);
+                Ok(())
+            }
+            Record::Frame {
+                eye,
+                header,
+                pixels,
+            } => {
+                if !p.frame(*eye, header, Some(pixels), sink)? {
+                    tracing::debug!(
+                        fourcc = header.fourcc,
+                        "a frame Foxglove cannot show: not recorded"
+                    );
+                }
+                Ok(())
+            }
+            _ => Ok(()),
         }
     }
 }
@@ -150,12 +184,9 @@ impl Channel {
         matches!(self, Channel::CameraLeft | Channel::CameraRight)
     }
 
-    /// The JSON schema of this channel's messages.
-    pub fn schema(self) -> Value {
-        let Some(example) = self.example() else {
-            return raw_image_schema();
-        };
-        let mut schema = schema_of(&example);
+    /// The JSON schema of this channel's messages; `None` for the cameras (protobuf: `Record::present`).
+    pub fn schema(self) -> Option<Value> {
+        let mut schema = schema_of(&self.example()?);
         if self == Channel::MotorState {
             // Null for a cycle that put no command on the wire (`MotorState::wire_to_wire_ns`).
             schema["properties"]["wire_to_wire_us"] = json!({"type": ["number", "null"]});
@@ -166,54 +197,8 @@ impl Channel {
                 json!({"type": "object", "additionalProperties": {"type": "integer"}});
         }
         schema["title"] = json!(self.schema_name());
-        schema
+        Some(schema)
     }
-}
-
-/// The `foxglove.RawImage` encoding of a V4L2 fourcc, if the viewer can show it.
-pub fn raw_image_encoding(fourcc: u32) -> Option<&'static str> {
-    match &fourcc.to_le_bytes() {
-        b"YUYV" => Some("yuyv"),
-        b"UYVY" => Some("uyvy"),
-        b"RGB3" => Some("rgb8"),
-        b"BGR3" => Some("bgr8"),
-        b"GREY" => Some("mono8"),
-        _ => None,
-    }
-}
-
-fn raw_image_json(eye: Eye, h: &FrameHeader, pixels: &[u8]) -> Value {
-    json!({
-        "timestamp": {"sec": h.t_ns / 1_000_000_000, "nsec": h.t_ns % 1_000_000_000},
-        "frame_id": CAMERA[eye.index()].name,
-        "width": h.width,
-        "height": h.height,
-        "encoding": raw_image_encoding(h.fourcc).unwrap_or("unknown"),
-        "step": h.stride,
-        "data": base64::engine::general_purpose::STANDARD.encode(pixels),
-    })
-}
-
-/// Foxglove's published JSON schema for `foxglove.RawImage`.
-fn raw_image_schema() -> Value {
-    json!({
-        "title": "foxglove.RawImage",
-        "description": "A raw image",
-        "type": "object",
-        "properties": {
-            "timestamp": {
-                "type": "object", "title": "time",
-                "properties": {"sec": {"type": "integer", "minimum": 0},
-                               "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}
-            },
-            "frame_id": {"type": "string"},
-            "width": {"type": "integer", "minimum": 0},
-            "height": {"type": "integer", "minimum": 0},
-            "encoding": {"type": "string"},
-            "step": {"type": "integer", "minimum": 0},
-            "data": {"type": "string", "contentEncoding": "base64"}
-        }
-    })
 }
 
 /// A JSON schema that the given value (and every message of the same shape) satisfies.
@@ -250,18 +235,18 @@ mod tests {
         assert_eq!(topics.len(), Channel::ALL.len());
         for c in Channel::ALL {
             assert_eq!(Channel::from_topic(&c.topic()), Some(c));
-            let s = c.schema();
+            let Some(s) = c.schema() else {
+                assert!(c.is_camera(), "{c:?}");
+                continue;
+            };
             assert_eq!(s["type"], "object", "{c:?}");
-            assert!(
-                s["properties"]["t_ns"].is_object() || c.is_camera(),
-                "{c:?}"
-            );
+            assert!(s["properties"]["t_ns"].is_object(), "{c:?}");
         }
     }
 
     #[test]
     fn schema_types_follow_the_fields() {
-        let s = Channel::MotorState.schema();
+        let s = Channel::MotorState.schema().unwrap();
         assert_eq!(s["properties"]["written_ns"]["type"], "integer");
         assert_eq!(s["properties"]["write_start_ns"]["type"], "integer");
         assert_eq!(s["properties"]["command_bytes"]["type"], "integer");
@@ -274,9 +259,9 @@ mod tests {
             s["properties"]["joints"]["items"]["properties"]["angle"]["type"],
             "number"
         );
-        let t = Channel::Target.schema();
+        let t = Channel::Target.schema().unwrap();
         assert_eq!(t["properties"]["found"]["type"], "boolean");
-        let h = Channel::Health.schema();
+        let h = Channel::Health.schema().unwrap();
         assert_eq!(h["properties"]["name"]["type"], "string");
         assert_eq!(
             h["properties"]["counters"]["additionalProperties"]["type"],
@@ -290,13 +275,16 @@ mod tests {
             mode: Mode::VorOnly as u32,
             ..Default::default()
         };
-        assert_eq!(Record::EyeCommand(cmd).to_json()["mode_name"], "vor-only");
+        assert_eq!(
+            Record::EyeCommand(cmd).to_json().unwrap()["mode_name"],
+            "vor-only"
+        );
         let h = gaze_common::health::Heartbeat::new("motor").beat(
             ProcState::Degraded,
             0,
             &[("stale", 3)],
         );
-        let j = Record::Health(h).to_json();
+        let j = Record::Health(h).to_json().unwrap();
         assert_eq!(j["name"], "motor");
         assert_eq!(j["state_name"], "degraded");
         assert_eq!(j["counters"]["stale"], 3);
@@ -308,7 +296,7 @@ mod tests {
             command_bytes: 50,
             ..Default::default()
         };
-        let j = Record::MotorState(m).to_json();
+        let j = Record::MotorState(m).to_json().unwrap();
         assert_eq!(j["wire_to_wire_us"], 150.0);
         assert_eq!(j["write_start_ns"], 2_000);
         assert_eq!(
@@ -321,37 +309,61 @@ mod tests {
             write_start_ns: 0,
             ..m
         };
-        assert!(Record::MotorState(reads_only).to_json()["wire_to_wire_us"].is_null());
+        assert!(Record::MotorState(reads_only).to_json().unwrap()["wire_to_wire_us"].is_null());
         let held = MotorState {
             outcome: motor_outcome::STALE_HELD,
             ..m
         };
-        assert!(Record::MotorState(held).to_json()["wire_to_wire_us"].is_null());
+        assert!(Record::MotorState(held).to_json().unwrap()["wire_to_wire_us"].is_null());
+    }
+
+    /// What `Record::present` hands on, by topic.
+    #[derive(Default)]
+    struct Presented(Vec<(gaze_present::Topic, Vec<u8>, u64)>);
+
+    impl Sink for Presented {
+        type Error = std::convert::Infallible;
+        fn wants(&self, _: gaze_present::Topic) -> bool {
+            true
+        }
+        fn log(&mut self, t: gaze_present::Topic, m: &[u8], t_ns: u64) -> Result<(), Self::Error> {
+            self.0.push((t, m.to_vec(), t_ns));
+            Ok(())
+        }
     }
 
     #[test]
-    fn frames_are_foxglove_raw_images() {
+    fn frames_are_no_json_but_foxglove_raw_images_on_the_cameras_topic() {
+        use foxglove::Decode;
         let header = FrameHeader {
             seq: 4,
             t_ns: 2_500_000_001,
-            width: 2,
-            height: 1,
-            stride: 4,
-            fourcc: FOURCC_YUYV,
-            bytes_used: 4,
-            ..Default::default()
+            ..FrameHeader::yuyv(2, 1)
         };
         let r = Record::Frame {
             eye: Eye::Right,
             header,
             pixels: vec![1, 2, 3, 4],
         };
-        let j = r.to_json();
-        assert_eq!(j["encoding"], "yuyv");
-        assert_eq!(j["timestamp"]["sec"], 2);
-        assert_eq!(j["timestamp"]["nsec"], 500_000_001);
-        assert_eq!(j["data"], "AQIDBA==");
+        assert_eq!(r.to_json(), None);
         assert_eq!(r.channel(), Channel::CameraRight);
-        assert_eq!(raw_image_encoding(FOURCC_MJPG), None);
+        let mut out = Presented::default();
+        r.present(&mut Presenter::new(None), &mut out).unwrap();
+        let [(topic, bytes, t_ns)] = &out.0[..] else {
+            panic!("{} messages", out.0.len());
+        };
+        assert_eq!(topic.name(), Channel::CameraRight.topic());
+        assert_eq!(*t_ns, header.t_ns);
+        let img = foxglove::messages::RawImage::decode(&bytes[..]).unwrap();
+        assert_eq!(
+            (img.encoding.as_str(), &img.data[..]),
+            ("yuyv", &[1, 2, 3, 4][..])
+        );
+        // A command is JSON and presents nothing beyond its mode.
+        let cmd = Record::EyeCommand(EyeCommand::default());
+        let mut out = Presented::default();
+        cmd.present(&mut Presenter::new(None), &mut out).unwrap();
+        assert_eq!(out.0.len(), 1);
+        assert_eq!(out.0[0].0, gaze_present::Topic::Mode);
     }
 }

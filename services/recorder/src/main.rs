@@ -5,6 +5,7 @@
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 use gaze_common::bus::Instance;
+use gaze_present::frames::FramesOfView;
 use gaze_recorder::recorder::{RecordOptions, record};
 use gaze_recorder::report::{StabilizationSpec, write_report};
 use gaze_recorder::summary;
@@ -81,6 +82,10 @@ struct RecordArgs {
     /// Records the writer may fall behind by before the recorder drops (and counts) them.
     #[arg(long, default_value_t = 4096)]
     queue: usize,
+    /// The live view's config (config/view.toml), whose `[frames]` give the transforms on /tf, as the view
+    /// serves them (without it the recording has no /tf).
+    #[arg(long)]
+    view_config: Option<PathBuf>,
     /// A record is handed to the kernel (its chunk closed) at most this long after it is written: what a
     /// kill -9 can lose.
     #[arg(long, default_value_t = 1000)]
@@ -151,10 +156,15 @@ fn run_record(args: RecordArgs) -> anyhow::Result<()> {
             .map_or(0, |d| d.as_secs());
         PathBuf::from(format!("runs/{}/recording-{secs}.mcap", instance.name()))
     });
+    let frames = args
+        .view_config
+        .map(|file| gaze_common::config::load::<FramesOfView>(&file).map(|v| v.frames))
+        .transpose()?;
     let opts = RecordOptions {
         out: out.clone(),
         frame_hz: args.frame_hz,
         queue_capacity: args.queue,
+        frames,
         durability: Durability {
             flush_every: Duration::from_millis(args.flush_ms),
             sync_every: Duration::from_millis(args.sync_ms),

@@ -10,6 +10,7 @@
 use crate::channel::Channel;
 use crate::loss::{self, ChannelLoss};
 use crate::writer::{GAZE_METADATA, RUN, START_NS};
+use gaze_present::Topic;
 use mcap::records::Record;
 use serde_json::Value;
 use std::borrow::Cow;
@@ -102,7 +103,8 @@ pub struct FileContents {
     pub run: Option<String>,
     /// When the recorder started it (CLOCK_MONOTONIC ns).
     pub start_ns: Option<u64>,
-    /// Every topic's messages (another tool's channels and the cameras too).
+    /// Every topic's messages (another tool's channels and the cameras too), but those derived for
+    /// Foxglove (`is_derived`).
     pub channels: BTreeMap<String, ChannelStats>,
     /// In file order.
     pub messages: Vec<Message>,
@@ -211,6 +213,9 @@ impl FileContents {
                             header.sequence,
                             header.channel_id,
                         ))?;
+                if is_derived(&channel.topic) {
+                    return Ok(true);
+                }
                 let key = (header.log_time, header.sequence);
                 let first_of_topic = !self.last.contains_key(&channel.topic);
                 self.last.insert(channel.topic.clone(), key);
@@ -246,6 +251,12 @@ impl FileContents {
         }
         Ok(true)
     }
+}
+
+/// A topic the recorder derives from the others for Foxglove (`gaze_present`: annotations, transforms,
+/// metrics), which is not what the set published: the report neither counts nor reads it.
+fn is_derived(topic: &str) -> bool {
+    Channel::from_topic(topic).is_none() && Topic::ALL.iter().any(|t| t.name() == topic)
 }
 
 fn run_and_start(m: &mcap::records::Metadata) -> (Option<String>, Option<u64>) {
@@ -404,7 +415,7 @@ mod tests {
             (RUN.to_string(), run.to_string()),
             (START_NS.to_string(), start_ns.to_string()),
         ]);
-        let (mut sink, at) = McapSink::create(path, &meta).unwrap();
+        let (mut sink, at) = McapSink::create(path, &meta, None).unwrap();
         assert_eq!(at, path);
         let loss = LossCounters::new();
         loss.add_gaps(Channel::Imu, 7);
@@ -521,7 +532,7 @@ mod tests {
         let s = Scratch::new("history");
         let write = |name: &str, start: u64, seqs: std::ops::RangeInclusive<u64>| {
             let meta = BTreeMap::from([(START_NS.to_string(), start.to_string())]);
-            let (mut sink, path) = McapSink::create(&s.0.join(name), &meta).unwrap();
+            let (mut sink, path) = McapSink::create(&s.0.join(name), &meta, None).unwrap();
             for seq in seqs {
                 sink.write(&imu(seq)).unwrap();
             }
@@ -556,7 +567,8 @@ mod tests {
     #[test]
     fn a_chunk_still_open_at_the_kill_gives_its_whole_records() {
         let s = Scratch::new("open");
-        let (mut sink, path) = McapSink::create(&s.0.join("run.mcap"), &BTreeMap::new()).unwrap();
+        let (mut sink, path) =
+            McapSink::create(&s.0.join("run.mcap"), &BTreeMap::new(), None).unwrap();
         // 2000 samples, never flushed: full chunks closed on their own, the last one open (its header a
         // placeholder), the buffered writer's last bytes not yet in the file.
         for seq in 1..=2000 {

@@ -7,7 +7,8 @@
 //! The receiving thread copies each sample out of shared memory, counts it, follows its publisher's `seq`
 //! (a skipped one is a loss: `crate::loss`), and hands it to the writer thread through a `DropQueue`.
 //! Camera frames are recorded at a reduced rate (they are 150 kB–1.8 MB each); the others are recorded in
-//! full. The writer flushes and syncs as `Durability` says, so a kill -9 loses at most the last
+//! full. The writer thread also writes what the live view shows of each record (`gaze_present`), so the
+//! receiving thread does no more work for it. The writer flushes and syncs as `Durability` says, so a kill -9 loses at most the last
 //! `flush_every`. SIGTERM/SIGINT end the WaitSet; the queue is then closed and the writer finishes the MCAP
 //! file (summary and index) before the process exits. Each start writes a new file (`create_recording`).
 
@@ -23,6 +24,7 @@ use gaze_common::health::Heartbeat;
 use gaze_common::msg::*;
 use gaze_common::service_loop;
 use gaze_common::topics::{HEALTH, Message};
+use gaze_present::frames::FramesConfig;
 use iceoryx2::prelude::*;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -54,6 +56,8 @@ pub struct RecordOptions {
     pub frame_hz: f64,
     /// Records the writer may fall behind by before the recorder drops.
     pub queue_capacity: usize,
+    /// The head's frames for the transforms on `/tf` (config/view.toml's `[frames]`); `None`: no `/tf`.
+    pub frames: Option<FramesConfig>,
     pub durability: Durability,
 }
 
@@ -197,7 +201,7 @@ pub fn record(instance: &Instance, opts: &RecordOptions) -> Result<RecordSummary
     if let Some(run) = run_id::of_this_process() {
         metadata.insert(writer::RUN.to_string(), run);
     }
-    let (sink, out) = McapSink::create(&opts.out, &metadata)?;
+    let (sink, out) = McapSink::create(&opts.out, &metadata, opts.frames.clone())?;
     let shared = Arc::new(Shared::default());
     let (queue, rx) = drop_queue(opts.queue_capacity);
     let writer = {

@@ -495,7 +495,7 @@ mod tests {
             head_quat: [1.0, 0.0, 0.0, 0.0],
             ..Default::default()
         };
-        let back = truth_from_json(&crate::channel::Record::Truth(t).to_json());
+        let back = truth_from_json(&crate::channel::Record::Truth(t).to_json().unwrap());
         assert_eq!(back, t);
     }
 

@@ -1,5 +1,7 @@
-//! The MCAP side: channels and schemas up front, then one JSON message per record. Runs on its own thread so
-//! that disk IO never delays the receiving thread.
+//! The MCAP side: channels and schemas up front, then one JSON message per record and what the live view
+//! shows of it in Foxglove's schemas (`gaze_present`: the cameras' images, annotations, transforms and the
+//! derived metrics, under the view's topics). Runs on its own thread so that disk IO, and turning records
+//! into Foxglove's messages, never delay the receiving thread.
 //!
 //! What a kill -9 may cost is bounded by `Durability`: the open chunk is closed and handed to the kernel
 //! at most `flush_every` after its first record (so a killed process loses at most that much), and
@@ -9,6 +11,8 @@
 
 use crate::channel::{Channel, Record};
 use crate::loss::{self, LossCounters, LossSnapshot};
+use gaze_present::frames::FramesConfig;
+use gaze_present::{Presenter, Sink, Topic};
 use std::collections::BTreeMap;
 use std::fs::{File, OpenOptions};
 use std::io::{BufWriter, Seek, Write};
@@ -37,7 +41,7 @@ pub enum WriteError {
 const PROFILE: &str = "";
 
 /// A chunk is also closed when it reaches this size (the crate's default is 1 MiB): a camera frame
-/// (≈200 kB of JSON) fills one alone, so frames do not hold other records back.
+/// (≈150 kB of protobuf) nearly fills one alone, so frames do not hold other records back.
 const CHUNK_BYTES: u64 = 128 << 10;
 
 /// The name of the metadata record written first, with the recording's instance, clock and start.
@@ -170,7 +174,10 @@ pub fn create_recording(path: &Path) -> Result<(PathBuf, File), WriteError> {
 /// An open recording with every channel registered.
 pub struct McapSink<W: Write + Seek> {
     writer: mcap::Writer<W>,
-    channel_ids: [u16; Channel::ALL.len()],
+    /// The JSON channels (`None` for the cameras, which are `Topic::Image`).
+    json_ids: [Option<u16>; Channel::ALL.len()],
+    foxglove: FoxgloveChannels,
+    presenter: Presenter,
     buf: Vec<u8>,
     /// The recording's file, for `sync_data` (none when writing to memory).
     file: Option<File>,
@@ -184,10 +191,11 @@ impl McapSink<BufWriter<File>> {
     pub fn create(
         path: &Path,
         metadata: &BTreeMap<String, String>,
+        frames: Option<FramesConfig>,
     ) -> Result<(Self, PathBuf), WriteError> {
         let (path, file) = create_recording(path)?;
         let for_sync = file.try_clone()?;
-        let mut sink = Self::new(BufWriter::with_capacity(64 << 10, file), metadata)?;
+        let mut sink = Self::new(BufWriter::with_capacity(64 << 10, file), metadata, frames)?;
         sink.file = Some(for_sync);
         // The channels and the run id are in the file before any message: even a recorder killed at once
         // leaves a file that reads (empty) and says which run it belongs to.
@@ -197,19 +205,38 @@ impl McapSink<BufWriter<File>> {
 }
 
 impl<W: Write + Seek> McapSink<W> {
-    /// Registers a schema and a channel per service; `metadata` (instance, start time) goes in a record.
-    pub fn new(out: W, metadata: &BTreeMap<String, String>) -> Result<Self, WriteError> {
+    /// Registers a schema and a channel per service and per Foxglove topic (the transforms from `frames`:
+    /// without them there are none); `metadata` (instance, start time) goes in a record.
+    pub fn new(
+        out: W,
+        metadata: &BTreeMap<String, String>,
+        frames: Option<FramesConfig>,
+    ) -> Result<Self, WriteError> {
         let mut writer = mcap::WriteOptions::new()
             .profile(PROFILE)
             .library(concat!("gaze-recorder ", env!("CARGO_PKG_VERSION")))
             .chunk_size(Some(CHUNK_BYTES))
             .create(out)?;
-        let mut channel_ids = [0u16; Channel::ALL.len()];
+        let mut json_ids = [None; Channel::ALL.len()];
         for c in Channel::ALL {
-            let schema = serde_json::to_vec(&c.schema())?;
-            let schema_id = writer.add_schema(c.schema_name(), "jsonschema", &schema)?;
+            let Some(schema) = c.schema() else {
+                continue;
+            };
+            let schema_id =
+                writer.add_schema(c.schema_name(), "jsonschema", &serde_json::to_vec(&schema)?)?;
             let meta = BTreeMap::from([("service".to_string(), c.service().to_string())]);
-            channel_ids[c.index()] = writer.add_channel(schema_id, &c.topic(), "json", &meta)?;
+            json_ids[c.index()] = Some(writer.add_channel(schema_id, &c.topic(), "json", &meta)?);
+        }
+        let mut ids = [0u16; Topic::ALL.len()];
+        for t in Topic::ALL {
+            let (encoding, schema) = t.encoding();
+            // Schema id 0: a channel without a schema (the derived JSON, as the live view advertises it).
+            let schema_id = match schema {
+                Some(s) => writer.add_schema(&s.name, &s.encoding, &s.data)?,
+                None => 0,
+            };
+            ids[t.index()] =
+                writer.add_channel(schema_id, &t.name(), &encoding, &BTreeMap::new())?;
         }
         writer.write_metadata(&mcap::records::Metadata {
             name: GAZE_METADATA.to_string(),
@@ -217,7 +244,12 @@ impl<W: Write + Seek> McapSink<W> {
         })?;
         Ok(Self {
             writer,
-            channel_ids,
+            json_ids,
+            foxglove: FoxgloveChannels {
+                ids,
+                sequence: [0; Topic::ALL.len()],
+            },
+            presenter: Presenter::new(frames),
             buf: Vec::with_capacity(4096),
             file: None,
             newest_log_ns: 0,
@@ -225,20 +257,31 @@ impl<W: Write + Seek> McapSink<W> {
         })
     }
 
+    /// Writes the record's JSON, then what the live view shows of it (`Record::present`), then the
+    /// summaries when due in the recording's time (its newest log time).
     pub fn write(&mut self, record: &Record) -> Result<(), WriteError> {
-        self.buf.clear();
-        serde_json::to_writer(&mut self.buf, &record.to_json())?;
         let t = record.t_ns();
-        let header = mcap::records::MessageHeader {
-            channel_id: self.channel_ids[record.channel().index()],
-            // MCAP sequence numbers are 32 bit; the full seq is in the message.
-            sequence: record.seq() as u32,
-            log_time: t,
-            publish_time: t,
-        };
-        self.writer.write_to_known_channel(&header, &self.buf)?;
+        if let (Some(json), Some(channel_id)) =
+            (record.to_json(), self.json_ids[record.channel().index()])
+        {
+            self.buf.clear();
+            serde_json::to_writer(&mut self.buf, &json)?;
+            let header = mcap::records::MessageHeader {
+                channel_id,
+                // MCAP sequence numbers are 32 bit; the full seq is in the message.
+                sequence: record.seq() as u32,
+                log_time: t,
+                publish_time: t,
+            };
+            self.writer.write_to_known_channel(&header, &self.buf)?;
+        }
         self.newest_log_ns = self.newest_log_ns.max(t);
-        Ok(())
+        let mut out = FoxgloveOut {
+            writer: &mut self.writer,
+            channels: &mut self.foxglove,
+        };
+        record.present(&mut self.presenter, &mut out)?;
+        self.presenter.summaries(self.newest_log_ns, &mut out)
     }
 
     /// Closes the open chunk (after the loss counts, if they changed) and hands everything written to the
@@ -271,6 +314,39 @@ impl<W: Write + Seek> McapSink<W> {
         let Self { writer, file, .. } = self;
         writer.into_inner().flush()?;
         file.as_ref().map(File::sync_data).transpose()?;
+        Ok(())
+    }
+}
+
+/// The Foxglove topics' channels in the file, and the sequence number each is at.
+struct FoxgloveChannels {
+    ids: [u16; Topic::ALL.len()],
+    sequence: [u32; Topic::ALL.len()],
+}
+
+/// The file as the presenter's sink: it takes every topic.
+struct FoxgloveOut<'a, W: Write + Seek> {
+    writer: &'a mut mcap::Writer<W>,
+    channels: &'a mut FoxgloveChannels,
+}
+
+impl<W: Write + Seek> Sink for FoxgloveOut<'_, W> {
+    type Error = WriteError;
+
+    fn wants(&self, _: Topic) -> bool {
+        true
+    }
+
+    fn log(&mut self, topic: Topic, message: &[u8], t_ns: u64) -> Result<(), WriteError> {
+        let i = topic.index();
+        self.channels.sequence[i] = self.channels.sequence[i].wrapping_add(1);
+        let header = mcap::records::MessageHeader {
+            channel_id: self.channels.ids[i],
+            sequence: self.channels.sequence[i],
+            log_time: t_ns,
+            publish_time: t_ns,
+        };
+        self.writer.write_to_known_channel(&header, message)?;
         Ok(())
     }
 }
@@ -334,7 +410,7 @@ mod tests {
         let shared = Shared::default();
         shared.loss.add_gaps(Channel::Imu, 4);
         {
-            let sink = McapSink::new(Cursor::new(&mut out), &BTreeMap::new()).unwrap();
+            let sink = McapSink::new(Cursor::new(&mut out), &BTreeMap::new(), None).unwrap();
             for seq in 1..=3 {
                 tx.send(imu(seq)).unwrap();
             }
@@ -342,12 +418,19 @@ mod tests {
             assert_eq!(run(sink, rx, Durability::default(), &shared).unwrap(), 3);
         }
         let summary = mcap::Summary::read(&out).unwrap().unwrap();
-        assert_eq!(summary.channels.len(), Channel::ALL.len());
-        let msgs: Vec<_> = mcap::MessageStream::new(&out)
+        // The JSON channels (all but the cameras) and the Foxglove topics (the cameras' among them).
+        assert_eq!(
+            summary.channels.len(),
+            Channel::ALL.len() - 2 + Topic::ALL.len()
+        );
+        // The records, and beside them the first summaries of the presentation (`gaze_present`).
+        let (msgs, presented): (Vec<_>, Vec<_>) = mcap::MessageStream::new(&out)
             .unwrap()
             .map(|m| m.unwrap())
-            .collect();
+            .partition(|m| m.channel.topic == "/imu");
         assert_eq!(msgs.len(), 3);
+        let topics: Vec<&str> = presented.iter().map(|m| m.channel.topic.as_str()).collect();
+        assert_eq!(topics, ["/gaze/mode", "/gaze/latency", "/gaze/health"]);
         assert_eq!(msgs[2].log_time, 3_000);
         assert_eq!(msgs[2].channel.topic, "/imu");
         let v: serde_json::Value = serde_json::from_slice(&msgs[0].data).unwrap();
@@ -367,7 +450,7 @@ mod tests {
     fn a_flush_closes_the_chunk_and_records_changed_losses_once() {
         let mut out = Vec::new();
         let counters = LossCounters::new();
-        let mut sink = McapSink::new(Cursor::new(&mut out), &BTreeMap::new()).unwrap();
+        let mut sink = McapSink::new(Cursor::new(&mut out), &BTreeMap::new(), None).unwrap();
         sink.write(&imu(1)).unwrap();
         assert_eq!(sink.flush(&counters.snapshot()).unwrap(), 1_000);
         sink.write(&imu(2)).unwrap();

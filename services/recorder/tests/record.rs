@@ -1,8 +1,11 @@
 //! The real gaze-recorder process against known messages on a private instance: what is published is what
 //! the MCAP file holds, with viewer-readable schemas, and SIGTERM leaves a complete (indexed) file; what a
 //! stopped recorder misses is counted, in its heartbeat and in the file; a kill -9 keeps what was flushed,
-//! and the restarted recorder writes a new file beside it.
+//! and the restarted recorder writes a new file beside it; the file holds what the live view shows, in
+//! Foxglove's schemas under the view's topics.
 
+use foxglove::Decode;
+use foxglove::messages::{FrameTransforms, ImageAnnotations, RawImage};
 use gaze_common::bus::*;
 use gaze_common::clock::now_ns;
 use gaze_common::msg::*;
@@ -171,8 +174,6 @@ fn records_what_is_published_and_finishes_on_sigterm() {
         "/motor_state",
         "/health",
         "/truth",
-        "/camera/left",
-        "/camera/right",
     ] {
         let c = by_topic
             .get(topic)
@@ -183,9 +184,15 @@ fn records_what_is_published_and_finishes_on_sigterm() {
         let schema: serde_json::Value = serde_json::from_slice(&s.data).unwrap();
         assert_eq!(schema["type"], "object", "{topic}");
     }
+    let camera = by_topic["/camera/left"];
+    let schema = camera.schema.as_ref().unwrap();
     assert_eq!(
-        by_topic["/camera/left"].schema.as_ref().unwrap().name,
-        "foxglove.RawImage"
+        (
+            camera.message_encoding.as_str(),
+            schema.name.as_str(),
+            schema.encoding.as_str()
+        ),
+        ("protobuf", "foxglove.RawImage", "protobuf")
     );
     assert_eq!(
         by_topic["/imu"].schema.as_ref().unwrap().name,
@@ -198,6 +205,15 @@ fn records_what_is_published_and_finishes_on_sigterm() {
     for m in mcap::MessageStream::new(&bytes).unwrap() {
         let m = m.unwrap();
         *counts.entry(m.channel.topic.clone()).or_default() += 1;
+        if m.channel.message_encoding != "json" {
+            if m.channel.topic == "/camera/left" {
+                let img = RawImage::decode(&m.data[..]).unwrap();
+                assert_eq!(&img.data[..], &pixels[..]);
+                assert_eq!((img.encoding.as_str(), img.step), ("yuyv", 640));
+                assert_eq!(img.timestamp.unwrap().total_nanos(), m.log_time);
+            }
+            continue;
+        }
         let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
         match m.channel.topic.as_str() {
             "/imu" => {
@@ -207,15 +223,6 @@ fn records_what_is_published_and_finishes_on_sigterm() {
             "/eye_command" => modes.push(v["mode_name"].as_str().unwrap().to_string()),
             "/motor_state" => assert_eq!(v["wire_to_wire_us"], 150.0),
             "/truth" => assert_eq!(v["gaze_error"][1], 0.5),
-            "/camera/left" => {
-                use base64::Engine;
-                let data = base64::engine::general_purpose::STANDARD
-                    .decode(v["data"].as_str().unwrap())
-                    .unwrap();
-                assert_eq!(data, pixels);
-                assert_eq!(v["encoding"], "yuyv");
-                assert_eq!(v["step"], 640);
-            }
             _ => {}
         }
     }
@@ -429,5 +436,193 @@ fn a_killed_recorder_keeps_what_it_flushed_and_its_restart_writes_a_new_file() {
         m["restarts"]
     );
     drop((imu, health, bus));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A short run recorded with the view's config: the file has the live view's Foxglove topics, each message
+/// decodable in its schema and derived from what was published: the image, the observation's annotations on
+/// it, the transforms from the encoder angles, and the derived JSON metrics.
+#[test]
+fn the_recording_has_the_live_views_foxglove_topics() {
+    let instance = unique_instance();
+    let dir = tmp_dir("foxglove");
+    let out = dir.join("run.mcap");
+    let bus = Bus::open(&instance, "test").unwrap();
+    let health = bus.subscriber(&HEALTH).unwrap();
+    let target = bus.publisher(&TARGET).unwrap();
+    let cmd = bus.publisher(&EYE_COMMAND).unwrap();
+    let motor = bus.publisher(&MOTOR_STATE).unwrap();
+    let truth = bus.publisher(&TRUTH).unwrap();
+    let cam = bus.frame_publisher(Eye::Left, 32 * 24 * 2).unwrap();
+    let view_config = concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/view.toml");
+    let args = [
+        "--out",
+        out.to_str().unwrap(),
+        "--frame-hz",
+        "1000",
+        "--view-config",
+        view_config,
+    ];
+    let mut recorder = start_recorder_with(&instance, &args);
+    recorder_beat(&health, Duration::from_secs(20), |_| true);
+
+    let base = 7_000_000_000u64;
+    let header = FrameHeader {
+        seq: 1,
+        t_ns: base,
+        width: 32,
+        height: 24,
+        stride: 64,
+        fourcc: FOURCC_YUYV,
+        bytes_used: 32 * 24 * 2,
+        ..Default::default()
+    };
+    cam.send_with(header, |buf| buf.fill(77)).unwrap();
+    // The frame first: an observation is annotated on the size of its camera's last frame.
+    recorder_beat(&health, Duration::from_secs(20), |h| {
+        h.counter(FRAMES) == Some(1)
+    });
+    target
+        .send(TargetObs {
+            seq: 1,
+            t_ns: base,
+            camera: 0,
+            tracker_id: 1,
+            found: true,
+            pixel: [20.5, 5.5],
+            confidence: 0.8,
+            ..Default::default()
+        })
+        .unwrap();
+    cmd.send(EyeCommand {
+        seq: 1,
+        t_ns: base + 1_000,
+        mode: Mode::VorOnly as u32,
+        ..Default::default()
+    })
+    .unwrap();
+    let mut state = MotorState {
+        seq: 1,
+        t_ns: base + 2_000,
+        written_ns: base + 3_000,
+        ..Default::default()
+    };
+    // The left eye yawed 0.25 rad, read at base + 2.5 ms.
+    state.joints[EYE_JOINT_BASE[0]] = JointState {
+        angle: 0.25,
+        read_ns: base + 2_500,
+        ..Default::default()
+    };
+    motor.send(state).unwrap();
+    truth
+        .send(Truth {
+            seq: 1,
+            t_ns: base + 4_000,
+            gaze_error: [0.01, 0.02],
+            ..Default::default()
+        })
+        .unwrap();
+    recorder_beat(&health, Duration::from_secs(20), |h| {
+        h.counter(TARGET.name) == Some(1)
+            && h.counter(EYE_COMMAND.name) == Some(1)
+            && h.counter(MOTOR_STATE.name) == Some(1)
+            && h.counter(TRUTH.name) == Some(1)
+    });
+    let status = recorder
+        .terminate(Duration::from_secs(20))
+        .expect("recorder ignored SIGTERM");
+    assert!(status.success(), "recorder exit: {status:?}");
+
+    let bytes = std::fs::read(&out).unwrap();
+    // Every topic of the presentation is a channel, in its encoding and schema.
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    for t in gaze_present::Topic::ALL {
+        let c = summary
+            .channels
+            .values()
+            .find(|c| c.topic == t.name())
+            .unwrap_or_else(|| panic!("no channel {}", t.name()));
+        let (encoding, schema) = t.encoding();
+        assert_eq!(c.message_encoding, encoding, "{}", t.name());
+        assert_eq!(
+            c.schema.as_ref().map(|s| s.name.clone()),
+            schema.map(|s| s.name),
+            "{}",
+            t.name()
+        );
+    }
+    let mut by_topic: HashMap<String, Vec<(u64, Vec<u8>)>> = HashMap::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        by_topic
+            .entry(m.channel.topic.clone())
+            .or_default()
+            .push((m.log_time, m.data.into_owned()));
+    }
+    let one = |topic: &str| {
+        let m = by_topic.get(topic).unwrap_or_else(|| panic!("no {topic}"));
+        assert_eq!(m.len(), 1, "{topic}");
+        m[0].clone()
+    };
+
+    let (t, data) = one("/camera/left");
+    let img = RawImage::decode(&data[..]).unwrap();
+    assert_eq!((t, img.width, img.height), (base, 32, 24));
+    assert!(img.data.iter().all(|&b| b == 77));
+
+    let (t, data) = one("/camera/left/annotations");
+    let a = ImageAnnotations::decode(&data[..]).unwrap();
+    assert_eq!(t, base);
+    assert_eq!(a.timestamp.unwrap().total_nanos(), base);
+    let circle = a.circles[0].position.unwrap();
+    assert_eq!(
+        (circle.x, circle.y),
+        (21.0, 6.0),
+        "the estimate, half a pixel on"
+    );
+    // The image centre's cross, on the 32×24 frame.
+    let cross = &a.points[0].points;
+    assert_eq!((cross[0].x + cross[1].x) / 2.0, 16.0);
+    assert_eq!((cross[2].y + cross[3].y) / 2.0, 12.0);
+
+    let (t, data) = one("/tf");
+    let tf = FrameTransforms::decode(&data[..]).unwrap().transforms;
+    assert_eq!(t, base + 2_500, "the time the angles were read");
+    let children: Vec<_> = tf.iter().map(|t| t.child_frame_id.as_str()).collect();
+    assert_eq!(children, ["head", "eye_left", "eye_right"]);
+    // The left eye's yaw (zyx in config/view.toml) is a turn about z by 0.25 rad: w = cos(θ/2), z = sin(θ/2).
+    let q = tf[1].rotation.unwrap();
+    assert!((q.w - 0.125f64.cos()).abs() < 1e-12 && (q.z - 0.125f64.sin()).abs() < 1e-12);
+    assert_eq!(
+        tf[1].translation.map(|v| (v.x, v.y, v.z)),
+        Some((0.05, 0.035, -0.04)),
+        "config/view.toml's left eye offset"
+    );
+
+    let json = |data: &[u8]| serde_json::from_slice::<serde_json::Value>(data).unwrap();
+    let (t, data) = one("/gaze/error");
+    let e = json(&data);
+    assert_eq!(t, base + 4_000);
+    assert!((e["worse_eye_deg"].as_f64().unwrap() - 0.02f64.to_degrees()).abs() < 1e-9);
+    // The mode at its change, then with the summaries (the recording's first and later times).
+    let modes = &by_topic["/gaze/mode"];
+    assert!(
+        modes
+            .iter()
+            .any(|(_, m)| json(m)["mode_name"] == "vor-only"),
+        "{:?}",
+        modes.len()
+    );
+    let health_tables = &by_topic["/gaze/health"];
+    let last = json(&health_tables.last().unwrap().1);
+    assert!(
+        last["processes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|p| p["name"] == "recorder"),
+        "{last}"
+    );
+    drop((target, cmd, motor, truth, cam, health, bus));
     let _ = std::fs::remove_dir_all(&dir);
 }

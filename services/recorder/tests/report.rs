@@ -17,7 +17,7 @@ const MS: u64 = 1_000_000;
 /// 4 s at 60 Hz: head rolling ±10° at 0.5 Hz, the eyes counter-rolling with 10 % residual; a mode change to
 /// VOR-only at 2 s and back at 3 s; the tracker restarted at 2.5 s; commands at 150 µs, one at 900 µs.
 fn make_recording(path: &Path) {
-    let (sink, _) = McapSink::create(path, &BTreeMap::new()).unwrap();
+    let (sink, _) = McapSink::create(path, &BTreeMap::new(), None).unwrap();
     let (tx, rx_) = std::sync::mpsc::sync_channel(100_000);
     let writer = std::thread::spawn(move || {
         run(sink, rx_, Durability::default(), &Shared::default()).unwrap()
@@ -217,7 +217,7 @@ fn run_file(path: &Path, start_ns: u64, from_ns: u64, n: u64, gaps: u64, killed:
         (RUN.to_string(), "boot/1/2".to_string()),
         (START_NS.to_string(), start_ns.to_string()),
     ]);
-    let (mut sink, at) = McapSink::create(path, &meta).unwrap();
+    let (mut sink, at) = McapSink::create(path, &meta, None).unwrap();
     assert_eq!(at, path);
     let shared = Shared::default();
     shared.loss.add_gaps(Channel::Imu, gaps);

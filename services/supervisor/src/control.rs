@@ -4,8 +4,8 @@
 use crate::config::valid_name;
 use gaze_common::bus::{Bus, BusError, Instance};
 use gaze_common::msg::{
-    CONTROL_FORCE, ControlKind, ControlRequest, ControlResponse, MAX_PROCESSES, Name32, ProcState,
-    ProcessStatus, read_text,
+    CONTROL_FORCE, ControlKind, ControlRequest, ControlResponse, Name32, ProcState, ProcessStatus,
+    read_text,
 };
 use serde::Serialize;
 use std::time::{Duration, Instant};
@@ -160,15 +160,16 @@ pub struct StatusRow {
     pub state: &'static str,
     pub restarts: u32,
     pub cpu_percent: f64,
+    /// Resident memory; None until it was read.
+    pub rss_kib: Option<u64>,
     /// None until the first heartbeat.
     pub heartbeat_age_ms: Option<f64>,
 }
 
-pub fn rows(resp: &ControlResponse) -> Vec<StatusRow> {
-    resp.processes[..(resp.n_processes as usize).min(MAX_PROCESSES)]
-        .iter()
-        .map(row)
-        .collect()
+/// The rows of a status answer (`ControlResponse::processes`) or of a published table
+/// (`SetStatus::processes`).
+pub fn rows(processes: &[ProcessStatus]) -> Vec<StatusRow> {
+    processes.iter().map(row).collect()
 }
 
 fn row(p: &ProcessStatus) -> StatusRow {
@@ -178,6 +179,7 @@ fn row(p: &ProcessStatus) -> StatusRow {
         state: ProcState::from_u32(p.state).map_or("unknown", ProcState::name),
         restarts: p.restarts,
         cpu_percent: (p.cpu_percent * 10.0).round() / 10.0,
+        rss_kib: (p.rss_kib > 0).then_some(u64::from(p.rss_kib)),
         heartbeat_age_ms: (p.heartbeat_age_ms >= 0.0).then_some(p.heartbeat_age_ms.round()),
     }
 }
@@ -192,16 +194,19 @@ pub fn to_json(rows: &[StatusRow]) -> String {
 
 pub fn to_table(rows: &[StatusRow]) -> String {
     let mut s = format!(
-        "{:<16} {:>8} {:<9} {:>8} {:>6} {:>10}\n",
-        "NAME", "PID", "STATE", "RESTARTS", "CPU%", "HB_AGE_MS"
+        "{:<16} {:>8} {:<9} {:>8} {:>6} {:>8} {:>10}\n",
+        "NAME", "PID", "STATE", "RESTARTS", "CPU%", "RSS_MIB", "HB_AGE_MS"
     );
     for r in rows {
         let age = r
             .heartbeat_age_ms
             .map_or("-".to_string(), |a| format!("{a:.0}"));
+        let rss = r
+            .rss_kib
+            .map_or("-".to_string(), |k| format!("{:.1}", k as f64 / 1024.0));
         s.push_str(&format!(
-            "{:<16} {:>8} {:<9} {:>8} {:>6.1} {:>10}\n",
-            r.name, r.pid, r.state, r.restarts, r.cpu_percent, age
+            "{:<16} {:>8} {:<9} {:>8} {:>6.1} {:>8} {:>10}\n",
+            r.name, r.pid, r.state, r.restarts, r.cpu_percent, rss, age
         ));
     }
     s
@@ -224,8 +229,8 @@ mod tests {
             state: ProcState::Running as u32,
             restarts: 1,
             cpu_percent: 1.26,
+            rss_kib: 5120,
             heartbeat_age_ms: 37.4,
-            ..ProcessStatus::default()
         };
         resp.processes[1] = ProcessStatus {
             name: Name32::new("motor"),
@@ -233,7 +238,7 @@ mod tests {
             heartbeat_age_ms: -1.0,
             ..ProcessStatus::default()
         };
-        let r = rows(&resp);
+        let r = rows(resp.processes());
         let v: serde_json::Value = serde_json::from_str(&to_json(&r)).unwrap();
         let a = v.as_array().unwrap();
         assert_eq!(a.len(), 2);
@@ -249,13 +254,16 @@ mod tests {
             "state",
             "restarts",
             "cpu_percent",
+            "rss_kib",
             "heartbeat_age_ms",
         ] {
             assert!(keys.contains(&k), "{k} missing: {keys:?}");
         }
         assert_eq!(a[0]["state"], "running");
         assert_eq!(a[0]["cpu_percent"], 1.3);
+        assert_eq!(a[0]["rss_kib"], 5120);
         assert_eq!(a[1]["state"], "failed");
+        assert!(a[1]["rss_kib"].is_null(), "not read yet");
         assert!(a[1]["heartbeat_age_ms"].is_null());
         assert!(to_table(&r).contains("motor"));
     }

@@ -16,7 +16,7 @@ use gaze_common::bus::{
 };
 use gaze_common::clock::now_ns;
 use gaze_common::health::Heartbeat;
-use gaze_common::msg::{ControlRequest, ControlResponse, EyeCommand, Health, TargetObs};
+use gaze_common::msg::{ControlRequest, ControlResponse, EyeCommand, Health, SetStatus, TargetObs};
 use gaze_common::topics::{self, heartbeat::SUPERVISOR};
 use gaze_common::{private_files, runtime_dir};
 use iceoryx2::active_request::ActiveRequest;
@@ -147,7 +147,12 @@ pub fn run(set: ProcessSet, ctx: Context, notifier: Option<Notifier>) -> Result<
             false => None,
         },
     };
-    let mut io = Io::new(bus.publisher(&topics::HEALTH)?, active_tracker, notifier);
+    let mut io = Io::new(
+        bus.publisher(&topics::HEALTH)?,
+        bus.publisher(&topics::SET_STATUS)?,
+        active_tracker,
+        notifier,
+    );
     io.notify("READY=1");
     while !io.exit {
         io.answered.clear();
@@ -321,6 +326,9 @@ struct Io {
     answered: Vec<Request>,
     beat: Pub<Health>,
     heartbeat: Heartbeat,
+    /// The process table with each heartbeat, and its sequence number.
+    set_status: Pub<SetStatus>,
+    set_status_seq: u64,
     active_tracker: ActiveTrackerOut,
     notifier: Option<Notifier>,
     /// The safe state was told to systemd.
@@ -331,6 +339,7 @@ struct Io {
 impl Io {
     fn new(
         beat: Pub<Health>,
+        set_status: Pub<SetStatus>,
         active_tracker: ActiveTrackerOut,
         notifier: Option<Notifier>,
     ) -> Self {
@@ -341,6 +350,8 @@ impl Io {
             answered: Vec::new(),
             beat,
             heartbeat: Heartbeat::new(SUPERVISOR),
+            set_status,
+            set_status_seq: 0,
             active_tracker,
             notifier,
             safe_state_told: false,
@@ -377,17 +388,28 @@ impl Io {
                         tracing::warn!("heartbeat: {e}");
                     }
                     self.active_tracker.publish(b.active_tracker);
+                    self.set_status_seq += 1;
+                    let table = engine.set_status(self.set_status_seq, now);
+                    if let Err(e) = self.set_status.send(table) {
+                        tracing::warn!("set status: {e}");
+                    }
                     if b.safe_state && !self.safe_state_told {
                         self.safe_state_told = true;
                         let why = engine.status_message();
                         self.notify(&format!("STATUS={why}"));
                     }
                 }
-                Action::SampleCpu => {
+                Action::SampleUsage => {
                     let pids: Vec<u32> = self.children.keys().copied().collect();
                     for pid in pids {
                         if let Some(ticks) = proc_stats::read_ticks(pid) {
-                            todo.extend(engine.handle(now, Event::CpuTicks { pid, ticks }));
+                            let rss_kib = proc_stats::rss_kib(pid).unwrap_or(0);
+                            let usage = Event::Usage {
+                                pid,
+                                ticks,
+                                rss_kib,
+                            };
+                            todo.extend(engine.handle(now, usage));
                         }
                     }
                 }

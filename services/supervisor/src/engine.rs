@@ -28,7 +28,7 @@ use child::Retiring;
 use gaze_common::bus::Instance;
 use gaze_common::health::HEARTBEAT_PERIOD_NS;
 use gaze_common::msg::{
-    ControlRequest, ControlResponse, MAX_PROCESSES, ProcState, ProcessStatus, write_text,
+    ControlRequest, ControlResponse, MAX_PROCESSES, ProcState, ProcessStatus, SetStatus, write_text,
 };
 use gaze_common::topics::heartbeat::ACTIVE_TRACKER;
 use lifecycle::{Proc, State, StopReason, Timeouts};
@@ -79,9 +79,9 @@ pub enum Event {
         id: RequestId,
         request: Box<ControlRequest>,
     },
-    /// CPU time of a child, clock ticks (answers `Action::SampleCpu`; children on their way out are not
-    /// metered).
-    CpuTicks { pid: u32, ticks: u64 },
+    /// CPU time of a child, clock ticks, and its resident memory, KiB (answers `Action::SampleUsage`;
+    /// children on their way out are not metered).
+    Usage { pid: u32, ticks: u64, rss_kib: u64 },
     /// Time passed: timers fire.
     Tick,
 }
@@ -109,8 +109,8 @@ pub enum Action {
     },
     /// Publish the supervisor's heartbeat.
     Beat(Beat),
-    /// Read the CPU time of every child and feed `Event::CpuTicks`.
-    SampleCpu,
+    /// Read the CPU time and memory of every child and feed `Event::Usage`.
+    SampleUsage,
     /// Every child is reaped: the driver lets the last answers be read, removes what is left and returns
     /// (after a safe state, `Engine::safe_state_report` says how it went).
     Exit,
@@ -259,7 +259,11 @@ impl Engine {
                 (Purpose::SafeState, result) => self.safe_state_spawned(result, now),
             },
             Event::Request { id, request } => self.on_request(id, &request, now),
-            Event::CpuTicks { pid, ticks } => self.on_cpu(pid, ticks, now),
+            Event::Usage {
+                pid,
+                ticks,
+                rss_kib,
+            } => self.on_usage(pid, ticks, rss_kib, now),
             Event::Tick => self.tick(now),
         }
         std::mem::take(&mut self.out)
@@ -303,7 +307,7 @@ impl Engine {
             return;
         }
         if now >= self.next_cpu_ns {
-            self.out.push(Action::SampleCpu);
+            self.out.push(Action::SampleUsage);
             self.next_cpu_ns = now + CPU_SAMPLE_NS;
         }
         if now >= self.next_beat_ns || self.beat_now {
@@ -419,7 +423,7 @@ impl Engine {
         }
     }
 
-    fn on_cpu(&mut self, pid: u32, ticks: u64, now: u64) {
+    fn on_usage(&mut self, pid: u32, ticks: u64, rss_kib: u64, now: u64) {
         let child = self
             .procs
             .iter_mut()
@@ -428,6 +432,7 @@ impl Engine {
             .find(|c| c.pid == pid);
         if let Some(c) = child {
             c.cpu.update(ticks, now, self.ticks_per_s);
+            c.rss_kib = u32::try_from(rss_kib).unwrap_or(u32::MAX);
         }
     }
 
@@ -451,6 +456,20 @@ impl Engine {
                 status,
             },
         });
+    }
+
+    /// The process table a status request would answer now, as published with each heartbeat.
+    pub fn set_status(&self, seq: u64, now: u64) -> SetStatus {
+        let rows = self.status(now);
+        let mut s = SetStatus {
+            seq,
+            t_ns: now,
+            n_processes: rows.len() as u32,
+            ..SetStatus::default()
+        };
+        s.processes[..rows.len()].copy_from_slice(&rows);
+        write_text(&mut s.message, &self.status_message());
+        s
     }
 
     /// What a status answer says besides the rows: the safe state, once entered.

@@ -184,7 +184,7 @@ fn ctl(req: Ctl, timeout: f64) -> anyhow::Result<()> {
     };
     let resp = control::call(&instance, request, timeout)
         .with_context(|| format!("instance {}", instance.name()))?;
-    let rows = control::rows(&resp);
+    let rows = control::rows(resp.processes());
     if matches!(req, Ctl::Status { json: true }) {
         println!("{}", control::to_json(&rows));
     } else {

@@ -2,7 +2,7 @@
 //! it serves, and the head's frames for the transforms. Pure: parsing and validation.
 
 use gaze_common::config::{Invalid, Validate, in_range, in_range_u};
-use gaze_common::geometry::JointOrder;
+use gaze_present::frames::FramesConfig;
 use serde::Deserialize;
 use std::net::IpAddr;
 
@@ -11,6 +11,7 @@ use std::net::IpAddr;
 pub struct ViewConfig {
     pub server: ServerConfig,
     pub images: ImagesConfig,
+    /// The head's frames for the transforms on `/tf` (the recorder reads them from this file too).
     pub frames: FramesConfig,
 }
 
@@ -30,17 +31,6 @@ pub struct ServerConfig {
 pub struct ImagesConfig {
     /// Frames served per second and camera; 0 serves none.
     pub rate_hz: f64,
-}
-
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct FramesConfig {
-    /// The eyes' gimbal joint order, as the angles in `MotorState` follow it.
-    pub eye_joint_order: JointOrder,
-    /// Each eye's centre in the head frame (left, right), m.
-    pub eye_offset_m: [[f64; 3]; 2],
-    /// The head frame's origin in the body frame, m: where the neck's rotation is applied from.
-    pub neck_to_head_m: [f64; 3],
 }
 
 impl ServerConfig {
@@ -65,16 +55,7 @@ impl Validate for ViewConfig {
         }
         in_range_u("server.backlog", s.backlog as u64, 16, 65_536)?;
         in_range("images.rate_hz", self.images.rate_hz, 0.0, 120.0)?;
-        let f = &self.frames;
-        for (eye, offset) in ["left", "right"].iter().zip(&f.eye_offset_m) {
-            for &v in offset {
-                in_range(&format!("frames.eye_offset_m ({eye})"), v, -1.0, 1.0)?;
-            }
-        }
-        for &v in &f.neck_to_head_m {
-            in_range("frames.neck_to_head_m", v, -1.0, 1.0)?;
-        }
-        Ok(())
+        self.frames.validate().map_err(|e| e.within("frames"))
     }
 }
 
@@ -82,6 +63,7 @@ impl Validate for ViewConfig {
 mod tests {
     use super::*;
     use gaze_common::config::{ConfigError, parse};
+    use gaze_common::geometry::JointOrder;
     use std::path::Path;
 
     const GOOD: &str = r#"

@@ -6,9 +6,10 @@
 use foxglove::Context;
 use gaze_common::health::Heartbeat;
 use gaze_common::msg::{ActiveTracker, EyeCommand, MotorState, ProcState, TargetObs, Truth};
+use gaze_present::metrics::{GazeError, HealthTable, Latency, ModeState};
+use gaze_present::topics;
 use gaze_recorder::channel::Channel;
-use gaze_view::live::{Channels, topics};
-use gaze_view::metrics::{GazeError, HealthTable, Latency, ModeState};
+use gaze_view::live::Channels;
 use serde_json::Value;
 use std::path::Path;
 
@@ -136,7 +137,7 @@ fn every_panel_reads_a_channel_and_a_field_the_view_serves() {
                 continue;
             }
             let found = match (Channel::from_topic(&topic), own_message(&topic)) {
-                (Some(c), _) => in_schema(&c.schema(), &field),
+                (Some(c), _) => c.schema().is_some_and(|s| in_schema(&s, &field)),
                 (None, Some(m)) => in_message(&m, &field),
                 (None, None) => panic!("{panel}: {topic} is not a JSON channel"),
             };
@@ -157,7 +158,7 @@ fn every_panel_reads_a_channel_and_a_field_the_view_serves() {
 
 #[test]
 fn a_path_that_is_not_in_the_schema_or_message_is_caught() {
-    let schema = Channel::MotorState.schema();
+    let schema = Channel::MotorState.schema().unwrap();
     assert!(in_schema(&schema, "joints[8].angle"));
     assert!(!in_schema(&schema, "joints[9].angle"), "past maxItems");
     assert!(!in_schema(&schema, "joints[0].angel"));

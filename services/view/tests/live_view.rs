@@ -14,9 +14,10 @@ use gaze_common::bus::{Bus, Sub};
 use gaze_common::msg::Health;
 use gaze_common::topics::HEALTH;
 use gaze_common::topics::heartbeat::motor;
+use gaze_present::topics;
 use gaze_recorder::channel::Channel;
 use gaze_test_support::live_set::{LiveSet, SIM_SET_PROCESSES, repo_root};
-use gaze_view::live::{heartbeat, topics};
+use gaze_view::live::heartbeat;
 use serde_json::{Value, json};
 use std::collections::HashMap;
 use std::net::TcpStream;
@@ -303,7 +304,7 @@ fn a_foxglove_client_sees_the_set_live_and_a_stalled_client_stalls_nothing() {
     let schema_json: Value = serde_json::from_str(recorded["schema"].as_str().unwrap()).unwrap();
     assert_eq!(
         schema_json,
-        Channel::MotorState.schema(),
+        Channel::MotorState.schema().unwrap(),
         "the recording's schema"
     );
 

@@ -4,7 +4,9 @@
 //! two readings.
 //!
 //! [`Device`] is the device's protocol state, pure. [`FaultPlan`] says, for each measurement slot, whether
-//! the frame goes out clean, after garbage, with a bad checksum, cut short, or not at all. [`spawn`] runs
+//! the frame goes out clean, after garbage, with a bad checksum, cut short, or not at all; the source
+//! ([`ImuSource::silent`]) whether the sensor is in an outage, when no MTData goes out at all (streamed or
+//! polled) while every other message is answered as ever. [`spawn`] runs
 //! both on a pty in a thread, paced by absolute deadlines on CLOCK_MONOTONIC, and publishes a stable symlink
 //! to the slave (replaced when the emulator closes and reopens its pty, as a device unplugged and plugged
 //! back). The line has a baud rate: the host's (the slave's termios) must be the device's for either to
@@ -42,6 +44,8 @@ pub struct EmuStats {
     pub bad_checksum: u64,
     pub truncated: u64,
     pub silenced: u64,
+    /// MTData not sent because the source was in an outage (streamed, polled or before configuration).
+    pub outage: u64,
     pub garbage_bytes: u64,
     /// Frames streamed before the host configured the device (power-on measurement).
     pub unsolicited: u64,
@@ -264,9 +268,15 @@ impl Emulator {
                     out.extend(bytes);
                 }
                 Response::Sample => {
-                    let sample = self.source.measure(self.t_s(now));
-                    out.extend(self.device.mtdata(&sample));
-                    self.local.polled += 1;
+                    let t = self.t_s(now);
+                    let sample = self.source.measure(t);
+                    let frame = self.device.mtdata(&sample);
+                    if self.source.silent(t) {
+                        self.local.outage += 1;
+                    } else {
+                        out.extend(frame);
+                        self.local.polled += 1;
+                    }
                 }
             }
         }
@@ -301,15 +311,26 @@ impl Emulator {
                 return Ok(());
             }
         }
-        let m = self.source.measure(self.t_s(deadline_ns));
+        let t = self.t_s(deadline_ns);
+        let m = self.source.measure(t);
+        // The sensor measures on and counts the sample, whether or not it reaches the line.
         let frame = self.device.mtdata(&m);
+        let silent = self.source.silent(t);
+        if silent {
+            self.local.outage += 1;
+        }
         if !host_session {
-            self.local.unsolicited += 1;
-            self.write(&frame);
+            if !silent {
+                self.local.unsolicited += 1;
+                self.write(&frame);
+            }
+            return Ok(());
+        }
+        self.local.slots += 1;
+        if silent {
             return Ok(());
         }
         let slot = self.opts.faults.slot(k);
-        self.local.slots += 1;
         match slot {
             Slot::Good => self.local.good += 1,
             Slot::GoodAfterGarbage => {

@@ -1,9 +1,9 @@
 //! An experiment file (`config/experiments/NAME.toml`): the stimulus, its timing, the axis the metrics fit,
-//! the target distance, what happens to the target (`[[target_change]]`) and the frequencies of a sweep. The
-//! live simulator plays its stimulus and target changes; the lab's offline runner, live runs and sweeps read
-//! the rest.
+//! the target distance, what happens to the target (`[[target_change]]`), when the IMU falls silent
+//! (`[[imu_outage]]`) and the frequencies of a sweep. The live simulator plays its stimulus, target changes
+//! and outages; the lab's offline runner plays them too, and its live runs and sweeps read the rest.
 
-use crate::stimulus::Component;
+use crate::stimulus::{Component, Kind};
 use gaze_common::config::{Invalid, Validate, in_range};
 use serde::Deserialize;
 
@@ -28,7 +28,45 @@ pub struct Experiment {
     /// What happens to the target, in time order (none: it stays where it started, always seen).
     #[serde(default)]
     pub target_change: Vec<TargetChange>,
+    /// When the IMU sends nothing, in time order (none: it never stops).
+    #[serde(default)]
+    pub imu_outage: Vec<ImuOutage>,
     pub sweep: Sweep,
+}
+
+/// `[[imu_outage]]`: from `at_s` for `duration_s` the IMU sends no frame (a cable or sensor outage: the
+/// samples of those periods are lost, the sensor's sample counter runs on). Times on the stimulus's clock, of
+/// each sample's averaging window's end.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ImuOutage {
+    /// When it starts, s from the start of the run (as `duration_s`).
+    pub at_s: f64,
+    /// How long the IMU is silent, s.
+    pub duration_s: f64,
+}
+
+impl ImuOutage {
+    /// When the IMU sends again.
+    pub fn until_s(&self) -> f64 {
+        self.at_s + self.duration_s
+    }
+
+    /// Whether a sample whose window ends at `t` (s) is lost.
+    pub fn covers(&self, t: f64) -> bool {
+        (self.at_s..self.until_s()).contains(&t)
+    }
+
+    fn validate(&self, duration_s: f64) -> Result<(), Invalid> {
+        // Not from the start: the law's start-up needs the IMU, and the head rests before the stimulus starts.
+        in_range("at_s", self.at_s, 0.1, duration_s)?;
+        in_range("duration_s", self.duration_s, 0.001, duration_s)
+    }
+}
+
+/// Whether the IMU of a run with `outages` sends nothing for the sample whose window ends at `t` (s).
+pub fn imu_silent(outages: &[ImuOutage], t: f64) -> bool {
+    outages.iter().any(|o| o.covers(t))
 }
 
 /// `[[target_change]]`: at `at_s` the target steps (to another distance, sideways, up) and/or is hidden for
@@ -130,6 +168,24 @@ impl Validate for Experiment {
             }
             previous = Some(c);
         }
+        let mut previous: Option<&ImuOutage> = None;
+        for (i, o) in self.imu_outage.iter().enumerate() {
+            let within = |e: Invalid| e.within(&format!("imu_outage[{i}]"));
+            o.validate(self.duration_s).map_err(within)?;
+            if let Some(p) = previous
+                && o.at_s < p.until_s()
+            {
+                return Err(within(Invalid::new(
+                    "at_s",
+                    format!(
+                        "{} is before the outage before it is over ({} s): outages come in time order, one at a time",
+                        o.at_s,
+                        p.until_s()
+                    ),
+                )));
+            }
+            previous = Some(o);
+        }
         for (i, f) in self.sweep.freqs_hz.iter().enumerate() {
             in_range(&format!("sweep.freqs_hz[{i}]"), *f, 0.001, 50.0)?;
         }
@@ -163,10 +219,14 @@ impl Experiment {
             .position(|a| *a == self.axis)
     }
 
-    /// Whether every sine and sweep follows the experiment's frequency (`freq_hz`, or `--freq`), so that
-    /// gain and phase can be fitted at that one frequency.
+    /// Whether there is a sine or sweep and every one follows the experiment's frequency (`freq_hz`, or
+    /// `--freq`), so that gain and phase can be fitted at that one frequency.
     pub fn single_frequency(&self) -> bool {
         self.stimulus.iter().all(|c| c.freq_hz.is_none())
+            && self
+                .stimulus
+                .iter()
+                .any(|c| matches!(c.kind, Kind::Sine | Kind::Sweep))
     }
 }
 
@@ -196,7 +256,53 @@ mod tests {
             n += 1;
         }
         assert!(n >= 5, "{n} experiments");
-        assert!(with("").unwrap().target_change.is_empty());
+        let combined = with("").unwrap();
+        assert!(combined.target_change.is_empty() && combined.imu_outage.is_empty());
+    }
+
+    #[test]
+    fn imu_outages_silence_exactly_their_intervals() {
+        let e = with(
+            "[[imu_outage]]\nat_s = 20.0\nduration_s = 1.0\n\
+             [[imu_outage]]\nat_s = 30.0\nduration_s = 5.0\n",
+        )
+        .unwrap();
+        let silent = |t| imu_silent(&e.imu_outage, t);
+        assert!(!silent(19.999) && silent(20.0) && silent(20.999) && !silent(21.0));
+        assert!(!silent(29.99) && silent(34.99) && !silent(35.0));
+        assert_eq!(e.imu_outage[1].until_s(), 35.0);
+        assert!(!imu_silent(&[], 20.0));
+    }
+
+    #[test]
+    fn bad_imu_outages_name_the_outage_the_key_and_what_is_allowed() {
+        let cases = [
+            (
+                "at_s = 0.0\nduration_s = 1.0",
+                "imu_outage[0].at_s",
+                "allowed 0.1 to 40",
+            ),
+            (
+                "at_s = 5.0\nduration_s = 0.0",
+                "imu_outage[0].duration_s",
+                "allowed 0.001 to 40",
+            ),
+            ("at_s = 5.0", "imu_outage[0]", "duration_s"),
+            (
+                "at_s = 5.0\nduration_s = 2.0\n[[imu_outage]]\nat_s = 6.0\nduration_s = 1.0",
+                "imu_outage[1].at_s",
+                "before the outage before it is over (7 s)",
+            ),
+        ];
+        for (outage, key, allowed) in cases {
+            let e = with(&format!("[[imu_outage]]\n{outage}\n")).unwrap_err();
+            let s = e.to_string();
+            assert!(s.starts_with(FILE), "{outage:?}: {s}");
+            assert!(s.contains(allowed), "{outage:?} says {allowed}: {s}");
+            if key != "imu_outage[0]" {
+                assert_eq!(e.key(), Some(key), "{outage:?}: {s}");
+            }
+        }
     }
 
     #[test]

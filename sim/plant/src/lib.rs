@@ -79,6 +79,15 @@ pub struct Geometry {
     pub neck_to_imu_m: [f64; 3],
     /// Each eye's centre of rotation relative to the IMU, head frame, m (left, right).
     pub imu_to_eye_m: [[f64; 3]; 2],
+    /// The eye gimbals' mechanical stops, ± per joint in gimbal order (yaw, pitch, torsion), degrees.
+    pub eye_stops_deg: [f64; 3],
+}
+
+impl Geometry {
+    /// The eye gimbals' stops, ± per joint, rad.
+    pub fn eye_stops_rad(&self) -> [f64; 3] {
+        self.eye_stops_deg.map(f64::to_radians)
+    }
 }
 
 /// The Faulhaber daisy chain: commands go out one joint after another.
@@ -120,6 +129,9 @@ impl Validate for PlantConfig {
             for (j, v) in e.iter().enumerate() {
                 in_range(&format!("geometry.imu_to_eye_m[{i}][{j}]"), *v, -0.5, 0.5)?;
             }
+        }
+        for (j, v) in g.eye_stops_deg.iter().enumerate() {
+            in_range(&format!("geometry.eye_stops_deg[{j}]"), *v, 1.0, 90.0)?;
         }
         self.servo.validate().map_err(|e| e.within("servo"))?;
         let b = &self.bus;
@@ -198,7 +210,12 @@ impl Plant {
             let eye = neck + true_eye_offset(&cfg, &unit, e);
             let aim = look_rotation(&(target - eye)) * line_of_sight[e].inverse();
             let q = cfg.joint_order.decompose(&aim).angles;
-            std::array::from_fn(|j| Servo::new(cfg.servo, q[j]).with_gear(unit.joints[e][j]))
+            let stops = cfg.geometry.eye_stops_rad();
+            std::array::from_fn(|j| {
+                Servo::new(cfg.servo, q[j])
+                    .with_gear(unit.joints[e][j])
+                    .with_stops(stops[j])
+            })
         });
         Self {
             k,

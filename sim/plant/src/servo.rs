@@ -3,6 +3,9 @@
 //! acceleration limits, as set by `SP` and `AC`); a finite-bandwidth position loop makes the shaft follow that
 //! reference. The encoder (IE-512, ×4 quadrature, on the motor shaft) reports whole counts. Between the motor
 //! and the output sits the gearhead (`Gear`): its backlash, which the encoder does not see, and its friction.
+//! An eye joint ends at the gimbal's mechanical stops (`with_stops`): the shaft stops dead there, however
+//! far beyond them the drive is told to go. The profile generator does not know the stops: its reference
+//! runs on towards the target, and the shaft leaves the stop once the reference has come back inside.
 //!
 //! The same model serves the offline runner and the live Faulhaber emulator; it has no clock: the caller
 //! advances it by `dt`.
@@ -83,6 +86,8 @@ pub struct Servo {
     /// Output shaft (the camera): within half the backlash of the motor.
     out: f64,
     out_vel: f64,
+    /// The mechanical stops at ± this, rad (infinite: none).
+    stop_rad: f64,
 }
 
 impl Servo {
@@ -97,7 +102,19 @@ impl Servo {
             vel: 0.0,
             out: pos0,
             out_vel: 0.0,
+            stop_rad: f64::INFINITY,
         }
+    }
+
+    /// The same drive on a joint with mechanical stops at ±`stop_rad` (the output cannot pass them; the motor
+    /// only by the play).
+    pub fn with_stops(self, stop_rad: f64) -> Self {
+        Self { stop_rad, ..self }
+    }
+
+    /// Where the stops are, ± rad (infinite: none).
+    pub fn stop_rad(&self) -> f64 {
+        self.stop_rad
     }
 
     /// The same drive behind an imperfect gear (the output starts in the middle of the play).
@@ -157,6 +174,21 @@ impl Servo {
             self.step_profile(h);
             self.step_loop(h);
             self.step_play();
+            self.step_stops();
+        }
+    }
+
+    /// A shaft that reaches a stop stops dead (no bounce: the loop's drive holds it against the stop).
+    fn step_stops(&mut self) {
+        let out_stop = self.stop_rad;
+        if self.out.abs() > out_stop {
+            self.out = self.out.clamp(-out_stop, out_stop);
+            self.out_vel = 0.0;
+        }
+        let motor_stop = out_stop + self.gear.backlash_rad / 2.0;
+        if self.pos.abs() > motor_stop {
+            self.pos = self.pos.clamp(-motor_stop, motor_stop);
+            self.vel = 0.0;
         }
     }
 
@@ -357,6 +389,37 @@ mod tests {
             );
             assert_eq!(b.output_velocity(), b.velocity());
         }
+    }
+
+    #[test]
+    fn a_stop_holds_the_shaft_however_far_beyond_it_the_target_is_and_lets_it_come_back() {
+        let stop = 35f64.to_radians();
+        let gear = Gear {
+            backlash_rad: 0.05f64.to_radians(),
+            friction_rad_s2: 0.9,
+        };
+        let mut s = Servo::new(ServoParams::default(), 0.5)
+            .with_gear(gear)
+            .with_stops(stop);
+        assert_eq!(s.stop_rad(), stop);
+        s.set_target(1.2);
+        let mut furthest: f64 = 0.0;
+        run(&mut s, 1.0, 1e-3, |s| furthest = furthest.max(s.position()));
+        assert_eq!(furthest, stop, "at the stop, never past it");
+        assert_eq!((s.position(), s.output_velocity()), (stop, 0.0));
+        assert!(s.encoder_angle() <= stop + gear.backlash_rad / 2.0 + 1e-5);
+        // Told back inside, it stays until the profile's reference, which ran on to 1.2 rad, is back inside
+        // (0.59 rad at 3 rad/s after braking: ≈ 0.26 s), then leaves.
+        s.set_target(0.3);
+        s.advance(0.1);
+        assert_eq!(s.position(), stop, "the reference is still beyond the stop");
+        s.advance(0.4);
+        assert!(s.position() < stop - 0.01, "{}", s.position());
+        s.set_target(-1.2);
+        s.advance(1.0);
+        assert_eq!(s.position(), -stop, "the other stop");
+        let free = Servo::new(ServoParams::default(), 0.0);
+        assert_eq!(free.stop_rad(), f64::INFINITY);
     }
 
     #[test]

@@ -1,5 +1,5 @@
 //! The motion imposed on the robot: neck roll/pitch/yaw (the paper's neck stimulus) and platform translation
-//! (the Pioneer's oscillation), each a sum of sines, sweeps and steps. Pure functions of time, so the IMU and
+//! (the Pioneer's oscillation), each a sum of sines, sweeps, steps and constant rates. Pure functions of time, so the IMU and
 //! the truth can sample them anywhere.
 
 use gaze_common::config::{Invalid, Validate, in_range};
@@ -36,6 +36,9 @@ pub enum Kind {
     Sweep,
     /// A smooth (raised-cosine) step of `amplitude` at `at_s`, rising over `rise_s`.
     Step,
+    /// A constant rate of `amplitude` per second (°/s, m/s), faded in as the sines are (the experiment's
+    /// `ramp_s`): a head that keeps turning, further than any eye can follow.
+    Rate,
 }
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -43,7 +46,7 @@ pub enum Kind {
 pub struct Component {
     pub channel: Channel,
     pub kind: Kind,
-    /// Degrees (roll, pitch, yaw) or metres.
+    /// Degrees (roll, pitch, yaw) or metres; per second for a rate.
     pub amplitude: f64,
     /// Sine and sweep start frequency; absent = the experiment's frequency (`--freq`).
     pub freq_hz: Option<f64>,
@@ -125,7 +128,7 @@ pub struct Motion {
 
 impl Stimulus {
     /// `freq_hz` fills components without their own; `amplitude_scale` multiplies sines and sweeps (the
-    /// sweep keeps peak velocity constant above 1 Hz this way).
+    /// sweep keeps peak velocity constant above 1 Hz this way), not steps and rates.
     pub fn new(
         components: &[Component],
         freq_hz: f64,
@@ -142,7 +145,7 @@ impl Stimulus {
                 } else {
                     1.0
                 };
-                let scale = if c.kind == Kind::Step {
+                let scale = if matches!(c.kind, Kind::Step | Kind::Rate) {
                     1.0
                 } else {
                     amplitude_scale
@@ -171,12 +174,21 @@ impl Stimulus {
     pub fn at(&self, t: f64) -> Motion {
         let mut v = [0.0; 6];
         let tm = t - self.start_s;
+        let pi = std::f64::consts::PI;
         let env = if tm <= 0.0 {
             0.0
         } else if tm >= self.ramp_s {
             1.0
         } else {
-            0.5 - 0.5 * (std::f64::consts::PI * tm / self.ramp_s).cos()
+            0.5 - 0.5 * (pi * tm / self.ramp_s).cos()
+        };
+        // The envelope's integral: how far a rate faded in by it has gone (in seconds at the full rate).
+        let env_integral = if tm <= 0.0 {
+            0.0
+        } else if tm >= self.ramp_s {
+            tm - self.ramp_s / 2.0
+        } else {
+            tm / 2.0 - self.ramp_s / (2.0 * pi) * (pi * tm / self.ramp_s).sin()
         };
         let span = (self.duration_s - self.start_s).max(1e-9);
         for p in &self.parts {
@@ -197,8 +209,9 @@ impl Stimulus {
                 }
                 Kind::Step => {
                     let s = ((t - p.at_s) / p.rise_s).clamp(0.0, 1.0);
-                    p.amplitude * (0.5 - 0.5 * (std::f64::consts::PI * s).cos())
+                    p.amplitude * (0.5 - 0.5 * (pi * s).cos())
                 }
+                Kind::Rate => p.amplitude * env_integral,
             };
             v[p.channel.index()] += x;
         }
@@ -245,5 +258,24 @@ mod tests {
         assert_eq!(s.at(0.9).neck_rpy[2], 0.0);
         assert!((s.at(1.25).neck_rpy[2] - 2.5f64.to_radians()).abs() < 1e-12);
         assert!((s.at(2.0).neck_rpy[2] - 5f64.to_radians()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_rate_fades_in_without_a_jump_then_turns_at_its_rate() {
+        let mut c = Component::sine(Channel::Yaw, 30.0);
+        c.kind = Kind::Rate;
+        let s = Stimulus::new(&[c], 0.1, 5.0, 2.0, 1.0, 30.0);
+        let yaw = |t: f64| s.at(t).neck_rpy[2];
+        assert_eq!(yaw(2.0), 0.0);
+        // The rate, by differences: from nothing, smoothly, to 30°/s once the ramp is over (the scale is not
+        // applied to a rate).
+        let rate = |t: f64| (yaw(t + 1e-6) - yaw(t - 1e-6)) / 2e-6;
+        assert!(rate(2.001).abs() < 0.01f64.to_radians(), "{}", rate(2.001));
+        assert!((rate(2.5) - 15f64.to_radians()).abs() < 1e-6);
+        for t in [3.0, 10.0, 29.0] {
+            assert!((rate(t) - 30f64.to_radians()).abs() < 1e-6, "{t}");
+        }
+        // The ramp costs half its length: at 22.5 s, 20.5 s after the start, 20 s' worth of turn.
+        assert!((yaw(22.5) - 600f64.to_radians()).abs() < 1e-9);
     }
 }

@@ -1,12 +1,14 @@
 //! The emulated devices behind the plant: the Faulhaber bus whose eye drives start where the plant's eyes
-//! look, and the Xsens MTx fed from the plant's head motion through the sensor model.
+//! look, and the Xsens MTx fed from the plant's head motion through the sensor model, silent during the
+//! experiment's IMU outages.
 
 use crate::cycle::StimulusClock;
 use gaze_common::geometry::{Vec3, to_wxyz};
 use gaze_common::msg::EYE_JOINT_BASE;
 use gaze_emu::faulhaber::EmuConfig;
-use gaze_emu::xsens::Measurement;
+use gaze_emu::xsens::{ImuSource, Measurement};
 use gaze_motor::config::MotorConfig;
+use gaze_plant::experiment::{ImuOutage, imu_silent};
 use gaze_plant::imu::ImuModel;
 use gaze_plant::{Plant, PlantConfig};
 
@@ -30,19 +32,49 @@ pub fn motor_bus(motors: &MotorConfig, plant_cfg: &PlantConfig, plant: &Plant) -
 /// The earth's magnetic field in the world frame (dip ≈ 60°, normalised), for the magnetometer.
 const EARTH_FIELD: [f64; 3] = [0.5, 0.0, -0.866];
 
-/// The IMU emulator's source: its own copy of the plant (`plant`, for the head motion) and the sensor model.
-/// The emulator hands over each sample's nominal slot time (`emu_start_ns` + k periods), so successive
-/// samples tile time exactly, as a device's own clock does, whatever the scheduling jitter.
-pub fn imu_source(
+/// The IMU emulator's source: its own copy of the plant (`plant`, for the head motion), the sensor model and
+/// the experiment's IMU outages. The emulator hands over each sample's nominal slot time (`emu_start_ns` + k
+/// periods), so successive samples tile time exactly, as a device's own clock does, whatever the scheduling
+/// jitter.
+pub struct PlantImu {
     plant: Plant,
-    mut model: ImuModel,
+    model: ImuModel,
     clock: StimulusClock,
     emu_start_ns: u64,
-) -> impl FnMut(f64) -> Measurement + Send {
-    move |t_s: f64| {
-        let t = clock.sim_time(emu_start_ns + (t_s * 1e9) as u64);
-        let period = model.period_s();
-        let r = model.read(&plant.imu_truth(t.max(period), period));
+    outages: Vec<ImuOutage>,
+}
+
+/// The plant's IMU as the emulator's source, silent during `outages` (on the stimulus's clock).
+pub fn imu_source(
+    plant: Plant,
+    model: ImuModel,
+    clock: StimulusClock,
+    emu_start_ns: u64,
+    outages: &[ImuOutage],
+) -> PlantImu {
+    PlantImu {
+        plant,
+        model,
+        clock,
+        emu_start_ns,
+        outages: outages.to_vec(),
+    }
+}
+
+impl PlantImu {
+    /// Stimulus time of the sample at `t_s` of the emulator's clock, s.
+    fn stimulus_time(&self, t_s: f64) -> f64 {
+        self.clock.sim_time(self.emu_start_ns + (t_s * 1e9) as u64)
+    }
+}
+
+impl ImuSource for PlantImu {
+    fn measure(&mut self, t_s: f64) -> Measurement {
+        let t = self.stimulus_time(t_s);
+        let period = self.model.period_s();
+        let r = self
+            .model
+            .read(&self.plant.imu_truth(t.max(period), period));
         let mag = r.orientation.inverse() * Vec3::from(EARTH_FIELD);
         Measurement {
             acc: r.acc.into(),
@@ -51,6 +83,11 @@ pub fn imu_source(
             quat: to_wxyz(&r.orientation),
             temp_c: 25.0,
         }
+    }
+
+    /// Until the stimulus starts its clock reads 0, before any outage.
+    fn silent(&self, t_s: f64) -> bool {
+        imu_silent(&self.outages, self.stimulus_time(t_s))
     }
 }
 
@@ -103,10 +140,33 @@ mod tests {
             rand_chacha::ChaCha8Rng::seed_from_u64(1),
         );
         let plant = Plant::new(cfg, Stimulus::new(&[], 0.5, 1.0, 0.0, 0.0, 10.0), 1.0);
-        let mut source = imu_source(plant, model, StimulusClock::default(), 5);
-        let m = source(2.0);
+        let mut source = imu_source(plant, model, StimulusClock::default(), 5, &[]);
+        let m = source.measure(2.0);
         assert!(m.gyr.iter().all(|w| w.abs() < 1e-12), "{m:?}");
         assert!((m.acc[2] - gaze_plant::G).abs() < 1e-9, "{m:?}");
         assert_eq!(m.temp_c, 25.0);
+        assert!(!source.silent(2.0));
+    }
+
+    /// The outage is on the stimulus's clock, which starts with the first eye command: the emulator's time
+    /// is mapped onto it, and nothing is silent before the stimulus starts.
+    #[test]
+    fn the_imu_is_silent_exactly_during_the_outage_on_the_stimulus_clock() {
+        let cfg = plant_cfg();
+        let model = ImuModel::new(cfg.imu.clone(), rand_chacha::ChaCha8Rng::seed_from_u64(1));
+        let plant = Plant::new(cfg, Stimulus::new(&[], 0.5, 1.0, 0.0, 0.0, 60.0), 1.0);
+        let clock = StimulusClock::default();
+        let emu_start_ns = 1_000_000_000;
+        let outage = ImuOutage {
+            at_s: 20.0,
+            duration_s: 1.0,
+        };
+        let source = imu_source(plant, model, clock.clone(), emu_start_ns, &[outage]);
+        assert!(!source.silent(20.5), "the stimulus has not started");
+        // The stimulus starts 3 s into the emulator's time: its 20 s are the emulator's 23 s.
+        clock.start(emu_start_ns + 3_000_000_000);
+        assert!(!source.silent(22.99));
+        assert!(source.silent(23.01) && source.silent(23.99));
+        assert!(!source.silent(24.01));
     }
 }

@@ -1,14 +1,17 @@
 //! What the tests and benches of every crate share: [`ChildGuard`] for the processes they start,
 //! [`bin_dir`] and [`binary`] for the workspace's binaries, [`ScratchInstance`] for an iceoryx2 instance of
-//! their own; [`live_set`] for a process set under the real supervisor. For tests, benches and examples
+//! their own; [`live_set`] for a process set under the real supervisor; [`netns`] for two network
+//! namespaces joined by a veth pair; [`tmux`] for a dashboard in a real terminal. For tests, benches and examples
 //! only: no service depends on this crate.
 
 pub mod live_set;
+pub mod netns;
+pub mod tmux;
 
 use gaze_common::bus::{BusError, Instance, remove_domain_segment};
 use std::ops::{Deref, DerefMut};
-use std::path::PathBuf;
-use std::process::{Child, ExitStatus};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
@@ -124,6 +127,19 @@ pub use gaze_common::bin_dir::bin_dir;
 /// The path of the workspace's binary `name` in [`bin_dir`]; panics, naming it, if it has not been built.
 /// Tests use it for another crate's binaries (their own are in `CARGO_BIN_EXE_<name>`): cargo does not
 /// build those for a test, `scripts/test` builds them all first.
+/// Starts `cmd` on `instance`, its stdout to `log` and its stderr to `log.err`, asked to stop (SIGTERM, 10 s
+/// grace) when the guard is dropped.
+pub fn spawn_logged(mut cmd: Command, instance: &Instance, log: &Path) -> ChildGuard {
+    let child = cmd
+        .env(Instance::ENV, instance.name())
+        .stdin(Stdio::null())
+        .stdout(std::fs::File::create(log).unwrap())
+        .stderr(std::fs::File::create(log.with_extension("err")).unwrap())
+        .spawn()
+        .unwrap();
+    ChildGuard::with_grace(child, Duration::from_secs(10))
+}
+
 pub fn binary(name: &str) -> PathBuf {
     let path = bin_dir().join(name);
     assert!(

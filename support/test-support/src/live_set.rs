@@ -55,12 +55,18 @@ impl LiveSet {
     /// (the tests stop it long before), `env` passed to every process. Returns at once; see
     /// [`LiveSet::wait_all_running`].
     pub fn spawn(tag: &str, set: &Path, env: &[(&str, &str)]) -> Self {
+        Self::spawn_with(&bin_dir().join("gaze-supervisor"), tag, set, env)
+    }
+
+    /// As [`LiveSet::spawn`], with `supervisor` standing in for gaze-supervisor (a wrapper that runs it
+    /// elsewhere: [`crate::netns::Namespaces::supervisor_dir`]).
+    pub fn spawn_with(supervisor: &Path, tag: &str, set: &Path, env: &[(&str, &str)]) -> Self {
         for b in SIM_SET_BINARIES {
             binary(b);
         }
         let inst = ScratchInstance::new(tag).unwrap();
         let log = std::env::temp_dir().join(format!("{}.log", inst.name()));
-        let sup = Command::new(bin_dir().join("gaze-supervisor"))
+        let sup = Command::new(supervisor)
             .args(["run", "--config"])
             .arg(set)
             .env("GAZE_INSTANCE", inst.name())

@@ -53,7 +53,7 @@ impl Soak {
 fn status(instance: &Instance) -> Option<Vec<StatusRow>> {
     let req = control::request(ControlKind::Status, "");
     let resp = control::call(instance, req, Duration::from_secs(10)).ok()?;
-    Some(control::rows(&resp))
+    Some(control::rows(resp.processes()))
 }
 
 /// The pid of `name` if it is running and not `old`.

@@ -58,7 +58,7 @@ impl Control {
                         STATUS_TIMEOUT,
                     )
                     .map(|resp| Status {
-                        rows: control::rows(&resp),
+                        rows: control::rows(resp.processes()),
                         message: control::message(&resp).to_string(),
                     });
                     if tx.send(Answer::Status(r)).is_err() {

@@ -5,7 +5,8 @@
 //!
 //! The pure parts — the set file as the dashboard reads it (`set`), the table (`table`), the figures
 //! (`figures`), the keys (`keys`), when to hold ports (`follow`) and the screen (`view`) — are apart from
-//! the IO: the ports (`link`), the control requests (`control`) and `/proc` (`proc`).
+//! the IO: the ports (`link`), the control requests (`control`), `/proc` (`proc`) and, for a set on another
+//! host, the bridge the dashboard runs (`remote`, with the pure `RobotClock`).
 
 pub mod control;
 pub mod figures;
@@ -13,6 +14,7 @@ pub mod follow;
 pub mod keys;
 pub mod link;
 pub mod proc;
+pub mod remote;
 pub mod set;
 pub mod table;
 pub mod view;

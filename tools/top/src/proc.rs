@@ -1,25 +1,14 @@
-//! What `/proc` says of a pid: its resident memory and where it runs.
+//! Where `/proc` says a pid runs (its memory is in the supervisor's status).
 
 use crate::set::Actual;
-use crate::table::Observed;
 use gaze_supervisor::proc_stats;
 
-pub fn observe(pid: u32) -> Observed {
-    let actual = match (
-        proc_stats::cpus_allowed_list(pid),
-        proc_stats::read_stat(pid),
-    ) {
-        (Some(cpus_allowed), Some(stat)) => Some(Actual {
-            cpus_allowed,
-            fifo_priority: (proc_stats::policy_name(stat.policy) == "fifo")
-                .then_some(stat.rt_priority),
-        }),
-        _ => None,
-    };
-    Observed {
-        rss_kib: proc_stats::rss_kib(pid),
-        actual,
-    }
+pub fn observe(pid: u32) -> Option<Actual> {
+    let stat = proc_stats::read_stat(pid)?;
+    Some(Actual {
+        cpus_allowed: proc_stats::cpus_allowed_list(pid)?,
+        fifo_priority: (proc_stats::policy_name(stat.policy) == "fifo").then_some(stat.rt_priority),
+    })
 }
 
 #[cfg(test)]
@@ -27,12 +16,10 @@ mod tests {
     use super::*;
 
     #[test]
-    fn this_process_has_memory_and_runs_unprioritised() {
-        let o = observe(std::process::id());
-        assert!(o.rss_kib.is_some_and(|k| k > 0));
-        let a = o.actual.expect("our own /proc");
+    fn this_process_runs_unprioritised() {
+        let a = observe(std::process::id()).expect("our own /proc");
         assert_eq!(a.fifo_priority, None);
         assert!(!a.cpus_allowed.is_empty());
-        assert_eq!(observe(0), Observed::default(), "no pid 0 in /proc");
+        assert_eq!(observe(0), None, "no pid 0 in /proc");
     }
 }

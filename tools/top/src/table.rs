@@ -1,15 +1,8 @@
-//! The process table: the supervisor's status rows, with what `/proc` says of each pid (resident memory,
-//! where it runs) and where its set means it to run. Pure: rows in, cells out.
+//! The process table: the supervisor's status rows (its resident memory among them), where its set means
+//! each process to run and, on this host, where `/proc` says it runs. Pure: rows in, cells out.
 
 use crate::set::{Actual, SetView};
 use gaze_supervisor::control::StatusRow;
-
-/// What `/proc` said of one pid.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct Observed {
-    pub rss_kib: Option<u64>,
-    pub actual: Option<Actual>,
-}
 
 pub const HEADER: [&str; 8] = [
     "NAME",
@@ -22,11 +15,12 @@ pub const HEADER: [&str; 8] = [
     "PLACEMENT",
 ];
 
-/// One row's cells, in `HEADER` order. `observed`: `/proc` of the row's pid, if it was read.
-pub fn cells(row: &StatusRow, observed: Option<&Observed>, set: &SetView) -> [String; 8] {
+/// One row's cells, in `HEADER` order. `actual`: where `/proc` says the row's pid runs, if it was read
+/// (never for a set on another host).
+pub fn cells(row: &StatusRow, actual: Option<&Actual>, set: &SetView) -> [String; 8] {
     let dash = || "-".to_string();
-    let rss = observed
-        .and_then(|o| o.rss_kib)
+    let rss = row
+        .rss_kib
         .map_or_else(dash, |k| format!("{:.1}", k as f64 / 1024.0));
     let heartbeat = row
         .heartbeat_age_ms
@@ -35,7 +29,7 @@ pub fn cells(row: &StatusRow, observed: Option<&Observed>, set: &SetView) -> [St
         None => format!("? (not in {})", set.file.display()),
         Some(p) => {
             let meant = p.placement.label();
-            match observed.and_then(|o| o.actual.as_ref()) {
+            match actual {
                 Some(actual) if !p.placement.agrees(actual) => {
                     format!("{meant}, but {}", actual.label())
                 }
@@ -81,18 +75,16 @@ mod tests {
             state,
             restarts: 2,
             cpu_percent: 1.3,
+            rss_kib: Some(10_240),
             heartbeat_age_ms: Some(37.0),
         }
     }
 
     #[test]
     fn a_running_process_with_its_memory_and_placement() {
-        let seen = Observed {
-            rss_kib: Some(10_240),
-            actual: Some(Actual {
-                cpus_allowed: "1".into(),
-                fifo_priority: Some(31),
-            }),
+        let seen = Actual {
+            cpus_allowed: "1".into(),
+            fifo_priority: Some(31),
         };
         let c = cells(&row("fusion", 4242, "running"), Some(&seen), &set());
         assert_eq!(
@@ -112,18 +104,19 @@ mod tests {
 
     #[test]
     fn what_is_unknown_or_different_is_said() {
-        // Running without the priority its set asks for.
-        let seen = Observed {
-            rss_kib: None,
-            actual: Some(Actual {
-                cpus_allowed: "1".into(),
-                fifo_priority: None,
-            }),
+        // Running without the priority its set asks for, its memory not read yet.
+        let seen = Actual {
+            cpus_allowed: "1".into(),
+            fifo_priority: None,
         };
-        let c = cells(&row("motor", 7, "running"), Some(&seen), &set());
+        let motor = StatusRow {
+            rss_kib: None,
+            ..row("motor", 7, "running")
+        };
+        let c = cells(&motor, Some(&seen), &set());
         assert_eq!(c[5], "-");
         assert_eq!(c[7], "cpu 1 fifo 32, but runs cpus 1 other");
-        // Failed: no pid, no heartbeat, nothing read from /proc.
+        // Failed: no pid, no heartbeat, nothing read from /proc (as for every row of a remote set).
         let failed = StatusRow {
             heartbeat_age_ms: None,
             ..row("imu", 0, "failed")

@@ -285,7 +285,7 @@ fn status(instance: &Instance) -> anyhow::Result<Vec<control::StatusRow>> {
         control::request(ControlKind::Status, ""),
         Duration::from_secs(10),
     )?;
-    Ok(control::rows(&resp))
+    Ok(control::rows(resp.processes()))
 }
 
 /// Measures the running set for `seconds`: every executed command's latency and stages, each process's

@@ -11,6 +11,8 @@ pub(super) struct Child {
     pub ready_ns: Option<u64>,
     pub last_beat_ns: Option<u64>,
     pub cpu: CpuMeter,
+    /// Resident memory when last sampled, KiB.
+    pub rss_kib: u32,
     /// When SIGKILL follows the SIGTERM already sent.
     kill_at_ns: Option<u64>,
 }
@@ -23,6 +25,7 @@ impl Child {
             ready_ns: None,
             last_beat_ns: None,
             cpu: CpuMeter::default(),
+            rss_kib: 0,
             kill_at_ns: None,
         }
     }

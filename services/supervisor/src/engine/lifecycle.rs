@@ -233,8 +233,8 @@ impl Proc {
             state: self.state.reported() as u32,
             restarts: self.restarts,
             cpu_percent: self.run.as_ref().map_or(0.0, |r| r.cpu.percent()),
+            rss_kib: self.run.as_ref().map_or(0, |r| r.rss_kib),
             heartbeat_age_ms: self.run.as_ref().map_or(-1.0, |r| r.heartbeat_age_ms(now)),
-            ..ProcessStatus::default()
         }
     }
 

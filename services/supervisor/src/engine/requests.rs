@@ -42,7 +42,12 @@ impl Engine {
                 return self.reply(id, false, &why, status);
             }
         };
-        tracing::info!(?request, "control request");
+        // `gaze top` asks for the status every second: at info that would drown the other requests.
+        if request == Request::Status {
+            tracing::debug!(?request, "control request");
+        } else {
+            tracing::info!(?request, "control request");
+        }
         if self.shutting_down && request != Request::Status {
             if request == Request::Shutdown {
                 self.shutdown_requests.push(id);

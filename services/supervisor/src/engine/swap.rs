@@ -1,6 +1,6 @@
 //! The tracker hot swap, make before break: the new tracker (the candidate) starts beside the old one; once
 //! it has heartbeated and published a `TargetObs` with its id (or only heartbeated, when no tracker has
-//! published for `swap.silent_stream_ms`), its id becomes the active one at once (an extra heartbeat) and the old
+//! published for `swap.silent_stream_ms`, counted from the old tracker's start), its id becomes the active one at once (an extra heartbeat) and the old
 //! one publishes `OLD_TRACKER_GRACE_NS` longer before it is stopped. A candidate that exits, or is not ready
 //! by `swap.timeout_ms`, is stopped and the old tracker stays active. A swap names an algorithm of the set's
 //! `[swap.algos]`, whose command the file gives: nothing else can be started this way.
@@ -169,9 +169,14 @@ impl Engine {
         else {
             return;
         };
-        let silent = t
+        // Silent since the newest observation, or, before the first one, since the old tracker started: a
+        // tracker that has not published yet is not silent (a swap right after the start must not take a
+        // candidate that never publishes).
+        let since = t
             .last_target_ns
-            .is_none_or(|t| now.saturating_sub(t) > silent_ns);
+            .or(self.procs[i].run.as_ref().map(|r| r.started_ns))
+            .unwrap_or(now);
+        let silent = now.saturating_sub(since) > silent_ns;
         let ready = |c: &mut Candidate| c.child.ready_ns.is_some() && (c.published || silent);
         if let Some(c) = t.candidate.take_if(ready) {
             self.commit_swap(i, c, now);
@@ -265,6 +270,7 @@ impl Engine {
                 ProcState::Starting
             } as u32,
             cpu_percent: c.child.cpu.percent(),
+            rss_kib: c.child.rss_kib,
             heartbeat_age_ms: c.child.heartbeat_age_ms(now),
             ..ProcessStatus::default()
         })

@@ -100,7 +100,7 @@ impl Sup {
     }
 
     pub fn status(&self) -> Vec<control::StatusRow> {
-        control::rows(&self.call(ControlKind::Status, ""))
+        control::rows(self.call(ControlKind::Status, "").processes())
     }
 
     pub fn row(&self, name: &str) -> control::StatusRow {
@@ -124,7 +124,7 @@ impl Sup {
                 control::request(ControlKind::Status, ""),
                 Duration::from_secs(5),
             )
-            .map(|r| control::rows(&r))
+            .map(|r| control::rows(r.processes()))
             .unwrap_or_default();
             if !rows.is_empty() && f(&rows) {
                 return rows;

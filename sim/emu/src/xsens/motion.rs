@@ -18,6 +18,12 @@ pub struct Measurement {
 pub trait ImuSource: Send {
     /// The measurement at `t_s` seconds since the emulator started.
     fn measure(&mut self, t_s: f64) -> Measurement;
+
+    /// Whether the sensor sends nothing for its sample at `t_s` (an outage: the line is silent, the sample
+    /// counter runs on). Never, unless the source says so.
+    fn silent(&self, _t_s: f64) -> bool {
+        false
+    }
 }
 
 impl<F: FnMut(f64) -> Measurement + Send> ImuSource for F {

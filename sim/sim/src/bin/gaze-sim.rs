@@ -1,7 +1,8 @@
 //! gaze-sim: the plant in real time, standing in for the robot's hardware in the live process set.
 //!
 //! - an Xsens MTx emulator on a pty (`RUN_DIR/imu.tty`) streams the plant's IMU model to the real gaze-imu,
-//!   which configures it over the line as it would the device (so gaze-sim reads no Xsens file);
+//!   which configures it over the line as it would the device (so gaze-sim reads no Xsens file); during the
+//!   experiment's `[[imu_outage]]`s it sends no MTData;
 //! - a Faulhaber bus emulator on a pty (`RUN_DIR/motors.tty`) takes the real gaze-motor's commands; its
 //!   drives are the eyes (their shafts are the eyes' true angles) and the neck; their faults are typed into
 //!   `RUN_DIR/motor-faults` (`echo "power-cycle 2" > …`);
@@ -122,6 +123,7 @@ fn main() -> Result<()> {
             ImuModel::new(plant_cfg.imu.clone(), ChaCha8Rng::seed_from_u64(args.seed)),
             clock.clone(),
             now_ns(),
+            &exp.imu_outage,
         )),
     )?;
 

@@ -42,7 +42,7 @@ pub fn start_supervisor(
 fn rows(instance: &Instance) -> anyhow::Result<Vec<StatusRow>> {
     let req = control::request(ControlKind::Status, "");
     let resp = control::call(instance, req, CALL_TIMEOUT)?;
-    Ok(control::rows(&resp))
+    Ok(control::rows(resp.processes()))
 }
 
 fn processes(rows: Vec<StatusRow>) -> Vec<Process> {

@@ -29,7 +29,7 @@ fn status_lists_every_process_in_file_order() {
     r.at(250);
     let reply = r.ask(ControlKind::Status, "");
     assert!(reply.ok && reply.message.is_empty(), "{reply:?}");
-    let rows = control::rows(&reply.to_response());
+    let rows = control::rows(reply.to_response().processes());
     let names: Vec<&str> = rows.iter().map(|r| r.name.as_str()).collect();
     assert_eq!(names, ["imu", "motor"]);
     assert_eq!(

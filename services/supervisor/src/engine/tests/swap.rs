@@ -123,10 +123,31 @@ fn swap_is_make_before_break() {
 fn without_any_observation_for_a_second_the_heartbeat_is_enough() {
     let mut r = Rig::new(SWAP);
     all_up(&mut r, &["tracker", "fusion"]);
+    r.run(1100, &["tracker", "fusion"]);
     let (id, _) = r.request(ControlKind::SwapTracker, "other");
     assert_eq!(r.last_launch().argv, ["/opt/other-tracker", "--id", "2"]);
     r.beat("tracker.next");
     let yes = reply(&r.tick(), id).expect("answered");
+    assert!(yes.ok, "{yes:?}");
+    assert_eq!(active(&mut r), 2);
+}
+
+#[test]
+fn right_after_the_start_a_tracker_that_has_not_published_yet_is_not_silent() {
+    let mut r = Rig::new(SWAP);
+    all_up(&mut r, &["tracker", "fusion"]);
+    // Swapped before the supervisor saw the old tracker's first observation (a loaded machine).
+    let (id, _) = r.request(ControlKind::SwapTracker, "other");
+    r.beat("tracker.next");
+    let actions = r.run(500, &["tracker", "tracker.next", "fusion"]);
+    assert!(reply(&actions, id).is_none(), "taken on a heartbeat alone");
+    assert_eq!(active(&mut r), 1);
+    // The old one publishes: the candidate must too.
+    r.target(1);
+    let actions = r.run(900, &["tracker", "tracker.next", "fusion"]);
+    assert!(reply(&actions, id).is_none(), "taken without publishing");
+    r.target(2);
+    let yes = reply(&r.run(20, &["tracker", "tracker.next"]), id).expect("answered");
     assert!(yes.ok, "{yes:?}");
     assert_eq!(active(&mut r), 2);
 }

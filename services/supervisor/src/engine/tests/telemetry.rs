@@ -13,7 +13,7 @@ cmd = ["imu"]
 fn sampled(actions: &[Action]) -> usize {
     actions
         .iter()
-        .filter(|a| matches!(a, Action::SampleCpu))
+        .filter(|a| matches!(a, Action::SampleUsage))
         .count()
 }
 
@@ -33,17 +33,26 @@ fn heartbeat_every_period_with_the_set_counters() {
 }
 
 #[test]
-fn cpu_is_sampled_every_second_and_shown_in_status() {
+fn cpu_and_memory_are_sampled_every_second_and_shown_in_status() {
     let mut r = Rig::new(ONE);
     assert_eq!(sampled(&r.tick()), 1);
     let pid = r.pid("imu");
-    r.feed(Event::CpuTicks { pid, ticks: 0 });
+    r.feed(Event::Usage {
+        pid,
+        ticks: 0,
+        rss_kib: 2048,
+    });
     r.beat("imu");
     assert_eq!(sampled(&r.run(980, &["imu"])), 0);
     assert_eq!(sampled(&r.at(1000)), 1);
     // 50 ticks at 100 ticks/s in one second: half a CPU.
-    r.feed(Event::CpuTicks { pid, ticks: 50 });
+    r.feed(Event::Usage {
+        pid,
+        ticks: 50,
+        rss_kib: 6144,
+    });
     assert_eq!(r.row("imu").cpu_percent, 50.0);
+    assert_eq!(r.row("imu").rss_kib, 6144, "the latest sample's memory");
 }
 
 #[test]
@@ -54,6 +63,6 @@ fn a_reply_becomes_the_control_response_the_client_reads() {
     let resp = reply.to_response();
     assert!(resp.ok);
     assert_eq!(resp.n_processes, 1);
-    assert_eq!(crate::control::rows(&resp)[0].name, "imu");
+    assert_eq!(crate::control::rows(resp.processes())[0].name, "imu");
     assert_eq!(crate::control::message(&resp), "");
 }

@@ -1,4 +1,4 @@
-//! What the view derives for its JSON channels: the gaze error in degrees (from the simulator's truth), the
+//! What is derived for the JSON channels: the gaze error in degrees (from the simulator's truth), the
 //! fusion mode and the tracker it follows, latency percentiles over the last seconds, and a table of the
 //! processes' last heartbeats. Pure: messages and times in, serializable values out.
 

@@ -6,7 +6,7 @@
 //! of a 320-wide frame is u = 159.5); Foxglove's put the top-left pixel's top-left corner there. So a pixel
 //! is drawn at `+ 0.5` ([`to_foxglove_pixel`]).
 
-use crate::config::FramesConfig;
+use crate::frames::FramesConfig;
 use foxglove::bytes::Bytes;
 use foxglove::messages::{
     CircleAnnotation, Color, FrameTransform, FrameTransforms, ImageAnnotations, Point2,
@@ -15,7 +15,6 @@ use foxglove::messages::{
 use gaze_common::geometry::{JointOrder, to_wxyz};
 use gaze_common::msg::{EYE_JOINT_BASE, Eye, FrameHeader, MotorState, TargetObs};
 use gaze_common::topics::CAMERA;
-use gaze_recorder::channel::raw_image_encoding;
 
 /// Frame names of the transforms.
 pub const BODY_FRAME: &str = "body";
@@ -40,6 +39,18 @@ const fn rgba(r: f64, g: f64, b: f64) -> Color {
 /// CLOCK_MONOTONIC ns as a Foxglove time, the time base of every message and of the recordings.
 pub fn timestamp(t_ns: u64) -> Timestamp {
     Timestamp::new((t_ns / 1_000_000_000) as u32, (t_ns % 1_000_000_000) as u32)
+}
+
+/// The `foxglove.RawImage` encoding of a V4L2 fourcc, if the viewer can show it.
+pub fn raw_image_encoding(fourcc: u32) -> Option<&'static str> {
+    match &fourcc.to_le_bytes() {
+        b"YUYV" => Some("yuyv"),
+        b"UYVY" => Some("uyvy"),
+        b"RGB3" => Some("rgb8"),
+        b"BGR3" => Some("bgr8"),
+        b"GREY" => Some("mono8"),
+        _ => None,
+    }
 }
 
 /// A frame as `foxglove.RawImage` (the bus carries YUYV, which Foxglove decodes itself); `None` for a
@@ -233,7 +244,7 @@ pub fn transforms(m: &MotorState, frames: &FramesConfig) -> FrameTransforms {
 mod tests {
     use super::*;
     use gaze_common::geometry::{from_wxyz, geodesic, rotation_angle, rz};
-    use gaze_common::msg::{FOURCC_MJPG, FOURCC_YUYV, JointState};
+    use gaze_common::msg::{FOURCC_MJPG, JointState};
 
     fn obs() -> TargetObs {
         TargetObs {
@@ -251,12 +262,7 @@ mod tests {
     fn a_yuyv_frame_is_a_raw_image_at_its_exposure_time_and_mjpg_is_not_shown() {
         let header = FrameHeader {
             t_ns: 3_000_000_007,
-            width: 2,
-            height: 1,
-            stride: 4,
-            fourcc: FOURCC_YUYV,
-            bytes_used: 4,
-            ..Default::default()
+            ..FrameHeader::yuyv(2, 1)
         };
         let img = raw_image(Eye::Right, &header, &[1, 2, 3, 4]).unwrap();
         assert_eq!((img.width, img.height, img.step), (2, 1, 4));

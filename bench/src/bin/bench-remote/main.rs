@@ -1,0 +1,270 @@
+//! bench-remote: the remote tracker across two network namespaces (as tests/tests/remote.rs runs it), then
+//! the same set with its local tracker. Writes `DIR/remote.json`:
+//!
+//! - per route of the two bridges (frames and motor state robot → host, observations host → robot): samples
+//!   sent and dropped by the exporter, delivered by the importer, bytes per second, and the latency from the
+//!   exporter's hand-off to zenoh to the importer's publish on the bus, p50/p99 (the namespaces share one
+//!   clock; `--stats` of gaze-bridge);
+//! - the robot-side bridge's CPU (frame export, the motor state and the observations' import), % of a core;
+//! - the observations' age on the robot's bus (arrival − the frame's exposure time), remote and local, and
+//!   the difference: the remote tracker's added delay;
+//! - the time from the link's return after a 5 s cut to the first observation on the robot.
+//!
+//! Needs root and `ip` (iproute2).
+
+use anyhow::{Context, Result, anyhow};
+use clap::Parser;
+use gaze_common::bus::{Bus, Instance};
+use gaze_common::clock::now_ns;
+use gaze_common::topics::{HEALTH, TARGET};
+use gaze_eval::percentiles::Percentiles;
+use gaze_lab::live::{self, LiveOptions};
+use gaze_test_support::live_set::config_file;
+use gaze_test_support::netns::{HOST_IP, Namespaces};
+use gaze_test_support::{ScratchInstance, bin_dir};
+use serde_json::{Value, json};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+#[derive(Parser)]
+#[command(about = "The remote tracker across network namespaces; writes DIR/remote.json")]
+struct Args {
+    #[arg(long, default_value = "runs/bench")]
+    out: PathBuf,
+    /// Seconds of stimulus per run (the link is cut for 5 s from the middle of the remote run).
+    #[arg(long, default_value_t = 40.0)]
+    seconds: f64,
+}
+
+const PORT: u16 = 7448;
+const CUT_S: f64 = 5.0;
+/// The robot's bridge, as config/remote-tracker.toml runs it.
+const ROBOT_BRIDGE: &str = "bridge-tracker-link";
+
+/// Every observation's age on arrival (ms) and when it arrived, from a listener of its own thread.
+struct Ages {
+    stop: Arc<AtomicBool>,
+    thread: std::thread::JoinHandle<Result<Vec<(Instant, f64)>>>,
+}
+
+impl Ages {
+    fn start(instance: &Instance) -> Self {
+        let stop = Arc::new(AtomicBool::new(false));
+        let (inst, flag) = (instance.clone(), stop.clone());
+        let thread = std::thread::spawn(move || {
+            let bus = Bus::open(&inst, "bench-remote-ages")?;
+            let sub = bus.subscriber(&TARGET)?;
+            let mut out = Vec::new();
+            while !flag.load(Ordering::Relaxed) {
+                if let Some(o) = sub.receive_timeout(Duration::from_millis(100))? {
+                    let age_ms = now_ns().saturating_sub(o.t_ns) as f64 * 1e-6;
+                    if o.found {
+                        out.push((Instant::now(), age_ms));
+                    }
+                }
+            }
+            Ok(out)
+        });
+        Self { stop, thread }
+    }
+
+    fn finish(self) -> Result<Vec<(Instant, f64)>> {
+        self.stop.store(true, Ordering::Relaxed);
+        self.thread
+            .join()
+            .map_err(|_| anyhow!("the ages thread panicked"))?
+    }
+}
+
+/// utime + stime of `pid`, in clock ticks.
+fn cpu_ticks(pid: u32) -> Option<u64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    let fields: Vec<&str> = stat.rsplit(')').next()?.split_whitespace().collect();
+    Some(fields.get(11)?.parse::<u64>().ok()? + fields.get(12)?.parse::<u64>().ok()?)
+}
+
+fn clock_ticks_per_s() -> f64 {
+    // SAFETY: sysconf has no preconditions.
+    unsafe { libc::sysconf(libc::_SC_CLK_TCK) as f64 }
+}
+
+fn options(bin_dir: PathBuf, set: &str, seconds: f64, log: &Path) -> LiveOptions {
+    LiveOptions {
+        bin_dir,
+        set: config_file(set),
+        experiment: config_file("experiments/combined.toml"),
+        freq_hz: 0.25,
+        duration_s: seconds,
+        seed: 1,
+        scheme: "best".into(),
+        log: log.to_path_buf(),
+        start_timeout: Duration::from_secs(90),
+    }
+}
+
+fn percentiles(v: &[f64]) -> Value {
+    match Percentiles::of(v) {
+        Some(p) => json!({ "p50": p.p50, "p99": p.p99, "max": p.max, "count": p.count }),
+        None => Value::Null,
+    }
+}
+
+fn read_stats(path: &Path) -> Result<Value> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
+    Ok(serde_json::from_str(&text)?)
+}
+
+/// Each exported route with what its importer on the other side delivered.
+fn routes(exporters: &[&Value], importers: &[&Value], seconds: f64) -> Vec<Value> {
+    let all = |sides: &[&Value], dir: &str| -> Vec<Value> {
+        sides
+            .iter()
+            .flat_map(|s| s["routes"].as_array().cloned().unwrap_or_default())
+            .filter(|r| r["direction"] == dir)
+            .collect()
+    };
+    let imports = all(importers, "import");
+    all(exporters, "export")
+        .into_iter()
+        .map(|e| {
+            let i = imports.iter().find(|i| i["key"] == e["key"]);
+            json!({
+                "key": e["key"],
+                "sent": e["sent"],
+                "dropped": e["dropped"],
+                "delivered": i.map_or(Value::Null, |i| i["sent"].clone()),
+                "bytes_per_s": e["bytes"].as_f64().unwrap_or(0.0) / seconds,
+                "latency_us": i.map_or(Value::Null, |i| i["latency_us"].clone()),
+            })
+        })
+        .collect()
+}
+
+fn main() -> Result<()> {
+    let args = Args::parse();
+    std::fs::create_dir_all(&args.out)?;
+    let ns = Namespaces::create().map_err(|e| anyhow!("{e}"))?;
+    let robot = ScratchInstance::new("bnr")?;
+    let host = ScratchInstance::new("bnh")?;
+    let local = ScratchInstance::new("bnl")?;
+    let dir = std::env::temp_dir().join(robot.name());
+    std::fs::create_dir_all(&dir)?;
+    let (robot_stats, host_stats) = (dir.join("robot-bridge.json"), dir.join("host-bridge.json"));
+    let endpoint = format!("tcp/{HOST_IP}:{PORT}");
+    let (bridge_cfg, tracker_cfg) = (config_file("bridge.toml"), config_file("tracker.toml"));
+    let s = |p: &Path| p.to_str().expect("UTF-8 paths").to_string();
+    let host_bridge = ns.on_host(
+        &host,
+        "gaze-bridge",
+        &[
+            "--bridge",
+            "tracker-host",
+            "--config",
+            &s(&bridge_cfg),
+            "--listen",
+            &endpoint,
+            "--peer-instance",
+            robot.name(),
+            "--stats",
+            &s(&host_stats),
+        ],
+        &dir.join("host-bridge.log"),
+    );
+    let host_tracker = ns.tracker_on_host(&host, &tracker_cfg, &dir);
+    let supervisor = ns.supervisor_dir(
+        &dir,
+        &[
+            ("GAZE_BRIDGE_CONNECT", &endpoint),
+            ("GAZE_BRIDGE_PEER_INSTANCE", host.name()),
+            ("GAZE_BRIDGE_STATS", &s(&robot_stats)),
+        ],
+    );
+
+    let bus = Bus::open(&robot, "bench-remote")?;
+    let health = bus.polled_subscriber(&HEALTH)?;
+    let ages = Ages::start(&robot);
+    let (cut_at, seconds) = (args.seconds / 2.0, args.seconds);
+    let mut pid = None;
+    let mut cpu: Option<(u64, Instant)> = None;
+    let mut cpu_end: Option<(u64, Instant)> = None;
+    let (mut cut, mut back) = (None, None);
+    let log = dir.join("supervisor.log");
+    live::run_with(
+        &robot,
+        &options(supervisor, "remote-tracker.toml", seconds, &log),
+        |t, _| {
+            let _ = health.drain(|h| {
+                if h.name.as_str() == ROBOT_BRIDGE {
+                    pid = Some(h.pid);
+                }
+            });
+            if let Some(p) = pid {
+                // CPU from 2 s into the stimulus to its end, the cut included (the frames queue and drop then).
+                if t >= 2.0 && cpu.is_none() {
+                    cpu = cpu_ticks(p).map(|c| (c, Instant::now()));
+                }
+                if t >= seconds - 0.5 && cpu_end.is_none() {
+                    cpu_end = cpu_ticks(p).map(|c| (c, Instant::now()));
+                }
+            }
+            if t >= cut_at && cut.is_none() {
+                ns.set_link(false);
+                cut = Some(Instant::now());
+            }
+            if t >= cut_at + CUT_S && back.is_none() {
+                ns.set_link(true);
+                back = Some(Instant::now());
+            }
+        },
+    )
+    .map_err(|e| anyhow!("remote run: {e} ({})", log.display()))?;
+    let remote_ages = ages.finish()?;
+    drop((host_tracker, host_bridge, bus));
+
+    let local_ages = Ages::start(&local);
+    let log = dir.join("local.log");
+    live::run(&local, &options(bin_dir(), "sim.toml", seconds, &log))
+        .map_err(|e| anyhow!("local run: {e} ({})", log.display()))?;
+    let local_ages = local_ages.finish()?;
+
+    // Ages outside the cut and its recovery (the frames queued across the cut arrive late by design).
+    let (cut, back) = (cut.context("no cut")?, back.context("no return")?);
+    let steady: Vec<f64> = remote_ages
+        .iter()
+        .filter(|(t, _)| *t < cut || *t > back + Duration::from_secs(2))
+        .map(|&(_, a)| a)
+        .collect();
+    let local: Vec<f64> = local_ages.iter().map(|&(_, a)| a).collect();
+    let recovery_ms = remote_ages
+        .iter()
+        .find(|(t, _)| *t > back)
+        .map(|(t, _)| (*t - back).as_secs_f64() * 1e3);
+    let cpu_percent = match (cpu, cpu_end) {
+        (Some((c0, t0)), Some((c1, t1))) => {
+            Some(100.0 * (c1 - c0) as f64 / clock_ticks_per_s() / (t1 - t0).as_secs_f64())
+        }
+        _ => None,
+    };
+    let (rp, lp) = (Percentiles::of(&steady), Percentiles::of(&local));
+    let added = rp
+        .zip(lp)
+        .map(|(r, l)| json!({ "p50": r.p50 - l.p50, "p99": r.p99 - l.p99 }));
+    let (robot_json, host_json) = (read_stats(&robot_stats)?, read_stats(&host_stats)?);
+    let report = json!({
+        "seconds": seconds,
+        "link": { "robot": format!("netns {}", ns.robot), "host": format!("netns {}", ns.host), "endpoint": endpoint },
+        "routes": routes(&[&robot_json, &host_json], &[&robot_json, &host_json], seconds),
+        "robot_bridge_cpu_percent": cpu_percent,
+        "observation_age_ms": { "remote": percentiles(&steady), "local": percentiles(&local), "added": added },
+        "link_cut_s": CUT_S,
+        "recovery_ms": recovery_ms,
+    });
+    let path = args.out.join("remote.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&report)?)?;
+    println!("{}", serde_json::to_string_pretty(&report)?);
+    println!("wrote {}", path.display());
+    std::fs::remove_dir_all(&dir)?;
+    Ok(())
+}

@@ -1,0 +1,132 @@
+//! `gaze top --remote` across real network namespaces (issue 18): the simulated set and its telemetry bridge
+//! in the robot's namespace, the dashboard in the other's, in a real terminal (tmux), joined only by zenoh
+//! over a veth pair. Every process is on screen with the robot supervisor's pid and state, the live figures
+//! fill in on the robot's clock, a key that would send a request is refused, a cut link is said on screen;
+//! `q` leaves no bridge behind.
+//!
+//! Needs root, `ip` (iproute2) and tmux (scripts/test installs both); without them the test says so and
+//! passes without running, except on CI, where it must run.
+
+use gaze_common::bus::Instance;
+use gaze_test_support::live_set::{LiveSet, config_file, wait_for};
+use gaze_test_support::netns::{Namespaces, ROBOT_IP};
+use gaze_test_support::tmux::{Tmux, row_of, tmux_installed, wait_for_the_set_and_its_figures};
+use gaze_test_support::{binary, live_set};
+use std::process::Command;
+use std::time::Duration;
+
+const PORT: u16 = 7447;
+
+/// Whether a gaze-bridge importing from `robot`'s keys (the dashboard's) runs on this machine.
+fn viewer_bridge_runs(robot: &Instance) -> bool {
+    let pattern = format!(
+        "gaze-bridge --bridge viewer .*--peer-instance {}",
+        robot.name()
+    );
+    Command::new("pgrep")
+        .args(["-f", &pattern])
+        .output()
+        .is_ok_and(|o| o.status.success())
+}
+
+#[test]
+fn top_on_another_host_shows_the_robot_s_set_through_the_bridge_and_follows_a_cut_link() {
+    let ready = match tmux_installed() {
+        true => Namespaces::create(),
+        false => Err("tmux is not installed".into()),
+    };
+    let ns = match ready {
+        Ok(ns) => ns,
+        Err(why) => {
+            assert!(
+                std::env::var_os("CI").is_none(),
+                "on CI this test must run (scripts/test installs tmux and iproute2, as root): {why}"
+            );
+            eprintln!("SKIPPED: {why}");
+            return;
+        }
+    };
+    binary("gaze-bridge");
+    let dir = std::env::temp_dir().join(format!("top-remote-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let supervisor = ns.supervisor_dir(&dir, &[]).join("gaze-supervisor");
+    let set = LiveSet::spawn_with(&supervisor, "topr", &config_file("sim.toml"), &[]);
+    set.wait_all_running(live_set::SIM_SET_PROCESSES);
+    let robot = Instance::new(set.inst.name()).unwrap();
+    let endpoint = format!("tcp/{ROBOT_IP}:{PORT}");
+    let bridge_config = config_file("bridge.toml");
+    let telemetry = ns.on_robot(
+        &robot,
+        "gaze-bridge",
+        &[
+            "--bridge",
+            "telemetry",
+            "--config",
+            bridge_config.to_str().unwrap(),
+            "--listen",
+            &endpoint,
+        ],
+        &dir.join("telemetry-bridge.log"),
+    );
+
+    let command = format!(
+        "{} {} --config {} --bridge-config {} --remote {endpoint} --peer-instance {}",
+        ns.host_prefix(),
+        env!("CARGO_BIN_EXE_gaze-top"),
+        config_file("sim.toml").display(),
+        bridge_config.display(),
+        robot.name(),
+    );
+    let tmux = Tmux::start(&format!("{}-remote", robot.name()), &command);
+    let limit = Duration::from_secs(60);
+    // The figures' window is the robot's last seconds: on this host's clock it would hold nothing.
+    wait_for_the_set_and_its_figures(&tmux, || set.status());
+    let screen = tmux.screen();
+    let fusion = row_of(&screen, "fusion").unwrap();
+    assert!(
+        fusion.iter().any(|c| c == "cpu") && screen.contains("remote tcp/"),
+        "the set's placement and the remote source on screen:\n{screen}"
+    );
+
+    // Read-only: r on the tracker is refused on screen and restarts nothing.
+    let tracker = set.process("tracker");
+    let names: Vec<String> = set
+        .status()
+        .iter()
+        .map(|p| p["name"].as_str().unwrap().to_string())
+        .collect();
+    tmux.keys(&vec!["Up"; names.len()]);
+    let at = names.iter().position(|n| n == "tracker").unwrap();
+    tmux.keys(&vec!["Down"; at]);
+    tmux.keys(&["r"]);
+    wait_for("the refusal", limit, || {
+        tmux.screen().contains("read-only through the bridge")
+    });
+    let after = set.process("tracker");
+    assert_eq!(
+        (&after["pid"], &after["restarts"]),
+        (&tracker["pid"], &tracker["restarts"]),
+        "a key through the bridge restarted the tracker"
+    );
+
+    // The link cut: the screen says the robot is silent. (Whether the viewer's bridge is back once the link
+    // is is not asserted: in 1 run of 4 the robot's bridge closed the session for a blocked send during the
+    // cut and the viewer's was not heard from again within 60 s; issue 18 is open on it.)
+    ns.set_link(false);
+    wait_for("the silence on screen", limit, || {
+        tmux.screen()
+            .contains(&format!("nothing from {endpoint} for"))
+    });
+    ns.set_link(true);
+
+    tmux.keys(&["q"]);
+    wait_for("gaze-top to quit", limit, || !tmux.alive());
+    wait_for("its bridge to stop with it", limit, || {
+        !viewer_bridge_runs(&robot)
+    });
+    let stderr = std::fs::read_to_string(&tmux.stderr).unwrap_or_default();
+    assert!(stderr.is_empty(), "gaze-top's stderr: {stderr}");
+    drop(tmux);
+    drop(telemetry);
+    set.shut_down_clean();
+}
