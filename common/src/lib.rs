@@ -6,6 +6,7 @@
 pub mod backoff;
 pub mod bin_dir;
 pub mod bus;
+pub mod child;
 pub mod cleanup;
 pub mod clock;
 pub mod config;

@@ -145,6 +145,17 @@ impl FrameHeader {
             ..Self::default()
         }
     }
+
+    /// The bytes of pixels a YUYV frame of this header needs: `stride` a row but the last, which needs only
+    /// its pixels (2 bytes each); `None` for no pixels or a stride shorter than a row.
+    pub fn yuyv_bytes_needed(&self) -> Option<usize> {
+        let (w, h, stride) = (
+            self.width as usize,
+            self.height as usize,
+            self.stride as usize,
+        );
+        (w > 0 && h > 0 && stride >= 2 * w).then(|| stride * (h - 1) + 2 * w)
+    }
 }
 
 /// The fourcc of YUYV 4:2:2 as V4L2 encodes it.
@@ -696,6 +707,23 @@ mod tests {
             (640, 153_600, FOURCC_YUYV)
         );
         assert_eq!((h.seq, h.t_ns, h.camera, h.dropped), (0, 0, 0, 0));
+        assert_eq!(h.yuyv_bytes_needed(), Some(153_600));
+    }
+
+    #[test]
+    fn a_padded_frame_needs_no_padding_after_its_last_row_and_a_bad_geometry_needs_nothing() {
+        let padded = FrameHeader {
+            stride: 700,
+            ..FrameHeader::yuyv(320, 240)
+        };
+        assert_eq!(padded.yuyv_bytes_needed(), Some(700 * 239 + 640));
+        let short_stride = FrameHeader {
+            stride: 639,
+            ..FrameHeader::yuyv(320, 240)
+        };
+        assert_eq!(short_stride.yuyv_bytes_needed(), None);
+        assert_eq!(FrameHeader::yuyv(0, 240).yuyv_bytes_needed(), None);
+        assert_eq!(FrameHeader::yuyv(320, 0).yuyv_bytes_needed(), None);
     }
 
     #[test]

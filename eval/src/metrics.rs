@@ -130,6 +130,21 @@ fn required_in_head(t: &Truth, e: usize, o: JointOrder) -> [f64; 3] {
     o.decompose(&(eih * err.inverse())).angles
 }
 
+/// RMS gaze error (deg) of the samples in [from_s, to_s) of the stimulus: a window of a run (before and
+/// after a fault, say) instead of its whole steady state.
+pub fn residual_rms_between(truth: &[Truth], spec: &MetricsSpec, from_s: f64, to_s: f64) -> f64 {
+    let window: Vec<Truth> = truth
+        .iter()
+        .filter(|t| t.sim_time_s < to_s)
+        .copied()
+        .collect();
+    let spec = MetricsSpec {
+        steady_from_s: from_s,
+        ..*spec
+    };
+    compute(&window, &spec).residual_rms_deg
+}
+
 pub fn compute(truth: &[Truth], spec: &MetricsSpec) -> ModeMetrics {
     let steady: Vec<&Truth> = truth
         .iter()

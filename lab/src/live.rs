@@ -71,25 +71,13 @@ struct Supervisor(Child);
 
 impl Supervisor {
     fn stop(&mut self) {
-        // SAFETY: signalling our own child by pid.
-        unsafe { libc::kill(self.0.id() as i32, libc::SIGTERM) };
-        let deadline = Instant::now() + Duration::from_secs(20);
-        while Instant::now() < deadline {
-            if let Ok(Some(_)) = self.0.try_wait() {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        let _ = self.0.kill();
-        let _ = self.0.wait();
+        gaze_common::child::stop(&mut self.0, Duration::from_secs(20));
     }
 }
 
 impl Drop for Supervisor {
     fn drop(&mut self) {
-        if let Ok(None) = self.0.try_wait() {
-            self.stop();
-        }
+        self.stop();
     }
 }
 

@@ -5,13 +5,15 @@
 //! memory, but the two sides are different instances, which never meet on the bus. Checked: the remote
 //! tracker stabilizes as the local one does; a cut link costs what a stopped tracker costs, the robot's wire
 //! to wire stays as it was and the bridge counts its drops; the observations are back within 2 s of the
-//! link; the swap works across hosts both ways.
+//! link; the swap works across hosts both ways; a recorder on the tracker host records what crossed, the cut
+//! in it.
 //!
 //! Needs root and `ip` (iproute2); without either the test says so and passes without running. Bounds are
 //! wide: the machine is shared, and the test checks behaviour. The binaries must be built (`scripts/test`
 //! builds them all).
 
 use gaze_common::bus::{Bus, Instance, leftover_resources};
+use gaze_common::clock::now_ns;
 use gaze_common::msg::{Health, Mode, ProcState, Truth};
 use gaze_common::topics::{EYE_COMMAND, HEALTH, MOTOR_STATE, TARGET};
 use gaze_eval::metrics;
@@ -22,6 +24,7 @@ use gaze_lab::runner::{self, RunOptions};
 use gaze_plant::PlantConfig;
 use gaze_plant::camera::ObservationModel;
 use gaze_plant::experiment::Experiment;
+use gaze_recorder::channel::Channel;
 use gaze_test_support::live_set::{SIM_SET_BINARIES, config_file, repo_root};
 use gaze_test_support::netns::{HOST_IP, Namespaces};
 use gaze_test_support::{ScratchInstance, bin_dir, binary};
@@ -40,20 +43,6 @@ fn load_configs() -> (PlantConfig, FusionConfig, Experiment) {
         gaze_common::config::load(&c.join("fusion.toml")).unwrap(),
         gaze_common::config::load(&c.join("experiments/combined.toml")).unwrap(),
     )
-}
-
-/// RMS gaze error (deg) of the samples in [from, to) of the stimulus.
-fn residual(truth: &[Truth], spec: &metrics::MetricsSpec, from: f64, to: f64) -> f64 {
-    let window: Vec<Truth> = truth
-        .iter()
-        .filter(|t| t.sim_time_s < to)
-        .copied()
-        .collect();
-    let spec = metrics::MetricsSpec {
-        steady_from_s: from,
-        ..*spec
-    };
-    metrics::compute(&window, &spec).residual_rms_deg
 }
 
 /// What the test sees of the robot's bus while the set runs.
@@ -211,7 +200,8 @@ fn live_run(
 
 /// The window's residual of `truth` against the eyes held fixed (`off`).
 fn ratio(truth: &[Truth], off: &[Truth], spec: &metrics::MetricsSpec, from: f64, to: f64) -> f64 {
-    residual(truth, spec, from, to) / residual(off, spec, from, to)
+    metrics::residual_rms_between(truth, spec, from, to)
+        / metrics::residual_rms_between(off, spec, from, to)
 }
 
 /// Within 25 % of each other, or `abs` apart.
@@ -259,6 +249,14 @@ fn a_tracker_in_another_namespace_stabilizes_the_set_as_a_local_one_and_a_cut_li
         &dir.join("host-bridge.log"),
     );
     let host_tracker = ns.tracker_on_host(&host, &tracker_config, &dir);
+    // And a recorder there, as on a user's laptop: what crossed and what the tracker made of it.
+    let recording = dir.join("host.mcap");
+    let host_recorder = ns.on_host(
+        &host,
+        "gaze-recorder",
+        &["record", "--out", recording.to_str().unwrap()],
+        &dir.join("host-recorder.log"),
+    );
     let (remote, rw) = live_run(
         &robot,
         ns.supervisor_dir(
@@ -273,7 +271,7 @@ fn a_tracker_in_another_namespace_stabilizes_the_set_as_a_local_one_and_a_cut_li
         true,
         |up| ns.set_link(up),
     );
-    drop((host_tracker, host_bridge));
+    drop((host_recorder, host_tracker, host_bridge));
 
     // The same on one machine with the local tracker, stopped for the cut as a request stops it.
     let stop_start = |up: bool| {
@@ -413,9 +411,58 @@ fn a_tracker_in_another_namespace_stabilizes_the_set_as_a_local_one_and_a_cut_li
         "after the cut: remote {after_r} vs local {after_l}"
     );
 
+    // The tracker host's recording holds the robot's motor state and both cameras (imported), its
+    // tracker's observations, and the cut: before the swaps, the motor state (stamped on the robot, at 60 Hz)
+    // is silent longest across the cut, for most of it. (What the link held when it went down is lost with the
+    // session, not late.)
+    let swap_began = rw.swap_began.expect("the swaps began");
+    let rec = gaze_recorder::read::read_file(&recording).unwrap();
+    let count = |topic: &str| rec.channels.get(topic).map_or(0, |c| c.count);
+    let mono_ns = |t: Instant| now_ns() - t.elapsed().as_nanos() as u64;
+    let (cut_ns, back_ns, swap_ns) = (mono_ns(cut), mono_ns(back), mono_ns(swap_began));
+    let motor: Vec<u64> = rec
+        .messages
+        .iter()
+        .filter(|m| m.channel == Channel::MotorState && m.log_ns < swap_ns)
+        .map(|m| m.log_ns)
+        .collect();
+    let (from, to) = motor
+        .windows(2)
+        .map(|w| (w[0], w[1]))
+        .max_by_key(|(a, b)| b - a)
+        .expect("motor states on the host");
+    let s_of = |ns: u64| ns as f64 / 1e9;
+    eprintln!(
+        "host recording: {} motor states, {} observations, {} + {} frames; the motor state silent from {:+.2} s \
+         to {:+.2} s of the cut (back at {:+.2} s)",
+        count("/motor_state"),
+        count("/target"),
+        count("/camera/left"),
+        count("/camera/right"),
+        s_of(from) - s_of(cut_ns),
+        s_of(to) - s_of(cut_ns),
+        s_of(back_ns) - s_of(cut_ns),
+    );
+    assert!(rec.finished, "the host's recording was not finished");
+    assert!(
+        count("/motor_state") > 1000
+            && count("/target") > 200
+            && count("/camera/left") > 10
+            && count("/camera/right") > 10,
+        "host recording channels: {:?}",
+        rec.channels
+    );
+    assert!(
+        from + 1_000_000_000 > cut_ns && to < back_ns + 3_000_000_000 && to - from > 2_000_000_000,
+        "the motor state's longest silence on the host, {:+.2} to {:+.2} s of the cut, is not the cut (back at \
+         {:+.2} s)",
+        s_of(from) - s_of(cut_ns),
+        s_of(to) - s_of(cut_ns),
+        s_of(back_ns) - s_of(cut_ns),
+    );
+
     // The swap across hosts, make before break both ways: remote → a local tracker → remote again, each
     // answered as done, with observations throughout and fusion never without vision.
-    let swap_began = rw.swap_began.expect("the swaps began");
     let answers = rw.swaps.expect("the swaps ran").join().unwrap();
     eprintln!(
         "swaps: {answers:?}; VOR-only commands from the first: {}",

@@ -3,9 +3,10 @@
 //!
 //! The set never waits for it. Like the recorder and the view it only polls the bus (every `poll_ms`),
 //! so no publisher pays for it; what it polls goes into a bounded queue per export (`queue` samples) that a
-//! sender thread empties into zenoh. When zenoh or the peer stalls, zenoh's own queue fills and the sender
-//! blocks in `put`, the bridge's queue fills behind it, and the newest samples are dropped and counted; when
-//! no peer subscribes (the link is down, the peer gone) the sender drops and counts each sample. Imports come
+//! sender thread empties into zenoh. The samples are droppable: when the link or the peer stalls, zenoh drops
+//! what its queue cannot take within a millisecond (uncounted here: the importer's count shows it), and
+//! once the lease calls the peer gone no one subscribes and the sender drops and counts each sample; the
+//! bridge's own queue drops and counts when the sender falls behind (a slow JPEG encoding). Imports come
 //! in on zenoh's threads into a bounded queue per import (dropped and counted when full) that the poll loop
 //! publishes on the bus. zenoh reconnects by itself (`crate::session`).
 //!
@@ -14,7 +15,7 @@
 //! `--stats FILE` the bridge writes the same per route at exit, with the latency of each import (handed to
 //! zenoh → published on the bus, which needs both ends on one clock), for the benchmarks.
 
-use crate::config::{BridgeConfig, JpegConfig};
+use crate::config::{BridgeConfig, JpegConfig, socket_addr};
 use crate::route::{Direction, Route};
 use crate::wire::{self, Wire, WireError};
 use crate::{jpeg, session};
@@ -257,17 +258,25 @@ struct FrameSink {
     eye: Eye,
     /// Made at the first frame, sized to it.
     publisher: Option<FramePub>,
-    last: Option<(u64, u64)>,
+    /// The exposure time of the newest frame published.
+    last_ns: Option<u64>,
 }
+
+/// A frame this much older than the newest is a camera's new stream (a replay started again), not a copy.
+const FRAME_RESTART_NS: u64 = 1_000_000_000;
 
 impl Sink for FrameSink {
     fn publish(&mut self, bus: &Bus, inc: &Incoming) -> Result<bool, ImportError> {
         let h = wire::decode_raw_frame(&inc.encoding, inc.attachment.as_deref(), &inc.payload)?;
-        // During a swap of the bridge that exports them, two exporters send each frame for a moment.
-        if self.last == Some((h.seq, h.t_ns)) {
+        // During a swap of the bridge that exports them, two exporters send each frame for a moment, the
+        // one behind the other by a frame or more: only frames newer than the newest go on.
+        if self
+            .last_ns
+            .is_some_and(|last| h.t_ns <= last && last - h.t_ns < FRAME_RESTART_NS)
+        {
             return Ok(false);
         }
-        self.last = Some((h.seq, h.t_ns));
+        self.last_ns = Some(h.t_ns);
         let publisher = match &mut self.publisher {
             Some(p) => p,
             None => self
@@ -305,7 +314,8 @@ impl Import {
                 Ok(true) => {
                     self.counts.sent(inc.payload.len());
                     if let Ok(sent) = wire::sent_ns(inc.attachment.as_deref()) {
-                        let _ = self.latency_us.record(now_ns().saturating_sub(sent) / 1000);
+                        self.latency_us
+                            .saturating_record(now_ns().saturating_sub(sent) / 1000);
                     }
                 }
                 Ok(false) => {}
@@ -352,7 +362,7 @@ macro_rules! ports {
 
         fn sink(bus: &Bus, route: &Route, tracker_id: Option<u32>) -> Result<Box<dyn Sink>, BusError> {
             if let Some(eye) = route.camera {
-                return Ok(Box::new(FrameSink { eye, publisher: None, last: None }));
+                return Ok(Box::new(FrameSink { eye, publisher: None, last_ns: None }));
             }
             $(if route.topic == <$ty as Message>::TOPIC.name {
                 let publisher = bus.publisher(&<$ty as Message>::TOPIC)?;
@@ -407,9 +417,10 @@ fn open_routes(
                 let publisher = session
                     .declare_publisher(key.clone())
                     .encoding(encoding_of(&route, schema))
-                    // A full zenoh queue blocks the sender thread (never the poll loop): the bridge's own
-                    // queue then fills and drops, and counts what it drops.
-                    .congestion_control(CongestionControl::Block)
+                    // Droppable: a send that blocked on a stalled link for zenoh's `wait_before_close`
+                    // closed the session under it, and the viewer of a cut link longer than that was
+                    // then not heard from again (1 run in 3 of top_remote.rs with a 10 s cut; 0 in 5 so).
+                    .congestion_control(CongestionControl::Drop)
                     .express(true)
                     .wait()
                     .map_err(zenoh_err(format!("declare publisher {key}")))?;
@@ -507,10 +518,7 @@ pub fn run(instance: &Instance, opts: &Options) -> Result<(), BridgeError> {
         .wait()
         .map_err(zenoh_err("open the session"))?;
     for e in &opts.cfg.listen {
-        let loopback = e
-            .strip_prefix("tcp/")
-            .and_then(|a| a.parse::<std::net::SocketAddr>().ok())
-            .is_some_and(|a| a.ip().is_loopback());
+        let loopback = socket_addr(e).is_some_and(|a| a.ip().is_loopback());
         if !loopback {
             tracing::warn!(
                 endpoint = e,
@@ -575,8 +583,7 @@ pub fn run(instance: &Instance, opts: &Options) -> Result<(), BridgeError> {
             source,
         })?;
     }
-    // The ports go before the node; the sender threads end with their queues (or with the process, should
-    // one be blocked in zenoh).
+    // The ports go before the node; the sender threads end with their queues.
     drop(routes);
     result.map(drop).map_err(BridgeError::from)
 }
@@ -613,13 +620,13 @@ mod tests {
     fn a_rate_takes_every_sample_unless_one_is_set() {
         let mut all = Rate::new(None);
         assert!((0..5).all(|i| all.take(i)));
-        // 10 Hz by the samples' own time: one per 100 ms, whatever the arrival.
+        // 10 Hz by the samples' own time: the first sample of each 100 ms, whatever the arrival.
         let mut ten = Rate::new(Some(10.0));
         let taken: Vec<u64> = (0..10u64)
             .map(|i| i * 40_000_000)
             .filter(|&t| ten.take(t))
             .collect();
-        assert_eq!(taken, [0, 120_000_000, 240_000_000, 360_000_000]);
+        assert_eq!(taken, [0, 120_000_000, 200_000_000, 320_000_000]);
     }
 
     #[test]

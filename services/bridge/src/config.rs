@@ -86,12 +86,14 @@ impl BridgeFile {
     }
 }
 
-/// `tcp/<ip>:<port>`: the only transport this build of zenoh has; a name would need a resolver on the robot.
+/// The address of a `tcp/<ip>:<port>` endpoint: the only transport this build of zenoh has; a name would
+/// need a resolver on the robot.
+pub fn socket_addr(endpoint: &str) -> Option<SocketAddr> {
+    endpoint.strip_prefix("tcp/")?.parse().ok()
+}
+
 fn endpoint(key: &str, e: &str) -> Result<(), Invalid> {
-    let ok = e
-        .strip_prefix("tcp/")
-        .is_some_and(|a| a.parse::<SocketAddr>().is_ok());
-    if ok {
+    if socket_addr(e).is_some() {
         Ok(())
     } else {
         Err(Invalid::new(

@@ -21,10 +21,9 @@ pub fn preview(
     );
     let s = cfg.scale.max(1) as usize;
     if header.fourcc != FOURCC_YUYV
-        || w == 0
-        || h == 0
-        || stride < 2 * w
-        || stride * (h - 1) + 2 * w > pixels.len()
+        || header
+            .yuyv_bytes_needed()
+            .is_none_or(|need| need > pixels.len())
     {
         return None;
     }

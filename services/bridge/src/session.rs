@@ -14,6 +14,9 @@ pub struct SessionConfigError {
     detail: String,
 }
 
+/// A send blocked for this many leases closes the session.
+const BLOCKED_SEND_LEASES: u64 = 4;
+
 /// The keys and JSON5 values given to zenoh, in order. Pure: the unit tests read them.
 pub fn settings(b: &BridgeConfig) -> Vec<(&'static str, String)> {
     let list = |v: &[String]| serde_json::to_string(v).expect("strings serialize");
@@ -41,6 +44,13 @@ pub fn settings(b: &BridgeConfig) -> Vec<(&'static str, String)> {
         ("scouting/gossip/enabled", "false".into()),
         ("transport/link/tx/lease", b.lease_ms.to_string()),
         ("transport/link/tx/keep_alive", "4".into()),
+        // zenoh's own messages (declarations) are never dropped: one blocked this long on a stalled link
+        // closes the session under it (zenoh's default, 5 s, is shorter than a cut link can be). Far past
+        // the lease, so that the lease ends a session, as when the peer dies. (The data is droppable.)
+        (
+            "transport/link/tx/queue/congestion_control/block/wait_before_close",
+            (b.lease_ms * 1000 * BLOCKED_SEND_LEASES).to_string(),
+        ),
     ]
 }
 
@@ -81,6 +91,11 @@ mod tests {
             assert_eq!(get("connect/timeout_ms"), "-1", "{name}");
             assert_eq!(get("connect/exit_on_failure"), "false", "{name}");
             assert!(get("connect/retry").contains(&format!("period_max_ms: {}", b.reconnect_ms)));
+            let close_us: u64 =
+                get("transport/link/tx/queue/congestion_control/block/wait_before_close")
+                    .parse()
+                    .unwrap();
+            assert!(close_us >= 2 * 1000 * b.lease_ms, "{name}: {close_us} µs");
         }
     }
 

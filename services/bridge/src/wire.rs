@@ -192,10 +192,12 @@ pub fn decode_raw_frame(
             h.bytes_used
         ));
     }
-    let (w, ht, stride) = (h.width as usize, h.height as usize, h.stride as usize);
-    if w == 0 || ht == 0 || stride < 2 * w || stride * (ht - 1) + 2 * w > pixels.len() {
+    if h.yuyv_bytes_needed().is_none_or(|need| need > pixels.len()) {
         return bad(format!(
-            "{w}×{ht}, stride {stride} does not fit {} bytes",
+            "{}×{}, stride {} does not fit {} bytes",
+            h.width,
+            h.height,
+            h.stride,
             pixels.len()
         ));
     }

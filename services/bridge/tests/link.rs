@@ -168,19 +168,46 @@ fn frames_and_motor_state_cross_observations_come_back_as_the_robots_tracker_and
             (o.seq, o.t_ns, o.frame_seq, o.pixel)
         );
 
-        // The robot's bridge counts what it sent, and has its peer.
+        // The robot's bridge counts what it sent and what it took in, and has its peer. (Its heartbeats go
+        // on their own period: the first after the observation came back is waited for.)
         let name = "bridge-tracker-link";
         let mut latest = None;
         wait_for(
-            "the robot bridge's heartbeat with a peer and a frame sent",
+            "the robot bridge's heartbeat with a peer, a frame sent and an observation in",
             Duration::from_secs(10),
             || {
                 counter(&health, name, "peers", &mut latest) == Some(1)
                     && latest.and_then(|h| h.counter("out camera/left sent")) >= Some(1)
+                    && latest.and_then(|h| h.counter("in target bytes")) >= Some(1)
             },
         );
         assert_eq!(latest.unwrap().state, ProcState::Running as u32);
-        assert!(latest.and_then(|h| h.counter("in target bytes")) >= Some(1));
+
+        // The peer stalls (stopped: its socket stays open and it sends nothing): zenoh calls it gone after the
+        // lease (no closed link says so), the robot's frames are then dropped and counted, and once the peer
+        // runs again the robot's bridge finds it again by itself.
+        host_bridge.suspend(Duration::from_secs(10));
+        let dropped_before =
+            counter(&health, name, "out camera/left dropped", &mut latest).unwrap();
+        wait_for(
+            "the robot bridge degraded with a stalled peer",
+            Duration::from_secs(20),
+            || {
+                seq += 1;
+                let (h, px) = frame(seq);
+                frames_out.send_slice(h, &px).unwrap();
+                std::thread::sleep(Duration::from_millis(30));
+                counter(&health, name, "peers", &mut latest) == Some(0)
+                    && latest.unwrap().state == ProcState::Degraded as u32
+                    && counter(&health, name, "out camera/left dropped", &mut latest).unwrap()
+                        > dropped_before
+            },
+        );
+        host_bridge.signal(libc::SIGCONT);
+        send_frames_until(&mut seq, Duration::from_secs(30));
+        wait_for("the stalled peer again", Duration::from_secs(10), || {
+            counter(&health, name, "peers", &mut latest) == Some(1)
+        });
 
         // The peer dies: frames still come off the bus, and are dropped and counted; the bridge stays up and
         // heartbeats, degraded once zenoh calls the peer gone.

@@ -43,6 +43,7 @@ impl GazeError {
 pub struct Window {
     span_ns: u64,
     samples: VecDeque<(u64, f64)>,
+    newest_ns: Option<u64>,
 }
 
 impl Window {
@@ -50,23 +51,23 @@ impl Window {
         Self {
             span_ns,
             samples: VecDeque::new(),
+            newest_ns: None,
         }
     }
 
-    /// Adds a sample; drops those older than the span before the newest.
+    /// Adds a sample; drops those older than the span before the newest. Samples come a little out of order
+    /// (two cameras' observations, two trackers in a swap); one more than the span before the newest is a
+    /// restarted publisher's, and what it replaces is history.
     pub fn push(&mut self, t_ns: u64, value: f64) {
-        if self.samples.back().is_some_and(|&(last, _)| t_ns < last) {
-            // Time went back: a restarted publisher with older stamps; what it replaces is history.
+        if self.newest_ns.is_some_and(|n| t_ns + self.span_ns < n) {
             self.samples.clear();
+            self.newest_ns = None;
         }
+        let newest = self.newest_ns.map_or(t_ns, |n| n.max(t_ns));
+        self.newest_ns = Some(newest);
         self.samples.push_back((t_ns, value));
-        while self
-            .samples
-            .front()
-            .is_some_and(|&(t, _)| t + self.span_ns < t_ns)
-        {
-            self.samples.pop_front();
-        }
+        let span = self.span_ns;
+        self.samples.retain(|&(t, _)| t + span >= newest);
     }
 
     pub fn percentiles(&self) -> Option<Percentiles> {
@@ -274,6 +275,9 @@ mod tests {
         let p = w.percentiles().unwrap();
         assert_eq!((p.count, p.max), (6, 10.0));
         assert_eq!(p.p50, 7.0);
+        // A sample a little out of order (another camera's) is kept with the rest.
+        w.push(9 * S + S / 2, 9.5);
+        assert_eq!(w.percentiles().unwrap().count, 7);
         w.push(S, 100.0);
         let p = w.percentiles().unwrap();
         assert_eq!((p.count, p.p50), (1, 100.0));

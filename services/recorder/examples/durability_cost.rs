@@ -71,11 +71,7 @@ fn second_of_records(s: u64) -> Vec<Record> {
                     header: FrameHeader {
                         seq,
                         t_ns,
-                        width: 320,
-                        height: 240,
-                        stride: 640,
-                        fourcc: FOURCC_YUYV,
-                        ..Default::default()
+                        ..FrameHeader::yuyv(320, 240)
                     },
                     pixels: vec![(seq % 251) as u8; 320 * 240 * 2],
                 });

@@ -71,11 +71,14 @@ pub struct RecordSummary {
     pub loss: ChannelLoss,
 }
 
-/// Lets a camera frame through at most once per `period_ns` of frame time.
+/// Lets camera frames through at a rate by their own time: the first frame due in each period, on a
+/// schedule that a frame arriving after its due time does not push back (so 2 Hz of 15 fps frames is 2 Hz,
+/// not one frame in 8).
 #[derive(Debug, Clone, Copy)]
 pub struct FrameThrottle {
     period_ns: Option<u64>,
     last_ns: Option<u64>,
+    due_ns: u64,
 }
 
 impl FrameThrottle {
@@ -84,6 +87,7 @@ impl FrameThrottle {
         Self {
             period_ns,
             last_ns: None,
+            due_ns: 0,
         }
     }
 
@@ -92,10 +96,16 @@ impl FrameThrottle {
             return false;
         };
         // A frame time going backwards (a restarted camera) starts the throttle afresh.
-        let due = self
-            .last_ns
-            .is_none_or(|last| t_ns < last || t_ns - last >= period);
+        let restart = self.last_ns.is_none_or(|last| t_ns < last);
+        let due = restart || t_ns >= self.due_ns;
         if due {
+            // On schedule, the next is due a period after this one was; after a restart or a gap of more
+            // than a period, a period after this frame.
+            self.due_ns = if !restart && t_ns - self.due_ns < period {
+                self.due_ns + period
+            } else {
+                t_ns + period
+            };
             self.last_ns = Some(t_ns);
         }
         due
@@ -282,16 +292,22 @@ mod tests {
     use super::*;
 
     #[test]
-    fn throttle_keeps_one_frame_per_period() {
+    fn throttle_keeps_its_rate_of_frames_whose_period_it_does_not_divide() {
+        // 15 fps for 10 s (a millisecond of jitter either way) at 2 Hz: 7.5 frames a period, so frames
+        // alternate 7 and 8 apart; taking the first 500 ms after the last taken would keep one in 8.
         let mut t = FrameThrottle::new(2.0);
-        let kept: Vec<u64> = (0..30u64)
-            .map(|i| i * 66_666_667) // 15 fps for 2 s
+        let kept: Vec<u64> = (0..150u64)
+            .map(|i| i * 66_666_667 + if i % 2 == 0 { 1_000_000 } else { 0 })
             .filter(|&ns| t.take(ns))
             .collect();
-        assert_eq!(kept.len(), 4, "{kept:?}");
-        assert!(kept.windows(2).all(|w| w[1] - w[0] >= 500_000_000));
+        assert_eq!(kept.len(), 20, "{kept:?}");
+        assert!(kept.windows(2).all(|w| w[1] - w[0] > 400_000_000));
         // A camera restart (time goes back) is recorded at once.
         assert!(t.take(10));
+        // A gap of seconds: the next frame is taken, and the schedule starts from it.
+        assert!(t.take(5_000_000_000));
+        assert!(!t.take(5_400_000_000));
+        assert!(t.take(5_500_000_000));
     }
 
     #[test]

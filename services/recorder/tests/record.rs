@@ -123,13 +123,7 @@ fn records_what_is_published_and_finishes_on_sigterm() {
         let header = FrameHeader {
             seq,
             t_ns: base + seq * 100_000_000,
-            camera: 0,
-            width: 320,
-            height: 240,
-            stride: 640,
-            fourcc: FOURCC_YUYV,
-            bytes_used: pixels.len() as u32,
-            ..Default::default()
+            ..FrameHeader::yuyv(320, 240)
         };
         cam.send_with(header, |buf| buf.copy_from_slice(&pixels))
             .unwrap();
@@ -277,12 +271,7 @@ fn a_stopped_recorder_counts_what_it_missed() {
         let header = FrameHeader {
             seq,
             t_ns: now_ns(),
-            width: 8,
-            height: 4,
-            stride: 16,
-            fourcc: FOURCC_YUYV,
-            bytes_used: 64,
-            ..Default::default()
+            ..FrameHeader::yuyv(8, 4)
         };
         cam.send_with(header, |buf| buf.fill(seq as u8)).unwrap();
     };
@@ -470,12 +459,7 @@ fn the_recording_has_the_live_views_foxglove_topics() {
     let header = FrameHeader {
         seq: 1,
         t_ns: base,
-        width: 32,
-        height: 24,
-        stride: 64,
-        fourcc: FOURCC_YUYV,
-        bytes_used: 32 * 24 * 2,
-        ..Default::default()
+        ..FrameHeader::yuyv(32, 24)
     };
     cam.send_with(header, |buf| buf.fill(77)).unwrap();
     // The frame first: an observation is annotated on the size of its camera's last frame.

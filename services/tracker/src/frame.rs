@@ -61,14 +61,13 @@ impl<'a> Yuyv<'a> {
                 want_h,
             });
         }
-        if hdr.stride < 2 * hdr.width {
+        let Some(need) = hdr.yuyv_bytes_needed() else {
             return Err(FrameError::Stride {
                 stride: hdr.stride,
                 width: hdr.width,
             });
-        }
+        };
         let (w, h, stride) = (hdr.width as usize, hdr.height as usize, hdr.stride as usize);
-        let need = stride * (h - 1) + 2 * w;
         if data.len() != hdr.bytes_used as usize || data.len() < need {
             return Err(FrameError::Truncated {
                 got: data.len(),
@@ -108,14 +107,7 @@ mod tests {
     use super::*;
 
     fn hdr(w: u32, h: u32) -> FrameHeader {
-        FrameHeader {
-            width: w,
-            height: h,
-            stride: 2 * w,
-            fourcc: FOURCC_YUYV,
-            bytes_used: 2 * w * h,
-            ..Default::default()
-        }
+        FrameHeader::yuyv(w, h)
     }
 
     #[test]

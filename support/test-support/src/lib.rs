@@ -107,18 +107,13 @@ impl DerefMut for ChildGuard {
 
 impl Drop for ChildGuard {
     fn drop(&mut self) {
-        if let Some(grace) = self.grace
-            && matches!(self.child.try_wait(), Ok(None))
-            && self.kill_with(libc::SIGTERM) == 0
-        {
-            let end = Instant::now() + grace;
-            while matches!(self.child.try_wait(), Ok(None)) && Instant::now() < end {
-                std::thread::sleep(Duration::from_millis(10));
+        match self.grace {
+            Some(grace) => gaze_common::child::stop(&mut self.child, grace),
+            None => {
+                let _ = self.child.kill();
+                let _ = self.child.wait();
             }
         }
-        // Both are no-ops on a child that has exited and been reaped.
-        let _ = self.child.kill();
-        let _ = self.child.wait();
     }
 }
 

@@ -11,7 +11,7 @@ use anyhow::{Context as _, bail};
 use gaze_common::bus::Instance;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// The `[bridge.NAME]` the dashboard runs.
 pub const VIEWER_BRIDGE: &str = "viewer";
@@ -44,7 +44,9 @@ impl RemoteBridge {
             );
         }
         let instance = Instance::new(&format!("top-remote-{}", std::process::id()))?;
-        let log = std::env::temp_dir().join(format!("{}.bridge.log", instance.name()));
+        // In this user's private runtime directory (docs/security.md), kept after the exit for its last words.
+        gaze_common::runtime_dir::ensure()?;
+        let log = gaze_common::runtime_dir::base().join(format!("{}.bridge.log", instance.name()));
         let child = Command::new(bridge_bin)
             .args(["--bridge", VIEWER_BRIDGE, "--config"])
             .arg(config)
@@ -52,7 +54,7 @@ impl RemoteBridge {
             .env(Instance::ENV, instance.name())
             .stdin(Stdio::null())
             .stdout(Stdio::null())
-            .stderr(std::fs::File::create(&log).with_context(|| log.display().to_string())?)
+            .stderr(gaze_common::private_files::append_nofollow(&log)?)
             .spawn()
             .with_context(|| format!("starting {}", bridge_bin.display()))?;
         Ok(Self {
@@ -81,17 +83,7 @@ impl RemoteBridge {
 
 impl Drop for RemoteBridge {
     fn drop(&mut self) {
-        // SAFETY: kill(2) on our own child's pid, which is not reaped before the wait below.
-        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
-        let until = Instant::now() + STOP_GRACE;
-        while Instant::now() < until {
-            if let Ok(Some(_)) = self.child.try_wait() {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        gaze_common::child::stop(&mut self.child, STOP_GRACE);
     }
 }
 

@@ -1,8 +1,8 @@
 //! `gaze top --remote` across real network namespaces (issue 18): the simulated set and its telemetry bridge
 //! in the robot's namespace, the dashboard in the other's, in a real terminal (tmux), joined only by zenoh
 //! over a veth pair. Every process is on screen with the robot supervisor's pid and state, the live figures
-//! fill in on the robot's clock, a key that would send a request is refused, a cut link is said on screen;
-//! `q` leaves no bridge behind.
+//! fill in on the robot's clock, a key that would send a request is refused, a cut link is said on screen and
+//! the table is fresh again once it is back; `q` leaves no bridge behind.
 //!
 //! Needs root, `ip` (iproute2) and tmux (scripts/test installs both); without them the test says so and
 //! passes without running, except on CI, where it must run.
@@ -13,7 +13,7 @@ use gaze_test_support::netns::{Namespaces, ROBOT_IP};
 use gaze_test_support::tmux::{Tmux, row_of, tmux_installed, wait_for_the_set_and_its_figures};
 use gaze_test_support::{binary, live_set};
 use std::process::Command;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 const PORT: u16 = 7447;
 
@@ -109,15 +109,24 @@ fn top_on_another_host_shows_the_robot_s_set_through_the_bridge_and_follows_a_cu
         "a key through the bridge restarted the tracker"
     );
 
-    // The link cut: the screen says the robot is silent. (Whether the viewer's bridge is back once the link
-    // is is not asserted: in 1 run of 4 the robot's bridge closed the session for a blocked send during the
-    // cut and the viewer's was not heard from again within 60 s; issue 18 is open on it.)
+    // The link cut for longer than the bridges' lease (2 s) and zenoh's default wait before it closes a session
+    // whose sends are blocked (5 s): the screen says the robot is silent, and once the link is back the viewer's
+    // bridge finds the robot's again by itself and the table is fresh (recovery times: scripts/bench remote).
     ns.set_link(false);
     wait_for("the silence on screen", limit, || {
         tmux.screen()
             .contains(&format!("nothing from {endpoint} for"))
     });
+    std::thread::sleep(Duration::from_secs(7));
     ns.set_link(true);
+    let back = Instant::now();
+    wait_for("the robot's table fresh again", limit, || {
+        !tmux.screen().contains("nothing from")
+    });
+    eprintln!(
+        "the table fresh {:?} after the link's return",
+        back.elapsed()
+    );
 
     tmux.keys(&["q"]);
     wait_for("gaze-top to quit", limit, || !tmux.alive());

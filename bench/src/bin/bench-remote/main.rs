@@ -2,13 +2,15 @@
 //! the same set with its local tracker. Writes `DIR/remote.json`:
 //!
 //! - per route of the two bridges (frames and motor state robot → host, observations host → robot): samples
-//!   sent and dropped by the exporter, delivered by the importer, bytes per second, and the latency from the
+//!   sent and dropped by the exporter, delivered by the importer, bytes, and the latency from the
 //!   exporter's hand-off to zenoh to the importer's publish on the bus, p50/p99 (the namespaces share one
 //!   clock; `--stats` of gaze-bridge);
-//! - the robot-side bridge's CPU (frame export, the motor state and the observations' import), % of a core;
+//! - from 2 s into the stimulus to its end (the cut included), the robot-side bridge's CPU (frame export, the
+//!   motor state and the observations' import), % of a core, and each route's bytes per second;
 //! - the observations' age on the robot's bus (arrival − the frame's exposure time), remote and local, and
 //!   the difference: the remote tracker's added delay;
-//! - the time from the link's return after a 5 s cut to the first observation on the robot.
+//! - the time from the link's return after a 5 s cut to the first observation on the robot;
+//! - the gaze error (RMS) of both runs before the cut and after its recovery, and their ratio.
 //!
 //! Needs root and `ip` (iproute2).
 
@@ -16,9 +18,15 @@ use anyhow::{Context, Result, anyhow};
 use clap::Parser;
 use gaze_common::bus::{Bus, Instance};
 use gaze_common::clock::now_ns;
+use gaze_common::msg::Health;
 use gaze_common::topics::{HEALTH, TARGET};
+use gaze_eval::metrics::residual_rms_between;
 use gaze_eval::percentiles::Percentiles;
 use gaze_lab::live::{self, LiveOptions};
+use gaze_lab::runner::metrics_spec;
+use gaze_plant::PlantConfig;
+use gaze_plant::experiment::Experiment;
+use gaze_supervisor::proc_stats::{percent, read_ticks, ticks_per_second};
 use gaze_test_support::live_set::config_file;
 use gaze_test_support::netns::{HOST_IP, Namespaces};
 use gaze_test_support::{ScratchInstance, bin_dir};
@@ -40,8 +48,11 @@ struct Args {
 
 const PORT: u16 = 7448;
 const CUT_S: f64 = 5.0;
-/// The robot's bridge, as config/remote-tracker.toml runs it.
+/// The combined stimulus's frequency in both runs.
+const FREQ_HZ: f64 = 0.25;
+/// The robot's bridge, as config/remote-tracker.toml runs it, and the tracker host's.
 const ROBOT_BRIDGE: &str = "bridge-tracker-link";
+const HOST_BRIDGE: &str = "bridge-tracker-host";
 
 /// Every observation's age on arrival (ms) and when it arrived, from a listener of its own thread.
 struct Ages {
@@ -78,16 +89,63 @@ impl Ages {
     }
 }
 
-/// utime + stime of `pid`, in clock ticks.
-fn cpu_ticks(pid: u32) -> Option<u64> {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    let fields: Vec<&str> = stat.rsplit(')').next()?.split_whitespace().collect();
-    Some(fields.get(11)?.parse::<u64>().ok()? + fields.get(12)?.parse::<u64>().ok()?)
+/// The two bridges as their heartbeats and /proc show them at one moment.
+#[derive(Clone, Copy)]
+struct Snapshot {
+    at: Instant,
+    robot: Health,
+    host: Health,
+    robot_ticks: u64,
 }
 
-fn clock_ticks_per_s() -> f64 {
-    // SAFETY: sysconf has no preconditions.
-    unsafe { libc::sysconf(libc::_SC_CLK_TCK) as f64 }
+impl Snapshot {
+    fn take(robot: Option<Health>, host: Option<Health>) -> Option<Self> {
+        let (robot, host) = (robot?, host?);
+        Some(Self {
+            at: Instant::now(),
+            robot,
+            host,
+            robot_ticks: read_ticks(robot.pid)?,
+        })
+    }
+}
+
+/// Between two snapshots of the same processes: the robot bridge's CPU, % of a core, and each bridge's
+/// payload bytes per second per route (its heartbeat's `… bytes` counters).
+fn window_figures(a: &Snapshot, b: &Snapshot) -> Value {
+    let elapsed = b.at - a.at;
+    let cpu = (a.robot.pid == b.robot.pid).then(|| {
+        percent(
+            a.robot_ticks,
+            b.robot_ticks,
+            elapsed.as_nanos() as u64,
+            ticks_per_second(),
+        )
+    });
+    let rates = |x: &Health, y: &Health| -> Value {
+        if x.pid != y.pid {
+            return Value::Null;
+        }
+        let names = y.counters[..(y.n_counters as usize).min(y.counters.len())]
+            .iter()
+            .map(|c| c.name.as_str())
+            .filter(|n| n.ends_with(" bytes"));
+        let map: serde_json::Map<String, Value> = names
+            .filter_map(|n| {
+                let d = y.counter(n)?.saturating_sub(x.counter(n)?);
+                Some((n.to_string(), json!(d as f64 / elapsed.as_secs_f64())))
+            })
+            .collect();
+        Value::Object(map)
+    };
+    json!({
+        "seconds": elapsed.as_secs_f64(),
+        "robot_bridge_cpu_percent": cpu,
+        "bytes_per_s": {
+            ROBOT_BRIDGE: rates(&a.robot, &b.robot),
+            HOST_BRIDGE: rates(&a.host, &b.host),
+        },
+    })
 }
 
 fn options(bin_dir: PathBuf, set: &str, seconds: f64, log: &Path) -> LiveOptions {
@@ -95,7 +153,7 @@ fn options(bin_dir: PathBuf, set: &str, seconds: f64, log: &Path) -> LiveOptions
         bin_dir,
         set: config_file(set),
         experiment: config_file("experiments/combined.toml"),
-        freq_hz: 0.25,
+        freq_hz: FREQ_HZ,
         duration_s: seconds,
         seed: 1,
         scheme: "best".into(),
@@ -117,7 +175,7 @@ fn read_stats(path: &Path) -> Result<Value> {
 }
 
 /// Each exported route with what its importer on the other side delivered.
-fn routes(exporters: &[&Value], importers: &[&Value], seconds: f64) -> Vec<Value> {
+fn routes(exporters: &[&Value], importers: &[&Value]) -> Vec<Value> {
     let all = |sides: &[&Value], dir: &str| -> Vec<Value> {
         sides
             .iter()
@@ -135,7 +193,8 @@ fn routes(exporters: &[&Value], importers: &[&Value], seconds: f64) -> Vec<Value
                 "sent": e["sent"],
                 "dropped": e["dropped"],
                 "delivered": i.map_or(Value::Null, |i| i["sent"].clone()),
-                "bytes_per_s": e["bytes"].as_f64().unwrap_or(0.0) / seconds,
+                // Over the bridge's life; the rates are the window's.
+                "bytes": e["bytes"],
                 "latency_us": i.map_or(Value::Null, |i| i["latency_us"].clone()),
             })
         })
@@ -184,30 +243,34 @@ fn main() -> Result<()> {
 
     let bus = Bus::open(&robot, "bench-remote")?;
     let health = bus.polled_subscriber(&HEALTH)?;
+    let host_bus = Bus::open(&host, "bench-remote")?;
+    let host_health = host_bus.polled_subscriber(&HEALTH)?;
     let ages = Ages::start(&robot);
     let (cut_at, seconds) = (args.seconds / 2.0, args.seconds);
-    let mut pid = None;
-    let mut cpu: Option<(u64, Instant)> = None;
-    let mut cpu_end: Option<(u64, Instant)> = None;
+    let (mut robot_beat, mut host_beat) = (None, None);
+    let (mut first, mut last): (Option<Snapshot>, Option<Snapshot>) = (None, None);
     let (mut cut, mut back) = (None, None);
     let log = dir.join("supervisor.log");
-    live::run_with(
+    let remote_run = live::run_with(
         &robot,
         &options(supervisor, "remote-tracker.toml", seconds, &log),
         |t, _| {
             let _ = health.drain(|h| {
                 if h.name.as_str() == ROBOT_BRIDGE {
-                    pid = Some(h.pid);
+                    robot_beat = Some(h);
                 }
             });
-            if let Some(p) = pid {
-                // CPU from 2 s into the stimulus to its end, the cut included (the frames queue and drop then).
-                if t >= 2.0 && cpu.is_none() {
-                    cpu = cpu_ticks(p).map(|c| (c, Instant::now()));
+            let _ = host_health.drain(|h| {
+                if h.name.as_str() == HOST_BRIDGE {
+                    host_beat = Some(h);
                 }
-                if t >= seconds - 0.5 && cpu_end.is_none() {
-                    cpu_end = cpu_ticks(p).map(|c| (c, Instant::now()));
-                }
+            });
+            // From 2 s into the stimulus to its end, the cut included (the frames queue and drop then).
+            if t >= 2.0 && first.is_none() {
+                first = Snapshot::take(robot_beat, host_beat);
+            }
+            if t >= seconds - 0.5 && last.is_none() {
+                last = Snapshot::take(robot_beat, host_beat);
             }
             if t >= cut_at && cut.is_none() {
                 ns.set_link(false);
@@ -221,11 +284,11 @@ fn main() -> Result<()> {
     )
     .map_err(|e| anyhow!("remote run: {e} ({})", log.display()))?;
     let remote_ages = ages.finish()?;
-    drop((host_tracker, host_bridge, bus));
+    drop((host_tracker, host_bridge, bus, host_bus));
 
     let local_ages = Ages::start(&local);
     let log = dir.join("local.log");
-    live::run(&local, &options(bin_dir(), "sim.toml", seconds, &log))
+    let local_run = live::run(&local, &options(bin_dir(), "sim.toml", seconds, &log))
         .map_err(|e| anyhow!("local run: {e} ({})", log.display()))?;
     let local_ages = local_ages.finish()?;
 
@@ -241,25 +304,42 @@ fn main() -> Result<()> {
         .iter()
         .find(|(t, _)| *t > back)
         .map(|(t, _)| (*t - back).as_secs_f64() * 1e3);
-    let cpu_percent = match (cpu, cpu_end) {
-        (Some((c0, t0)), Some((c1, t1))) => {
-            Some(100.0 * (c1 - c0) as f64 / clock_ticks_per_s() / (t1 - t0).as_secs_f64())
-        }
-        _ => None,
+    let window = match (first, last) {
+        (Some(a), Some(b)) => window_figures(&a, &b),
+        _ => Value::Null,
     };
     let (rp, lp) = (Percentiles::of(&steady), Percentiles::of(&local));
     let added = rp
         .zip(lp)
         .map(|(r, l)| json!({ "p50": r.p50 - l.p50, "p99": r.p99 - l.p99 }));
     let (robot_json, host_json) = (read_stats(&robot_stats)?, read_stats(&host_stats)?);
+    // Each run's gaze error before the cut and after its recovery (the local run in the same windows): does
+    // the remote tracker stabilize as the local one does.
+    let plant: PlantConfig = gaze_common::config::load(&config_file("plant.toml"))?;
+    let exp: Experiment = gaze_common::config::load(&config_file("experiments/combined.toml"))?;
+    let spec = metrics_spec(&exp, &plant, Some(FREQ_HZ));
+    let windows = [
+        ("before_cut", spec.steady_from_s, cut_at),
+        ("after_cut", cut_at + CUT_S + 3.0, seconds),
+    ];
+    let residual: serde_json::Map<String, Value> = windows
+        .iter()
+        .map(|&(name, from, to)| {
+            let r = residual_rms_between(&remote_run.truth, &spec, from, to);
+            let l = residual_rms_between(&local_run.truth, &spec, from, to);
+            let v = json!({ "from_s": from, "to_s": to, "remote_deg": r, "local_deg": l, "remote_over_local": r / l });
+            (name.to_string(), v)
+        })
+        .collect();
     let report = json!({
         "seconds": seconds,
         "link": { "robot": format!("netns {}", ns.robot), "host": format!("netns {}", ns.host), "endpoint": endpoint },
-        "routes": routes(&[&robot_json, &host_json], &[&robot_json, &host_json], seconds),
-        "robot_bridge_cpu_percent": cpu_percent,
+        "routes": routes(&[&robot_json, &host_json], &[&robot_json, &host_json]),
+        "window": window,
         "observation_age_ms": { "remote": percentiles(&steady), "local": percentiles(&local), "added": added },
         "link_cut_s": CUT_S,
         "recovery_ms": recovery_ms,
+        "residual": residual,
     });
     let path = args.out.join("remote.json");
     std::fs::write(&path, serde_json::to_string_pretty(&report)?)?;
