@@ -63,6 +63,23 @@ impl Tmux {
     pub fn alive(&self) -> bool {
         self.run(&["has-session", "-t", SESSION]).status.success()
     }
+
+    /// The pid of the pane's process: the command (tmux's `sh -c` execs a simple command line).
+    pub fn pid(&self) -> u32 {
+        let out = self.run(&["display-message", "-p", "-t", SESSION, "#{pane_pid}"]);
+        let text = String::from_utf8_lossy(&out.stdout);
+        text.trim()
+            .parse()
+            .unwrap_or_else(|_| panic!("tmux pane_pid: {text:?}"))
+    }
+
+    /// Closes the terminal under the command, as a dropped ssh session does: the server and its ptys go.
+    pub fn hang_up(&self) {
+        assert!(
+            self.run(&["kill-server"]).status.success(),
+            "tmux kill-server"
+        );
+    }
 }
 
 impl Drop for Tmux {

@@ -17,4 +17,5 @@ pub mod proc;
 pub mod remote;
 pub mod set;
 pub mod table;
+pub mod tty;
 pub mod view;

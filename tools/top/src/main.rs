@@ -18,6 +18,7 @@ use gaze_top::proc::observe;
 use gaze_top::remote::{RemoteBridge, RobotClock};
 use gaze_top::set::{Actual, SetView};
 use gaze_top::table;
+use gaze_top::tty::{Input, Tty};
 use gaze_top::view::{self, Screen};
 use ratatui::DefaultTerminal;
 use ratatui::crossterm::event::{self, Event, KeyEventKind};
@@ -163,6 +164,7 @@ impl Top {
         source: &mut Source,
         signalled: &AtomicBool,
     ) -> anyhow::Result<()> {
+        let input = Input::open()?;
         let mut drawn: Option<Instant> = None;
         while !signalled.load(Ordering::Relaxed) {
             match source {
@@ -183,11 +185,17 @@ impl Top {
                 terminal.draw(|f| view::draw(f, &screen))?;
                 drawn = Some(Instant::now());
             }
-            if !event::poll(POLL)? {
-                continue;
+            match input.wait(POLL)? {
+                Tty::Quiet => continue,
+                // Nobody to show anything to: the terminal was closed under the dashboard.
+                Tty::Gone => return Ok(()),
+                Tty::Input => {}
             }
-            match event::read()? {
-                Event::Key(key) if key.kind == KeyEventKind::Press => {
+            // (A resize is drawn at the next redraw: ratatui sizes the frame to the terminal each time.)
+            while event::poll(Duration::ZERO)? {
+                if let Event::Key(key) = event::read()?
+                    && key.kind == KeyEventKind::Press
+                {
                     let names: Vec<String> = self.rows.iter().map(|r| r.name.clone()).collect();
                     match self.ui.key(key, &names, &self.set) {
                         Some(Command::Quit) => return Ok(()),
@@ -201,8 +209,6 @@ impl Top {
                     }
                     drawn = None;
                 }
-                Event::Resize(..) => drawn = None,
-                _ => {}
             }
         }
         Ok(())

@@ -2,7 +2,7 @@
 //! in the robot's namespace, the dashboard in the other's, in a real terminal (tmux), joined only by zenoh
 //! over a veth pair. Every process is on screen with the robot supervisor's pid and state, the live figures
 //! fill in on the robot's clock, a key that would send a request is refused, a cut link is said on screen and
-//! the table is fresh again once it is back; `q` leaves no bridge behind.
+//! the table is fresh again once it is back; a terminal closed under it ends it and leaves no bridge behind.
 //!
 //! Needs root, `ip` (iproute2) and tmux (scripts/test installs both); without them the test says so and
 //! passes without running, except on CI, where it must run.
@@ -18,6 +18,16 @@ use std::time::{Duration, Instant};
 const PORT: u16 = 7447;
 
 /// Whether a gaze-bridge importing from `robot`'s keys (the dashboard's) runs on this machine.
+/// `pid` is there and not a zombie.
+fn running(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| {
+        s.rsplit(')')
+            .next()
+            .and_then(|f| f.split_whitespace().next())
+            != Some("Z")
+    })
+}
+
 fn viewer_bridge_runs(robot: &Instance) -> bool {
     let pattern = format!(
         "gaze-bridge --bridge viewer .*--peer-instance {}",
@@ -128,8 +138,12 @@ fn top_on_another_host_shows_the_robot_s_set_through_the_bridge_and_follows_a_cu
         back.elapsed()
     );
 
-    tmux.keys(&["q"]);
-    wait_for("gaze-top to quit", limit, || !tmux.alive());
+    // The terminal closed under it (a dropped ssh session): gaze-top ends, and its bridge with it.
+    let pid = tmux.pid();
+    let comm = std::fs::read_to_string(format!("/proc/{pid}/comm")).unwrap_or_default();
+    assert_eq!(comm.trim(), "gaze-top", "the pane's process {pid}");
+    tmux.hang_up();
+    wait_for("gaze-top to end with its terminal", limit, || !running(pid));
     wait_for("its bridge to stop with it", limit, || {
         !viewer_bridge_runs(&robot)
     });
