@@ -350,12 +350,14 @@ fn a_tracker_in_another_namespace_stabilizes_the_set_as_a_local_one_and_a_cut_li
 
     // The remote tracker closes the loop as the local one does.
     let [(before_r, before_l), (cut_r, cut_l), (after_r, after_l)] = ratios;
-    assert!(before_r < 0.1, "remote ratio {before_r}");
-    // Two live runs on a shared machine: within 0.02 (about twice the local residual) or 25 %. A tracker whose
-    // observations do not arrive leaves 0.86; the 25 % the issue asks for is the benchmark's figure
-    // (`scripts/bench remote`). At 0.01 it failed one run in three under load.
+    // A tracker whose observations do not arrive leaves 0.86 (VOR-only). Two live runs on a shared machine
+    // differ by more than the 25 % the issue asks for, which is the benchmark's figure (`scripts/bench
+    // remote`): on one 2-vCPU VM the same set's ratio spread from 0.036 to 0.13 (the local tracker) and the
+    // two runs of a test differed by up to 0.064. Checked: the remote tracker stabilizes (far from VOR-only)
+    // and is not much worse than the local one: within 0.1 or 25 %.
+    assert!(before_r < 0.25, "remote ratio {before_r}");
     assert!(
-        agree(before_r, before_l, 0.02),
+        agree(before_r, before_l, 0.1),
         "before the cut: remote {before_r} vs local {before_l}"
     );
     // The link cut: no observation crosses, fusion goes VOR-only as when the local tracker stops, the robot's
@@ -407,7 +409,7 @@ fn a_tracker_in_another_namespace_stabilizes_the_set_as_a_local_one_and_a_cut_li
         "observations back {recovery:?} after the link"
     );
     assert!(
-        agree(after_r, after_l, 0.02),
+        after_r < 0.25 && agree(after_r, after_l, 0.1),
         "after the cut: remote {after_r} vs local {after_l}"
     );
 
