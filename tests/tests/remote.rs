@@ -232,22 +232,8 @@ fn a_tracker_in_another_namespace_stabilizes_the_set_as_a_local_one_and_a_cut_li
     // machine would give it a CPU of its own; here it shares the robot's two).
     let listen = format!("tcp/{HOST_IP}:{PORT}");
     let connect = listen.clone();
-    let (bridge_config, tracker_config) = (config_file("bridge.toml"), config_file("tracker.toml"));
-    let host_bridge = ns.on_host(
-        &host,
-        "gaze-bridge",
-        &[
-            "--bridge",
-            "tracker-host",
-            "--config",
-            bridge_config.to_str().unwrap(),
-            "--listen",
-            &listen,
-            "--peer-instance",
-            robot.name(),
-        ],
-        &dir.join("host-bridge.log"),
-    );
+    let tracker_config = config_file("tracker.toml");
+    let host_bridge = ns.tracker_host_bridge(&host, &listen, &robot, &[], &dir);
     let host_tracker = ns.tracker_on_host(&host, &tracker_config, &dir);
     // And a recorder there, as on a user's laptop: what crossed and what the tracker made of it.
     let recording = dir.join("host.mcap");

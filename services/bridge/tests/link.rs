@@ -186,22 +186,25 @@ fn frames_and_motor_state_cross_observations_come_back_as_the_robots_tracker_and
         // The peer stalls (stopped: its socket stays open and it sends nothing): zenoh calls it gone after the
         // lease (no closed link says so), the robot's frames are then dropped and counted, and once the peer
         // runs again the robot's bridge finds it again by itself.
-        host_bridge.suspend(Duration::from_secs(10));
-        let dropped_before =
-            counter(&health, name, "out camera/left dropped", &mut latest).unwrap();
-        wait_for(
-            "the robot bridge degraded with a stalled peer",
-            Duration::from_secs(20),
-            || {
-                seq += 1;
-                let (h, px) = frame(seq);
+        // Frames go on coming off the bus until the robot's bridge says no one takes them: degraded, no
+        // peer, and more frames dropped than before.
+        let degraded = |what: &str, seq: &mut u64, latest: &mut Option<Health>| {
+            let before = counter(&health, name, "out camera/left dropped", latest).unwrap();
+            wait_for(what, Duration::from_secs(20), || {
+                *seq += 1;
+                let (h, px) = frame(*seq);
                 frames_out.send_slice(h, &px).unwrap();
                 std::thread::sleep(Duration::from_millis(30));
-                counter(&health, name, "peers", &mut latest) == Some(0)
+                counter(&health, name, "peers", latest) == Some(0)
                     && latest.unwrap().state == ProcState::Degraded as u32
-                    && counter(&health, name, "out camera/left dropped", &mut latest).unwrap()
-                        > dropped_before
-            },
+                    && counter(&health, name, "out camera/left dropped", latest).unwrap() > before
+            });
+        };
+        host_bridge.suspend(Duration::from_secs(10));
+        degraded(
+            "the robot bridge degraded with a stalled peer",
+            &mut seq,
+            &mut latest,
         );
         host_bridge.signal(libc::SIGCONT);
         send_frames_until(&mut seq, Duration::from_secs(30));
@@ -217,21 +220,10 @@ fn frames_and_motor_state_cross_observations_come_back_as_the_robots_tracker_and
                 .map(|s| s.success()),
             Some(true)
         );
-        let dropped_before =
-            counter(&health, name, "out camera/left dropped", &mut latest).unwrap();
-        wait_for(
+        degraded(
             "the robot bridge degraded with no peer",
-            Duration::from_secs(20),
-            || {
-                seq += 1;
-                let (h, px) = frame(seq);
-                frames_out.send_slice(h, &px).unwrap();
-                std::thread::sleep(Duration::from_millis(30));
-                counter(&health, name, "peers", &mut latest) == Some(0)
-                    && latest.unwrap().state == ProcState::Degraded as u32
-                    && counter(&health, name, "out camera/left dropped", &mut latest).unwrap()
-                        > dropped_before
-            },
+            &mut seq,
+            &mut latest,
         );
         assert!(
             robot_bridge.try_wait().unwrap().is_none(),

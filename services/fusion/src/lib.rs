@@ -316,8 +316,10 @@ impl Fusion {
             return self.hold_or_okr(imu.t_ns, imu.seq);
         };
         self.imu_seen = true;
-        if self.imu_ok && std::mem::take(&mut self.imu_out) {
-            // Vision alone moved the eyes while the IMU was out; the state is as old as the outage.
+        // Vision alone moved the eyes while the IMU was out; the state is as old as the outage, unless the
+        // samples all came, late (a loaded host holds the serial path up past the deadline, then hands them
+        // over at once): those are integrated through, and starting again would throw the state away.
+        if self.imu_ok && std::mem::take(&mut self.imu_out) && !time.continuous {
             let eyes = self.last.map(|a| self.order.compose(a));
             self.best.resume(&eyes, Some(Vec3::from(imu.acc)));
             self.counters.imu_resumes += 1;
@@ -671,6 +673,48 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// The IMU's samples held up past the deadline and then handed over at once, none lost (a loaded host's
+    /// serial path): the state is integrated through them, not started again.
+    #[test]
+    fn samples_late_past_the_deadline_but_all_there_do_not_start_best_again() {
+        let cfg = config();
+        let dt = cfg.imu_period_s;
+        let mut f = Fusion::new(&cfg, Scheme::Best);
+        let gyr = Vec3::new(0.0, 0.0, 10f64.to_radians());
+        let up = Vec3::new(0.0, 0.0, best::G);
+        let counted = |k: u64, late_ns: u64| ImuSample {
+            sensor_counter: k as u32,
+            t_ns: sample(k, dt, gyr, up).t_ns + late_ns,
+            ..sample(k, dt, gyr, up)
+        };
+        for k in 1..=120 {
+            f.step_imu(&counted(k, 0));
+        }
+        // 100 ms without a sample: the deadline says the IMU is out.
+        f.set_inputs(false, true);
+        assert_eq!(f.mode(), Mode::OkrOnly);
+        f.step_without_imu(counted(126, 0).t_ns);
+        // Then the six held up, at once, and the stream goes on.
+        f.set_inputs(true, true);
+        for k in 121..=126 {
+            f.step_imu(&counted(k, (126 - k) * 16_000_000 + 2_000_000));
+        }
+        for k in 127..=140 {
+            f.step_imu(&counted(k, 0));
+        }
+        assert_eq!(f.counters().imu_resumes, 0);
+        assert_eq!(f.mode(), Mode::Full);
+
+        // A stream that comes back with more samples lost than the clock bridges: started again.
+        f.set_inputs(false, true);
+        f.set_inputs(true, true);
+        f.step_imu(&counted(
+            140 + u64::from(sample_clock::MAX_BRIDGE_PERIODS) + 2,
+            0,
+        ));
+        assert_eq!(f.counters().imu_resumes, 1);
     }
 
     /// One camera that still finds the target keeps vision (the other may have it at its image's edge); a

@@ -26,6 +26,9 @@ pub struct SampleTime {
     pub delay_s: f64,
     /// The motion this sample covers, s.
     pub dt: f64,
+    /// It follows the previous sample with nothing unknown between (the same clock, no frame lost that was
+    /// not bridged): the law's state, integrated up to it, is current whatever its delay.
+    pub continuous: bool,
 }
 
 /// Why a sample has no place on the time axis.
@@ -58,10 +61,10 @@ impl SampleClock {
     /// Places a sample that arrived at `arrival_ns` with the device's 16-bit `counter`.
     pub fn place(&mut self, arrival_ns: u64, counter: u32) -> Result<SampleTime, Duplicate> {
         let nominal = self.period_ns * 1e-9;
-        let dt = match self.last {
+        let (dt, continuous) = match self.last {
             None => {
                 self.restart();
-                nominal
+                (nominal, false)
             }
             Some((t0, c0)) => {
                 let periods = counter.wrapping_sub(c0) & 0xffff;
@@ -69,13 +72,17 @@ impl SampleClock {
                     // The sensor's clock: immune to delivery jitter; a frame lost on the line (counter jump) is
                     // bridged at the current rate.
                     self.k += u64::from(periods);
-                    f64::from(periods) * nominal
+                    (f64::from(periods) * nominal, true)
                 } else if arrival_ns > t0 {
                     // No counter, or a device restart: arrival times are all there is. After an outage the
                     // motion in between is unknown: integrate one nominal period only.
                     self.restart();
                     let dt = (arrival_ns - t0) as f64 * 1e-9;
-                    if dt > 4.0 * nominal { nominal } else { dt }
+                    if dt > 4.0 * nominal {
+                        (nominal, false)
+                    } else {
+                        (dt, true)
+                    }
                 } else {
                     return Err(Duplicate);
                 }
@@ -100,6 +107,7 @@ impl SampleClock {
             t_ns,
             delay_s: (arrival_ns - t_ns) as f64 * 1e-9,
             dt,
+            continuous,
         })
     }
 

@@ -134,6 +134,32 @@ impl Namespaces {
         format!("ip netns exec {}", self.host)
     }
 
+    /// The tracker host's end of the remote tracker (config/bridge.toml `tracker-host`) on the other host:
+    /// listening on `listen`, importing from the robot's instance `robot`, `extra` arguments after; output
+    /// to `dir/host-bridge.log`.
+    pub fn tracker_host_bridge(
+        &self,
+        instance: &Instance,
+        listen: &str,
+        robot: &Instance,
+        extra: &[&str],
+        dir: &Path,
+    ) -> ChildGuard {
+        let config = crate::live_set::config_file("bridge.toml");
+        let mut args = vec![
+            "--bridge",
+            "tracker-host",
+            "--config",
+            config.to_str().expect("a UTF-8 path"),
+            "--listen",
+            listen,
+            "--peer-instance",
+            robot.name(),
+        ];
+        args.extend_from_slice(extra);
+        self.on_host(instance, "gaze-bridge", &args, &dir.join("host-bridge.log"))
+    }
+
     /// The triangle tracker on the other host, as the robot's set would run it (id 1, `config`), output to
     /// `dir/host-tracker.log`.
     pub fn tracker_on_host(&self, instance: &Instance, config: &Path, dir: &Path) -> ChildGuard {

@@ -212,24 +212,14 @@ fn main() -> Result<()> {
     std::fs::create_dir_all(&dir)?;
     let (robot_stats, host_stats) = (dir.join("robot-bridge.json"), dir.join("host-bridge.json"));
     let endpoint = format!("tcp/{HOST_IP}:{PORT}");
-    let (bridge_cfg, tracker_cfg) = (config_file("bridge.toml"), config_file("tracker.toml"));
+    let tracker_cfg = config_file("tracker.toml");
     let s = |p: &Path| p.to_str().expect("UTF-8 paths").to_string();
-    let host_bridge = ns.on_host(
+    let host_bridge = ns.tracker_host_bridge(
         &host,
-        "gaze-bridge",
-        &[
-            "--bridge",
-            "tracker-host",
-            "--config",
-            &s(&bridge_cfg),
-            "--listen",
-            &endpoint,
-            "--peer-instance",
-            robot.name(),
-            "--stats",
-            &s(&host_stats),
-        ],
-        &dir.join("host-bridge.log"),
+        &endpoint,
+        &robot,
+        &["--stats", &s(&host_stats)],
+        &dir,
     );
     let host_tracker = ns.tracker_on_host(&host, &tracker_cfg, &dir);
     let supervisor = ns.supervisor_dir(
