@@ -239,7 +239,16 @@ mod tests {
         bus.start().unwrap();
         let first = bus.pid().unwrap();
         assert!(bus.ended().is_none(), "alive and not known deaf yet");
-        assert!(!bus.send("garbage"));
+        // The pipe has no reader once the shell closed its end, but a child another test forks at that
+        // moment holds a copy until its exec: a write may still go in, once (failed 1 run in 30 or so).
+        let end = std::time::Instant::now() + std::time::Duration::from_secs(10);
+        while bus.send("garbage") {
+            assert!(
+                std::time::Instant::now() < end,
+                "writes to a deaf bus go on succeeding"
+            );
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
         let (pid, how) = bus.ended().expect("a deaf bus is ended");
         assert_eq!(
             (pid, how.as_str()),
