@@ -408,12 +408,14 @@ fn a_tracker_in_another_namespace_stabilizes_the_set_as_a_local_one_and_a_cut_li
     let count = |topic: &str| rec.channels.get(topic).map_or(0, |c| c.count);
     let mono_ns = |t: Instant| now_ns() - t.elapsed().as_nanos() as u64;
     let (cut_ns, back_ns, swap_ns) = (mono_ns(cut), mono_ns(back), mono_ns(swap_began));
-    let motor: Vec<u64> = rec
+    // By stamp: the file holds them in the order they were written, not quite the order of their stamps.
+    let mut motor: Vec<u64> = rec
         .messages
         .iter()
         .filter(|m| m.channel == Channel::MotorState && m.log_ns < swap_ns)
         .map(|m| m.log_ns)
         .collect();
+    motor.sort_unstable();
     let (from, to) = motor
         .windows(2)
         .map(|w| (w[0], w[1]))

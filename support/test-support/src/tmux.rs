@@ -64,7 +64,7 @@ impl Tmux {
         self.run(&["has-session", "-t", SESSION]).status.success()
     }
 
-    /// The pid of the pane's process: the command (tmux's `sh -c` execs a simple command line).
+    /// The pid of the pane's process: the command, or the shell tmux runs it with.
     pub fn pid(&self) -> u32 {
         let out = self.run(&["display-message", "-p", "-t", SESSION, "#{pane_pid}"]);
         let text = String::from_utf8_lossy(&out.stdout);

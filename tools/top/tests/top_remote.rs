@@ -18,6 +18,25 @@ use std::time::{Duration, Instant};
 const PORT: u16 = 7447;
 
 /// Whether a gaze-bridge importing from `robot`'s keys (the dashboard's) runs on this machine.
+/// gaze-top's pid: the pane's process, or its child where the shell tmux starts it with did not exec it.
+fn gaze_top_pid(pane: u32) -> u32 {
+    let comm = |pid: u32| std::fs::read_to_string(format!("/proc/{pid}/comm")).unwrap_or_default();
+    if comm(pane).trim() == "gaze-top" {
+        return pane;
+    }
+    let out = Command::new("pgrep")
+        .args(["-P", &pane.to_string(), "-x", "gaze-top"])
+        .output()
+        .expect("pgrep runs");
+    let text = String::from_utf8_lossy(&out.stdout);
+    text.trim().parse().unwrap_or_else(|_| {
+        panic!(
+            "no gaze-top in pane process {pane} ({}) or its children",
+            comm(pane).trim()
+        )
+    })
+}
+
 /// `pid` is there and not a zombie.
 fn running(pid: u32) -> bool {
     std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| {
@@ -139,9 +158,7 @@ fn top_on_another_host_shows_the_robot_s_set_through_the_bridge_and_follows_a_cu
     );
 
     // The terminal closed under it (a dropped ssh session): gaze-top ends, and its bridge with it.
-    let pid = tmux.pid();
-    let comm = std::fs::read_to_string(format!("/proc/{pid}/comm")).unwrap_or_default();
-    assert_eq!(comm.trim(), "gaze-top", "the pane's process {pid}");
+    let pid = gaze_top_pid(tmux.pid());
     tmux.hang_up();
     wait_for("gaze-top to end with its terminal", limit, || !running(pid));
     wait_for("its bridge to stop with it", limit, || {
