@@ -206,11 +206,15 @@ fn frames_and_motor_state_cross_observations_come_back_as_the_robots_tracker_and
             &mut seq,
             &mut latest,
         );
+        // Frames cross again, and the heartbeat has the peer back.
+        let found_again = |what: &str, seq: &mut u64, latest: &mut Option<Health>| {
+            send_frames_until(seq, Duration::from_secs(30));
+            wait_for(what, Duration::from_secs(10), || {
+                counter(&health, name, "peers", latest) == Some(1)
+            });
+        };
         host_bridge.signal(libc::SIGCONT);
-        send_frames_until(&mut seq, Duration::from_secs(30));
-        wait_for("the stalled peer again", Duration::from_secs(10), || {
-            counter(&health, name, "peers", &mut latest) == Some(1)
-        });
+        found_again("the stalled peer again", &mut seq, &mut latest);
 
         // The peer dies: frames still come off the bus, and are dropped and counted; the bridge stays up and
         // heartbeats, degraded once zenoh calls the peer gone.
@@ -232,10 +236,7 @@ fn frames_and_motor_state_cross_observations_come_back_as_the_robots_tracker_and
 
         // A new peer at the same address: the robot's bridge connects again by itself.
         let _host_bridge = bridge(&host, &host_args, &host_log);
-        send_frames_until(&mut seq, Duration::from_secs(30));
-        wait_for("a peer again", Duration::from_secs(10), || {
-            counter(&health, name, "peers", &mut latest) == Some(1)
-        });
+        found_again("a peer again", &mut seq, &mut latest);
         assert_eq!(
             robot_bridge
                 .terminate(Duration::from_secs(10))
