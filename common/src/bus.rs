@@ -127,6 +127,31 @@ impl Instance {
     }
 }
 
+/// Makes `cfg` iceoryx2's global configuration in this process; the first call wins. iceoryx2 uses its global
+/// configuration where it cleans up after a dead node whose details it cannot read (another process is
+/// removing them): left at its default, that cleanup looks in another root, and the warning that no config
+/// file was found goes to stderr, which for gaze-top is the terminal. iceoryx2 takes a global configuration
+/// from a file only, so `cfg` goes through one in the runtime directory, removed once read.
+fn make_global(cfg: &Config) -> Result<(), BusError> {
+    static DONE: std::sync::OnceLock<Result<(), String>> = std::sync::OnceLock::new();
+    let done = DONE.get_or_init(|| {
+        let text = toml::to_string(cfg).map_err(|e| format!("serialize: {e}"))?;
+        let file = runtime_dir::base().join(format!("iceoryx2-config.{}.toml", std::process::id()));
+        std::fs::write(&file, text).map_err(|e| format!("write {}: {e}", file.display()))?;
+        let path = FilePath::new(file.as_os_str().as_bytes());
+        let loaded = path
+            .map_err(|e| format!("{e:?}"))
+            .and_then(|p| Config::setup_global_config_from_file(&p).map_err(|e| format!("{e:?}")));
+        let _ = std::fs::remove_file(&file);
+        loaded.map(|_| ())
+    });
+    done.clone().map_err(|detail| BusError::Iceoryx {
+        what: "global config",
+        service: String::new(),
+        detail,
+    })
+}
+
 /// Whether the root of `cfg` has its node directory (iceoryx2 logs an error listing nodes without one).
 pub(crate) fn has_node_dir(cfg: &Config) -> bool {
     let dir = std::ffi::OsStr::from_bytes(cfg.global.node_dir().as_bytes()).to_owned();
@@ -191,6 +216,7 @@ impl Bus {
     ) -> Result<Self, BusError> {
         let cfg = instance.iceoryx_config()?;
         runtime_dir::ensure()?;
+        make_global(&cfg)?;
         let node_name = format!("{}.{}", instance.name(), process);
         let name = NodeName::new(&node_name).map_err(iox("node name", &node_name))?;
         let node = NodeBuilder::new()
@@ -921,6 +947,28 @@ mod tests {
         }
         assert!(files.iter().any(|f| f.starts_with(&root)), "{files:?}");
         assert_eq!(inst.live_nodes().unwrap(), 1);
+        // iceoryx2's global configuration (its fallback in a dead node's cleanup) is a gaze instance's,
+        // not the default's, and the file it came from is gone.
+        let global = Config::global_config();
+        assert_eq!(
+            global.global.root_path(),
+            inst.iceoryx_config().unwrap().global.root_path()
+        );
+        assert!(
+            global.global.prefix.to_string().starts_with(&user_prefix()),
+            "{}",
+            global.global.prefix
+        );
+        let config_files: Vec<_> = std::fs::read_dir(runtime_dir::base())
+            .unwrap()
+            .filter_map(|e| e.ok())
+            .filter(|e| {
+                e.file_name()
+                    .to_string_lossy()
+                    .starts_with("iceoryx2-config.")
+            })
+            .collect();
+        assert!(config_files.is_empty(), "{config_files:?}");
         drop((publisher, bus));
         assert_eq!(leftover_resources(&inst), Vec::<std::path::PathBuf>::new());
         assert_eq!(inst.live_nodes().unwrap(), 0);
