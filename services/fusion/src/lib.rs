@@ -167,8 +167,12 @@ pub struct Fusion {
     waiting: VecDeque<(usize, TargetObs)>,
     /// Observations that waited longer than `MAX_WAITING_OBSERVATIONS` frames for an encoder reading.
     observations_waited_out: u64,
-    /// The most a joint's command moves per command during a takeover, rad.
-    takeover_step: f64,
+    /// How fast a joint's command moves during a takeover, rad/s.
+    takeover_rate: f64,
+    /// The most time one command of a takeover moves for, s.
+    takeover_max_dt: f64,
+    /// During a takeover: the time of the last command (`emit`'s `t_ns`), once one went out.
+    takeover_last_ns: Option<u64>,
     /// Commands of a takeover's minimum length.
     takeover_commands: u32,
     /// During a takeover: the commands left of its minimum.
@@ -212,7 +216,9 @@ impl Fusion {
             clock: SampleClock::new(cfg.imu_period_s),
             waiting: VecDeque::new(),
             observations_waited_out: 0,
-            takeover_step: cfg.takeover.rate_deg_s.to_radians() * cfg.imu_period_s,
+            takeover_rate: cfg.takeover.rate_deg_s.to_radians(),
+            takeover_max_dt: 2.0 * cfg.imu_period_s,
+            takeover_last_ns: None,
             takeover_commands: (cfg.takeover.min_s / cfg.imu_period_s).ceil() as u32,
             takeover: None,
             seq: 0,
@@ -263,6 +269,7 @@ impl Fusion {
         self.okr.seed(&eyes);
         self.last = angles;
         self.takeover = Some(self.takeover_commands);
+        self.takeover_last_ns = None;
     }
 
     pub fn set_inputs(&mut self, imu_ok: bool, vision_ok: bool) {
@@ -459,11 +466,21 @@ impl Fusion {
             out = self.last;
         }
         if let Some(left) = self.takeover {
+            // The rate is over the commands' own times (IMU arrivals, the service's timer), not per
+            // command: a burst of samples that a loaded serial path hands over at once makes commands within
+            // one bus cycle, of which the motor runs the newest, and per command they would add up to one
+            // step of several.
+            let span = match self.takeover_last_ns {
+                None => self.nominal_dt,
+                Some(t0) => (t_ns.saturating_sub(t0) as f64 * 1e-9).min(self.takeover_max_dt),
+            };
+            self.takeover_last_ns = Some(t_ns);
+            let max_step = self.takeover_rate * span;
             let mut caught_up = true;
             for (o, last) in out.iter_mut().flatten().zip(self.last.iter().flatten()) {
                 let d = *o - last;
-                if d.abs() > self.takeover_step {
-                    *o = last + self.takeover_step.copysign(d);
+                if d.abs() > max_step {
+                    *o = last + max_step.copysign(d);
                     caught_up = false;
                 }
             }
@@ -792,7 +809,7 @@ mod tests {
                 for j in 0..3 {
                     let d = now[e][j] - prev[e][j];
                     assert!(
-                        d.abs() <= step + 1e-12,
+                        d.abs() <= step + 1e-9,
                         "command {n}: {d} rad on eye {e} joint {j}"
                     );
                     assert!((now[e][j] - home[e][j]).abs() <= (prev[e][j] - home[e][j]).abs());
@@ -806,6 +823,39 @@ mod tests {
             n,
             (0.1 / step).ceil() as u64,
             "the largest gap at full rate"
+        );
+    }
+
+    /// Commands made at once (a burst of IMU samples handed over together) move a takeover by the time they
+    /// span, not a step each: the motor runs the newest of them, and would step by their sum.
+    #[test]
+    fn a_burst_of_commands_moves_a_takeover_by_its_time_not_by_its_count() {
+        let cfg = config();
+        let rate = cfg.takeover.rate_deg_s.to_radians();
+        let step = rate * cfg.imu_period_s;
+        let mut f = Fusion::new(&cfg, Scheme::Off);
+        let home = f.home;
+        let seed = home.map(|e| [e[0] + 0.1, e[1], e[2]]);
+        f.seed(seed, None);
+        let yaw = |c: EyeCommand| c.eyes[0].angles[0];
+        let first = yaw(f.step_without_imu(1_000_000_000));
+        assert!((seed[0][0] - first - step).abs() < 1e-12, "one step first");
+        // Five more within half a millisecond: together they move by that half millisecond's worth.
+        let mut last = first;
+        for k in 1..=5 {
+            last = yaw(f.step_without_imu(1_000_000_000 + k * 100_000));
+        }
+        assert!(
+            (first - last - rate * 500e-6).abs() < 1e-12,
+            "the burst moved {} rad",
+            first - last
+        );
+        // A command a second later moves by two periods' worth at most (the motor held meanwhile).
+        let later = yaw(f.step_without_imu(2_000_000_000));
+        assert!(
+            (last - later - 2.0 * step).abs() < 1e-12,
+            "{}",
+            last - later
         );
     }
 
@@ -832,7 +882,7 @@ mod tests {
         let mut prev = start[1][0];
         for k in 0..min_commands {
             let yaw = f.step_without_imu(1_000_000_000 + k * 16_666_667).eyes[1].angles[0];
-            assert!((yaw - prev).abs() <= step + 1e-12, "command {k}");
+            assert!((yaw - prev).abs() <= step + 1e-9, "command {k}");
             prev = yaw;
         }
         assert!(
