@@ -99,12 +99,20 @@ fn main() -> anyhow::Result<()> {
         },
         None => Source::Local(Control::start(instance.clone())),
     };
+    let input = Input::open()?;
     let mut terminal = ratatui::try_init()?;
     let mut top = Top::new(instance, set, cli.window_s);
-    let result = top.run(&mut terminal, &mut source, &signalled);
-    ratatui::restore();
-    if let Some(what) = top.ui.pending() {
-        eprintln!("gaze top: waiting for the supervisor's answer to {what}");
+    let mut result = top.run(&mut terminal, &input, &mut source, &signalled);
+    if matches!(input.wait(Duration::ZERO), Ok(Tty::Gone)) {
+        // Closed under the dashboard (a dropped ssh session): there is nothing to restore, ratatui's attempts
+        // would only print their failures, and a failed draw was one of them.
+        std::mem::forget(terminal);
+        result = Ok(());
+    } else {
+        ratatui::restore();
+        if let Some(what) = top.ui.pending() {
+            eprintln!("gaze top: waiting for the supervisor's answer to {what}");
+        }
     }
     if let Source::Local(control) = source {
         control.stop();
@@ -161,10 +169,10 @@ impl Top {
     fn run(
         &mut self,
         terminal: &mut DefaultTerminal,
+        input: &Input,
         source: &mut Source,
         signalled: &AtomicBool,
     ) -> anyhow::Result<()> {
-        let input = Input::open()?;
         let mut drawn: Option<Instant> = None;
         while !signalled.load(Ordering::Relaxed) {
             match source {
