@@ -171,8 +171,10 @@ pub struct Fusion {
     takeover_rate: f64,
     /// The most time one command of a takeover moves for, s.
     takeover_max_dt: f64,
-    /// During a takeover: the time of the last command (`emit`'s `t_ns`), once one went out.
+    /// During a takeover: when the last command was made, once one was.
     takeover_last_ns: Option<u64>,
+    /// When the next command is made, by the caller's clock (`made_at`).
+    made_ns: Option<u64>,
     /// Commands of a takeover's minimum length.
     takeover_commands: u32,
     /// During a takeover: the commands left of its minimum.
@@ -219,6 +221,7 @@ impl Fusion {
             takeover_rate: cfg.takeover.rate_deg_s.to_radians(),
             takeover_max_dt: 2.0 * cfg.imu_period_s,
             takeover_last_ns: None,
+            made_ns: None,
             takeover_commands: (cfg.takeover.min_s / cfg.imu_period_s).ceil() as u32,
             takeover: None,
             seq: 0,
@@ -311,6 +314,13 @@ impl Fusion {
         }
     }
 
+    /// When the command of the next step is made (CLOCK_MONOTONIC ns), for a takeover's rate: a backlog of
+    /// samples stepped at once makes its commands at once, whatever their stamps. Without it, the step's own
+    /// time (the sample's, the timer's) stands in.
+    pub fn made_at(&mut self, now_ns: u64) {
+        self.made_ns = Some(now_ns);
+    }
+
     /// Every IMU sample: propagate the inertial laws and command the eyes.
     pub fn step_imu(&mut self, imu: &ImuSample) -> EyeCommand {
         let finite = imu.gyr.iter().chain(&imu.acc).all(|v| v.is_finite());
@@ -387,7 +397,7 @@ impl Fusion {
         // Where the eye pointed at the exposure must be known, not guessed from an older reading: vision
         // compared with stale proprioception turns the eye's own motion into a target motion, and the loop
         // that corrects it oscillates. A frame that is newer than the last encoder reading waits for one.
-        if self.encoders.newest_ns().is_some_and(|t| t < obs.t_ns) {
+        if self.encoders.newest_ns(e).is_some_and(|t| t < obs.t_ns) {
             if self.waiting.len() == MAX_WAITING_OBSERVATIONS {
                 self.waiting.pop_front();
                 self.observations_waited_out += 1;
@@ -442,9 +452,8 @@ impl Fusion {
         if !self.encoders.push(st) {
             return;
         }
-        let newest = self.encoders.newest_ns().unwrap_or(0);
         while let Some((e, obs)) = self.waiting.front().copied()
-            && obs.t_ns <= newest
+            && self.encoders.newest_ns(e).is_some_and(|t| obs.t_ns <= t)
         {
             self.waiting.pop_front();
             self.apply(e, &obs);
@@ -465,16 +474,17 @@ impl Fusion {
             self.counters.commands_held_invalid += 1;
             out = self.last;
         }
+        let made_ns = self.made_ns.take().unwrap_or(t_ns);
         if let Some(left) = self.takeover {
-            // The rate is over the commands' own times (IMU arrivals, the service's timer), not per
-            // command: a burst of samples that a loaded serial path hands over at once makes commands within
-            // one bus cycle, of which the motor runs the newest, and per command they would add up to one
+            // The rate is over the times the commands are made, not per command: samples that a loaded
+            // serial path hands over at once, or that queued while the service started, make commands
+            // within one bus cycle, of which the motor runs the newest; per command they would add up to one
             // step of several.
             let span = match self.takeover_last_ns {
                 None => self.nominal_dt,
-                Some(t0) => (t_ns.saturating_sub(t0) as f64 * 1e-9).min(self.takeover_max_dt),
+                Some(t0) => (made_ns.saturating_sub(t0) as f64 * 1e-9).min(self.takeover_max_dt),
             };
-            self.takeover_last_ns = Some(t_ns);
+            self.takeover_last_ns = Some(made_ns);
             let max_step = self.takeover_rate * span;
             let mut caught_up = true;
             for (o, last) in out.iter_mut().flatten().zip(self.last.iter().flatten()) {
@@ -826,8 +836,9 @@ mod tests {
         );
     }
 
-    /// Commands made at once (a burst of IMU samples handed over together) move a takeover by the time they
-    /// span, not a step each: the motor runs the newest of them, and would step by their sum.
+    /// Commands made at once (a backlog of IMU samples stepped together, whatever their stamps) move a
+    /// takeover by the time they span, not a step each: the motor runs the newest of them, and would step by
+    /// their sum.
     #[test]
     fn a_burst_of_commands_moves_a_takeover_by_its_time_not_by_its_count() {
         let cfg = config();
@@ -838,20 +849,27 @@ mod tests {
         let seed = home.map(|e| [e[0] + 0.1, e[1], e[2]]);
         f.seed(seed, None);
         let yaw = |c: EyeCommand| c.eyes[0].angles[0];
-        let first = yaw(f.step_without_imu(1_000_000_000));
+        let up = Vec3::new(0.0, 0.0, best::G);
+        let made = 5_000_000_000;
+        f.made_at(made);
+        let first = yaw(f.step_imu(&sample(1, cfg.imu_period_s, Vec3::zeros(), up)));
         assert!((seed[0][0] - first - step).abs() < 1e-12, "one step first");
-        // Five more within half a millisecond: together they move by that half millisecond's worth.
+        // Five more samples, stamped a period apart, stepped within half a millisecond: together they move
+        // by that half millisecond's worth.
         let mut last = first;
         for k in 1..=5 {
-            last = yaw(f.step_without_imu(1_000_000_000 + k * 100_000));
+            f.made_at(made + k * 100_000);
+            let s = sample(1 + k, cfg.imu_period_s, Vec3::zeros(), up);
+            last = yaw(f.step_imu(&s));
         }
         assert!(
             (first - last - rate * 500e-6).abs() < 1e-12,
             "the burst moved {} rad",
             first - last
         );
-        // A command a second later moves by two periods' worth at most (the motor held meanwhile).
-        let later = yaw(f.step_without_imu(2_000_000_000));
+        // A command a second later (the service's timer: its own time) moves by two periods' worth at most:
+        // the motor held meanwhile.
+        let later = yaw(f.step_without_imu(made + 1_000_000_000));
         assert!(
             (last - later - 2.0 * step).abs() < 1e-12,
             "{}",

@@ -135,6 +135,7 @@ where
         if !self.commanding(Some(s.acc)) {
             return;
         }
+        self.fusion.made_at((self.clock)());
         let mut cmd = self.fusion.step_imu(s);
         cmd.published_ns = (self.clock)();
         self.send(cmd);
