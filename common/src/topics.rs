@@ -351,6 +351,9 @@ pub mod heartbeat {
         /// which it started again from where vision had moved the eyes (issue 17).
         pub const QUICK_PHASES: &str = "quick_phases";
         pub const IMU_RESUMES: &str = "imu_resumes";
+        /// Commands made from `best`'s last IMU step while the next sample was late (the first 0.1 s of an
+        /// IMU outage, before OKR alone).
+        pub const COASTED: &str = "coasted";
     }
 
     /// gaze-tracker's counters.

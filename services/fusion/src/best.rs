@@ -395,22 +395,53 @@ impl Best {
     /// drive cannot follow, the oscillation is commanded smaller and in phase (`within_reach`): the error is then
     /// at most the motion's.
     fn command(&mut self, s: &ImuStep) -> [[f64; 3]; 2] {
-        // The command is held for a period: aim at the middle of it. A sample that came late is that much older
-        // when its command is sent.
-        let h = self.latency_s + s.delay + self.actuation_s + self.period_s / 2.0;
+        let h = self.horizon(s.delay);
         self.quick_phase(s, h);
+        let (now, rate) = self.joint_motion(s);
+        for (e, harmonic) in self.harmonic.iter_mut().enumerate() {
+            for (j, hj) in harmonic.iter_mut().enumerate() {
+                hj.update(now[e][j], rate[e][j], s.dt, self.cfg.prediction_window_s);
+            }
+        }
+        self.predicted(&now, &rate, h)
+    }
+
+    /// The command `delay` after step `s` arrived, no sample having come since (the IMU's bytes held up):
+    /// `s`'s prediction over the longer horizon. Nothing of the state changes: the samples, when they come,
+    /// are integrated as they are.
+    pub fn coast(&self, s: &ImuStep, delay: f64) -> [[f64; 3]; 2] {
+        let (now, rate) = self.joint_motion(s);
+        self.predicted(&now, &rate, self.horizon(delay))
+    }
+
+    /// How far ahead of a step's motion its command aims: the command is held for a period, so at the
+    /// middle of it; a sample that came late is that much older when its command is sent.
+    fn horizon(&self, delay: f64) -> f64 {
+        self.latency_s + delay + self.actuation_s + self.period_s / 2.0
+    }
+
+    /// Each joint's angle and rate at the step: the gyro's mean over the period is the rate half a period
+    /// ago.
+    fn joint_motion(&self, s: &ImuStep) -> ([[f64; 3]; 2], [[f64; 3]; 2]) {
         let d = SERVO_DERIVATIVE_STEP_S;
-        let lag = self.servo_lag_s;
-        let inv_w2 = (lag / (2.0 * self.servo_damping)).powi(2);
-        // The gyro's mean over the period is the rate half a period ago: each joint's angle and rate then.
         let base = -self.period_s / 2.0;
         let [before, now, after] = [base - d, base, base + d].map(|h| self.angles_at(s, h));
+        let rate = std::array::from_fn(|e| {
+            std::array::from_fn(|j| (after[e][j] - before[e][j]) / (2.0 * d))
+        });
+        (now, rate)
+    }
+
+    /// The joints' commands `h` ahead of their motion (`now`, `rate`: half a period before the step),
+    /// through the inverse of the drives' loop, each within reach.
+    fn predicted(&self, now: &[[f64; 3]; 2], rate: &[[f64; 3]; 2], h: f64) -> [[f64; 3]; 2] {
+        let lag = self.servo_lag_s;
+        let inv_w2 = (lag / (2.0 * self.servo_damping)).powi(2);
+        let base = -self.period_s / 2.0;
         std::array::from_fn(|e| {
             std::array::from_fn(|j| {
-                let rate = (after[e][j] - before[e][j]) / (2.0 * d);
-                self.harmonic[e][j].update(now[e][j], rate, s.dt, self.cfg.prediction_window_s);
                 let hj = self.harmonic[e][j];
-                let p = hj.predict(now[e][j], rate, h - base, MAX_PREDICTED_W);
+                let p = hj.predict(now[e][j], rate[e][j], h - base, MAX_PREDICTED_W);
                 let c = p.angle + lag * p.rate + inv_w2 * p.accel;
                 let centre = hj.centre();
                 centre + self.within_reach(&hj) * (c - centre)

@@ -124,6 +124,8 @@ pub struct FusionCounters {
     pub quick_phases: u64,
     /// IMU outages after which `best` started again from where vision had moved the eyes.
     pub imu_resumes: u64,
+    /// Commands from `best`'s last IMU step while the next sample was late (`Fusion::step_without_imu`).
+    pub coasted_commands: u64,
 }
 
 /// Observations that wait for the encoder reading of their exposure: four frames of both cameras (0.27 s at
@@ -171,6 +173,8 @@ pub struct Fusion {
     takeover_rate: f64,
     /// The most time one command of a takeover moves for, s.
     takeover_max_dt: f64,
+    /// The last IMU step and when its sample would have arrived undelayed, ns (`coast`).
+    last_step: Option<(ImuStep, u64)>,
     /// During a takeover: when the last command was made, once one was.
     takeover_last_ns: Option<u64>,
     /// When the next command is made, by the caller's clock (`made_at`).
@@ -222,6 +226,7 @@ impl Fusion {
             takeover_max_dt: 2.0 * cfg.imu_period_s,
             takeover_last_ns: None,
             made_ns: None,
+            last_step: None,
             takeover_commands: (cfg.takeover.min_s / cfg.imu_period_s).ceil() as u32,
             takeover: None,
             seq: 0,
@@ -353,6 +358,7 @@ impl Fusion {
             && imu.quat.iter().all(|v| v.is_finite()))
         .then(|| from_wxyz(imu.quat));
         // Every law that may be asked for keeps its state current, so a mode change is seamless.
+        self.last_step = Some((step, time.t_ns));
         let inertial = match self.scheme {
             Scheme::Best | Scheme::Vor => Some(self.best.step(&step)),
             Scheme::Paper | Scheme::PaperFig6 | Scheme::PaperFig7 => {
@@ -366,9 +372,27 @@ impl Fusion {
         }
     }
 
-    /// The service's timer when no IMU sample came: OKR alone, or hold.
+    /// The service's timer when no IMU sample came: for `MAX_EXTRA_HORIZON_S` after the last sample, `best`'s
+    /// prediction from it over the longer horizon (`Best::coast`: samples held up on the serial path come
+    /// late, not lost, and vision alone is a frame and the tracker's latency behind a moving head); then OKR
+    /// alone, from the last command, or hold.
     pub fn step_without_imu(&mut self, t_ns: u64) -> EyeCommand {
+        if let Some(angles) = self.coast(t_ns) {
+            let cmd = self.emit(angles, t_ns, 0, self.nominal_dt);
+            let eyes = self.last.map(|a| self.order.compose(a));
+            self.okr.seed(&eyes);
+            self.counters.coasted_commands += 1;
+            return cmd;
+        }
         self.hold_or_okr(t_ns, 0)
+    }
+
+    /// The coasting command at `t_ns`, while the IMU is out and its last sample is recent enough.
+    fn coast(&self, t_ns: u64) -> Option<[[f64; 3]; 2]> {
+        let inertial = matches!(self.scheme, Scheme::Best | Scheme::Vor);
+        let (step, placed_ns) = self.last_step.filter(|_| inertial && !self.imu_ok)?;
+        let delay = t_ns.checked_sub(placed_ns)? as f64 * 1e-9;
+        (delay <= MAX_EXTRA_HORIZON_S).then(|| self.best.coast(&step, delay))
     }
 
     fn hold_or_okr(&mut self, t_ns: u64, imu_seq: u64) -> EyeCommand {
@@ -690,7 +714,9 @@ mod tests {
             last = f.step_imu(&sample(k, dt, gyr, up)).eyes;
         }
         f.set_inputs(false, true);
-        let okr = f.step_without_imu(sample(61, dt, gyr, up).t_ns).eyes;
+        // Past the coast (`MAX_EXTRA_HORIZON_S` after the last sample).
+        let after_coast = sample(60, dt, gyr, up).t_ns + 150_000_000;
+        let okr = f.step_without_imu(after_coast).eyes;
         for e in 0..2 {
             for j in 0..3 {
                 let jump = (okr[e].angles[j] - last[e].angles[j]).abs();
@@ -700,6 +726,77 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// The IMU late while the head turns at a constant rate: for `MAX_EXTRA_HORIZON_S` the commands go on
+    /// counter-rotating at that rate (`best`'s last step predicted further), then OKR holds from the last of
+    /// them; the samples, when they come, are integrated as if they had not been late.
+    #[test]
+    fn a_late_imu_is_coasted_through_then_okr_takes_over_from_the_last_coasted_command() {
+        let cfg = config();
+        let dt = cfg.imu_period_s;
+        let rate = 20f64.to_radians();
+        let gyr = Vec3::new(0.0, 0.0, rate);
+        let up = Vec3::new(0.0, 0.0, best::G);
+        let counted = |k: u64| ImuSample {
+            sensor_counter: k as u32,
+            ..sample(k, dt, gyr, up)
+        };
+        let run = |late: bool| {
+            let mut f = Fusion::new(&cfg, Scheme::Best);
+            f.set_inputs(true, false);
+            for k in 1..=180 {
+                f.step_imu(&counted(k));
+            }
+            let last = f.step_imu(&counted(181)).eyes[1].angles[0];
+            let mut yaws = Vec::new();
+            if late {
+                f.set_inputs(false, false);
+                for n in 1..=4 {
+                    let t = counted(181).t_ns + n * 24_000_000;
+                    yaws.push(f.step_without_imu(t).eyes[1].angles[0]);
+                }
+                f.set_inputs(true, false);
+            }
+            // The held-up samples, all there, then the stream as before.
+            let mut after = 0.0;
+            for k in 182..=200 {
+                after = f.step_imu(&counted(k)).eyes[1].angles[0];
+            }
+            (f, last, yaws, after)
+        };
+        let (f, last, coasted, after_late) = run(true);
+        assert_eq!(
+            f.counters().coasted_commands,
+            4,
+            "25 to 100 ms after the last sample"
+        );
+        // The head turns left: the eyes turn right at its rate, 25 ms of it a command.
+        for (n, yaw) in coasted.iter().enumerate() {
+            let want = last - rate * 0.025 * (n + 1) as f64;
+            assert!(
+                (yaw - want).abs() < 0.1 * rate * 0.025,
+                "coasted command {n}: {yaw}, want {want}"
+            );
+        }
+        let (_, _, _, after_on_time) = run(false);
+        assert!(
+            (after_late - after_on_time).abs() < 1e-9,
+            "late samples integrated as on time: {after_late} against {after_on_time}"
+        );
+        // Past the coast: OKR holds where the last coasted command left the eyes.
+        let (mut f, _, coasted, _) = run(false);
+        assert!(coasted.is_empty());
+        f.set_inputs(false, true);
+        let t = counted(200).t_ns;
+        let coast = f.step_without_imu(t + 90_000_000).eyes[1].angles[0];
+        let okr = f.step_without_imu(t + 120_000_000);
+        assert_eq!(okr.mode, Mode::OkrOnly as u32);
+        assert_eq!(
+            okr.eyes[1].angles[0], coast,
+            "OKR from the last coasted command"
+        );
+        assert_eq!(f.counters().coasted_commands, 1);
     }
 
     /// The IMU's samples held up past the deadline and then handed over at once, none lost (a loaded host's
@@ -775,7 +872,8 @@ mod tests {
             last = f.step_imu(&sample(k, dt, Vec3::new(0.0, 0.0, 0.2), g));
         }
         f.set_inputs(false, false);
-        let held = f.step_without_imu(last.t_ns + 10_000_000);
+        // Past the coast (`MAX_EXTRA_HORIZON_S` after the last sample).
+        let held = f.step_without_imu(last.t_ns + 110_000_000);
         assert_eq!(held.mode, Mode::Hold as u32);
         for e in 0..2 {
             assert_eq!(held.eyes[e].angles, last.eyes[e].angles);
@@ -789,7 +887,7 @@ mod tests {
             ..TargetObs::default()
         };
         f.observe(&obs);
-        let okr = f.step_without_imu(last.t_ns + 20_000_000);
+        let okr = f.step_without_imu(last.t_ns + 120_000_000);
         assert_eq!(okr.mode, Mode::OkrOnly as u32);
         // No encoder feedback yet: the eye was where it was last commanded; it turns by the seen offset.
         let want = cfg.joint_order.compose(last.eyes[1].angles)

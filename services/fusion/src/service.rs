@@ -217,6 +217,7 @@ where
                 (counter::TARGET_LOSSES, self.fusion.counters().target_losses),
                 (counter::QUICK_PHASES, self.fusion.counters().quick_phases),
                 (counter::IMU_RESUMES, self.fusion.counters().imu_resumes),
+                (counter::COASTED, self.fusion.counters().coasted_commands),
                 (
                     counter::TARGET_RANGE_MM,
                     (self.fusion.target_range() * 1e3).round() as u64,
