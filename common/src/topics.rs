@@ -354,6 +354,8 @@ pub mod heartbeat {
         /// Commands made from `best`'s last IMU step while the next sample was late (the first 0.1 s of an
         /// IMU outage, before OKR alone).
         pub const COASTED: &str = "coasted";
+        /// 1 once it took over what the run before it learnt (`--learnt`: a restart after a crash).
+        pub const STARTED_FROM_LEARNT: &str = "started_from_learnt";
     }
 
     /// gaze-tracker's counters.

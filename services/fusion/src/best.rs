@@ -42,6 +42,34 @@ pub struct ImuStep {
     pub acc: Vec3,
 }
 
+/// What `best` has learnt of the robot that a restarted fusion should not learn again: the gyro bias (which a
+/// restart under motion cannot average at start-up, and vision takes tens of seconds to relearn) and each
+/// camera's calibration error (`calibration_gain`: τ ≈ 7 s). Head frame and image axes, rad/s and rad.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Learnt {
+    pub gyro_bias: [f64; 3],
+    pub calibration: [[f64; 3]; 2],
+}
+
+impl Learnt {
+    /// Finite, and a bias within what a gyro has (10 °/s) and a calibration within 10°: anything else is no
+    /// robot's, and is not taken over.
+    pub fn plausible(&self) -> bool {
+        let finite = self
+            .gyro_bias
+            .iter()
+            .chain(self.calibration.iter().flatten())
+            .all(|v| v.is_finite());
+        finite
+            && Vec3::from(self.gyro_bias).norm() <= 10f64.to_radians()
+            && self
+                .calibration
+                .iter()
+                .all(|c| Vec3::from(*c).norm() <= 10f64.to_radians())
+    }
+}
+
 /// A camera's line of sight to the target at its exposure `t`: from its eye's centre along `dir`, its image
 /// axes `frame` (the measurement, calibrated), head frame at `t`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -261,6 +289,20 @@ impl Best {
 
     pub fn gyro_bias(&self) -> Vec3 {
         self.state.bias
+    }
+
+    pub fn learnt(&self) -> Learnt {
+        Learnt {
+            gyro_bias: self.state.bias.into(),
+            calibration: self.calibration.map(Into::into),
+        }
+    }
+
+    /// Takes over what an earlier run of the law learnt (before its `seed`, which keeps the bias). A still
+    /// head's start-up average still replaces the bias.
+    pub fn adopt(&mut self, l: &Learnt) {
+        self.state.bias = Vec3::from(l.gyro_bias);
+        self.calibration = l.calibration.map(Vec3::from);
     }
 
     /// The measured delay from a command's publication to the shaft, beyond the half period of

@@ -18,6 +18,7 @@ pub mod aim;
 pub mod best;
 pub mod config;
 pub mod encoders;
+pub mod learnt;
 pub mod paper;
 pub mod predict;
 pub mod sample_clock;
@@ -26,6 +27,7 @@ pub mod service;
 pub use config::FusionConfig;
 
 use actuation::ActuationDelay;
+pub use best::Learnt;
 use best::{Best, ImuStep};
 use encoders::EncoderHistory;
 use gaze_common::geometry::{JointOrder, Rot, Vec3, from_wxyz};
@@ -126,6 +128,8 @@ pub struct FusionCounters {
     pub imu_resumes: u64,
     /// Commands from `best`'s last IMU step while the next sample was late (`Fusion::step_without_imu`).
     pub coasted_commands: u64,
+    /// 1 once `best` took over what an earlier run learnt (`Fusion::adopt`).
+    pub learnt_adopted: u64,
 }
 
 /// Observations that wait for the encoder reading of their exposure: four frames of both cameras (0.27 s at
@@ -255,6 +259,21 @@ impl Fusion {
     /// measured), s.
     pub fn actuation_delay_s(&self) -> f64 {
         self.best.actuation_delay_s()
+    }
+
+    /// What `best` has learnt of the robot (`Learnt`): kept by the service, so that a restart goes on from it.
+    pub fn learnt(&self) -> Learnt {
+        self.best.learnt()
+    }
+
+    /// Takes over what an earlier run learnt, if it is plausible (`Learnt::plausible`); returns whether.
+    pub fn adopt(&mut self, l: &Learnt) -> bool {
+        if !l.plausible() {
+            return false;
+        }
+        self.best.adopt(l);
+        self.counters.learnt_adopted = 1;
+        true
     }
 
     /// The target's distance from the eyes' midpoint as `best` has estimated it, m.
@@ -893,6 +912,43 @@ mod tests {
         let want = cfg.joint_order.compose(last.eyes[1].angles)
             * JointOrder::Zyx.compose([0.05, -0.02, 0.0]);
         assert!(geodesic(&cfg.joint_order.compose(okr.eyes[1].angles), &want) < 1e-12);
+    }
+
+    /// What one run learnt is taken over by the next (a restart) and kept through its seed; what no robot
+    /// has is refused.
+    #[test]
+    fn a_restart_takes_over_the_learnt_bias_and_calibration() {
+        let cfg = config();
+        let l = Learnt {
+            gyro_bias: [0.002, -0.001, 0.004],
+            calibration: [[0.0, 0.001, 0.0], [0.0, 0.0, -0.002]],
+        };
+        let mut f = Fusion::new(&cfg, Scheme::Best);
+        assert!(f.adopt(&l));
+        let home = f.home;
+        f.seed(home, None);
+        assert_eq!(f.learnt(), l);
+        assert_eq!(f.counters().learnt_adopted, 1);
+        let mut g = Fusion::new(&cfg, Scheme::Best);
+        let fresh = g.learnt();
+        for bad in [
+            Learnt {
+                gyro_bias: [f64::NAN, 0.0, 0.0],
+                ..l
+            },
+            Learnt {
+                gyro_bias: [0.5, 0.0, 0.0],
+                ..l
+            },
+            Learnt {
+                calibration: [[0.0, 0.3, 0.0], [0.0; 3]],
+                ..l
+            },
+        ] {
+            assert!(!g.adopt(&bad), "{bad:?}");
+        }
+        assert_eq!(g.learnt(), fresh);
+        assert_eq!(g.counters().learnt_adopted, 0);
     }
 
     /// Seeded away from what the law commands (`off` holds the home pose), the commands start at the seed and

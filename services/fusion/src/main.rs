@@ -11,10 +11,13 @@ use gaze_common::clock::now_ns;
 use gaze_common::service_loop;
 use gaze_common::topics::{ACTIVE_TRACKER, EYE_COMMAND, HEALTH, IMU, MOTOR_STATE, TARGET};
 use gaze_fusion::service::{FusionService, PROCESS};
-use gaze_fusion::{Fusion, FusionConfig, Scheme};
+use gaze_fusion::{Fusion, FusionConfig, Scheme, learnt};
 use iceoryx2::prelude::*;
 use std::path::PathBuf;
-use std::time::Duration;
+use std::time::{Duration, SystemTime};
+
+/// The learnt state is written every this many heartbeats (a second).
+const LEARNT_EVERY_BEATS: u64 = 10;
 
 #[derive(Parser, Debug)]
 #[command(about = "gaze-fusion: the reflexes as a 60 Hz service")]
@@ -41,6 +44,10 @@ struct Args {
     /// command starts from the home pose.
     #[arg(long, env = "GAZE_MOTOR_WAIT_MS", default_value_t = 1000)]
     motor_wait_ms: u64,
+    /// Where `best` keeps what it has learnt of the robot (`gaze_fusion::learnt`): written once a second,
+    /// taken over at start if it is under a minute old. None: every start learns afresh.
+    #[arg(long)]
+    learnt: Option<PathBuf>,
 }
 
 fn main() -> Result<()> {
@@ -58,7 +65,17 @@ fn main() -> Result<()> {
     let active_tracker = bus.polled_subscriber(&ACTIVE_TRACKER)?;
     let commands = bus.publisher(&EYE_COMMAND)?;
     let health_out = bus.publisher(&HEALTH)?;
-    let fusion = Fusion::new(&cfg, args.scheme);
+    let mut fusion = Fusion::new(&cfg, args.scheme);
+    if let Some(path) = &args.learnt {
+        match learnt::read(path, SystemTime::now(), learnt::MAX_AGE) {
+            Ok(Some(l)) if fusion.adopt(&l) => {
+                tracing::info!(?l, "taking over what the last run learnt")
+            }
+            Ok(Some(l)) => tracing::warn!(?l, "a learnt state no robot has: learning afresh"),
+            Ok(None) => {}
+            Err(e) => tracing::warn!("{e}: learning afresh"),
+        }
+    }
     let motor_wait_ns = args.motor_wait_ms.saturating_mul(1_000_000);
     let mut svc = FusionService::new(fusion, &commands, &health_out, now_ns, motor_wait_ns);
 
@@ -72,6 +89,7 @@ fn main() -> Result<()> {
     let idle_period = Duration::from_secs_f64(1.0 / args.idle_rate_hz.clamp(1.0, 1000.0));
     tracing::info!(scheme = ?args.scheme, instance = instance.name(), "fusion running");
 
+    let mut beats = 0u64;
     let result = service_loop::run(&ws, idle_period, &[&commands], |wake| {
         motor.drain(|st| svc.motor_state(&st))?;
         active_tracker.drain(|a| svc.active_tracker(&a))?;
@@ -89,6 +107,13 @@ fn main() -> Result<()> {
             svc.tick(tick.now_ns);
             if tick.heartbeat {
                 svc.beat()?;
+                beats += 1;
+                if let Some(path) = &args.learnt
+                    && beats.is_multiple_of(LEARNT_EVERY_BEATS)
+                    && let Err(e) = learnt::write(path, &svc.learnt())
+                {
+                    tracing::warn!("{e}");
+                }
             }
         }
         anyhow::Ok(())

@@ -112,6 +112,10 @@ where
         self.fusion.mode()
     }
 
+    pub fn learnt(&self) -> crate::Learnt {
+        self.fusion.learnt()
+    }
+
     pub fn motor_state(&mut self, st: &MotorState) {
         self.fusion.motor_state(st);
         if let Start::Waiting { held, .. } = &mut self.start
@@ -218,6 +222,10 @@ where
                 (counter::QUICK_PHASES, self.fusion.counters().quick_phases),
                 (counter::IMU_RESUMES, self.fusion.counters().imu_resumes),
                 (counter::COASTED, self.fusion.counters().coasted_commands),
+                (
+                    counter::STARTED_FROM_LEARNT,
+                    self.fusion.counters().learnt_adopted,
+                ),
                 (
                     counter::TARGET_RANGE_MM,
                     (self.fusion.target_range() * 1e3).round() as u64,
