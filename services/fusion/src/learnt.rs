@@ -62,6 +62,34 @@ pub fn write(path: &Path, l: &Learnt) -> Result<(), LearntError> {
     std::fs::rename(&tmp, path).map_err(io)
 }
 
+/// Writes the learnt state from a thread of its own: on the control loop's thread a write and rename took
+/// 0.3 ms at the median and 5 ms at the 99th percentile here (a journal commit), once a second.
+pub struct Writer {
+    to_thread: std::sync::mpsc::SyncSender<Learnt>,
+}
+
+impl Writer {
+    pub fn start(path: PathBuf) -> std::io::Result<Self> {
+        let (to_thread, from_loop) = std::sync::mpsc::sync_channel::<Learnt>(1);
+        std::thread::Builder::new()
+            .name("learnt".into())
+            .spawn(move || {
+                for l in from_loop {
+                    if let Err(e) = write(&path, &l) {
+                        tracing::warn!("{e}");
+                    }
+                }
+            })?;
+        Ok(Self { to_thread })
+    }
+
+    /// Hands `l` over without waiting: if the last one is still being written, this one is skipped (the
+    /// next comes a second later).
+    pub fn offer(&self, l: Learnt) {
+        let _ = self.to_thread.try_send(l);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -101,5 +129,17 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains(path.to_str().unwrap()), "{e}");
+    }
+
+    #[test]
+    fn the_writer_thread_writes_what_it_is_offered() {
+        let path = scratch("writer");
+        let w = Writer::start(path.clone()).unwrap();
+        w.offer(L);
+        let start = std::time::Instant::now();
+        while read(&path, SystemTime::now(), MAX_AGE).ok().flatten() != Some(L) {
+            assert!(start.elapsed() < Duration::from_secs(30), "never written");
+            std::thread::sleep(Duration::from_millis(10));
+        }
     }
 }

@@ -89,6 +89,12 @@ fn main() -> Result<()> {
     let idle_period = Duration::from_secs_f64(1.0 / args.idle_rate_hz.clamp(1.0, 1000.0));
     tracing::info!(scheme = ?args.scheme, instance = instance.name(), "fusion running");
 
+    let writer = args
+        .learnt
+        .clone()
+        .map(learnt::Writer::start)
+        .transpose()
+        .context("the learnt state's writer thread")?;
     let mut beats = 0u64;
     let result = service_loop::run(&ws, idle_period, &[&commands], |wake| {
         motor.drain(|st| svc.motor_state(&st))?;
@@ -108,11 +114,10 @@ fn main() -> Result<()> {
             if tick.heartbeat {
                 svc.beat()?;
                 beats += 1;
-                if let Some(path) = &args.learnt
+                if let Some(w) = &writer
                     && beats.is_multiple_of(LEARNT_EVERY_BEATS)
-                    && let Err(e) = learnt::write(path, &svc.learnt())
                 {
-                    tracing::warn!("{e}");
+                    w.offer(svc.learnt());
                 }
             }
         }
