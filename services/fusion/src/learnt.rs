@@ -62,8 +62,8 @@ pub fn write(path: &Path, l: &Learnt) -> Result<(), LearntError> {
     std::fs::rename(&tmp, path).map_err(io)
 }
 
-/// Writes the learnt state from a thread of its own: on the control loop's thread a write and rename took
-/// 0.3 ms at the median and 5 ms at the 99th percentile here (a journal commit), once a second.
+/// Writes the learnt state from a thread of its own: a write and rename can wait milliseconds on the file
+/// system (a journal commit), which the control loop's thread must not.
 pub struct Writer {
     to_thread: std::sync::mpsc::SyncSender<Learnt>,
 }

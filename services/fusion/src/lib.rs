@@ -175,8 +175,6 @@ pub struct Fusion {
     observations_waited_out: u64,
     /// How fast a joint's command moves during a takeover, rad/s.
     takeover_rate: f64,
-    /// The most time one command of a takeover moves for, s.
-    takeover_max_dt: f64,
     /// The last IMU step and when its sample would have arrived undelayed, ns (`coast`).
     last_step: Option<(ImuStep, u64)>,
     /// During a takeover: when the last command was made, once one was.
@@ -227,7 +225,6 @@ impl Fusion {
             waiting: VecDeque::new(),
             observations_waited_out: 0,
             takeover_rate: cfg.takeover.rate_deg_s.to_radians(),
-            takeover_max_dt: 2.0 * cfg.imu_period_s,
             takeover_last_ns: None,
             made_ns: None,
             last_step: None,
@@ -525,7 +522,8 @@ impl Fusion {
             // step of several.
             let span = match self.takeover_last_ns {
                 None => self.nominal_dt,
-                Some(t0) => (made_ns.saturating_sub(t0) as f64 * 1e-9).min(self.takeover_max_dt),
+                // At most two periods' worth: the motor held meanwhile, and steps from where it held.
+                Some(t0) => (made_ns.saturating_sub(t0) as f64 * 1e-9).min(2.0 * self.nominal_dt),
             };
             self.takeover_last_ns = Some(made_ns);
             let max_step = self.takeover_rate * span;
@@ -573,6 +571,16 @@ mod tests {
         ))
         .unwrap();
         gaze_common::config::parse(&text, std::path::Path::new("config/fusion.toml")).unwrap()
+    }
+
+    /// `sample` with the sensor's counter, arriving `late_ns` after its time.
+    fn counted(k: u64, dt: f64, gyr: Vec3, acc: Vec3, late_ns: u64) -> ImuSample {
+        let s = sample(k, dt, gyr, acc);
+        ImuSample {
+            sensor_counter: k as u32,
+            t_ns: s.t_ns + late_ns,
+            ..s
+        }
     }
 
     fn sample(k: u64, dt: f64, gyr: Vec3, acc: Vec3) -> ImuSample {
@@ -747,65 +755,58 @@ mod tests {
         }
     }
 
-    /// The IMU late while the head turns at a constant rate: for `MAX_EXTRA_HORIZON_S` the commands go on
-    /// counter-rotating at that rate (`best`'s last step predicted further), then OKR holds from the last of
-    /// them; the samples, when they come, are integrated as if they had not been late.
+    /// The IMU late while the head turns at a constant rate: for `MAX_EXTRA_HORIZON_S` each command is where
+    /// the command of the sample then due would have been (`best`'s last step predicted further), then OKR
+    /// holds from the last of them; the samples, when they come, are integrated as if they had not been late.
     #[test]
     fn a_late_imu_is_coasted_through_then_okr_takes_over_from_the_last_coasted_command() {
         let cfg = config();
         let dt = cfg.imu_period_s;
-        let rate = 20f64.to_radians();
+        // 15° of head turn in the 3 s before: the eyes well inside their stops (no quick phase).
+        let rate = 5f64.to_radians();
         let gyr = Vec3::new(0.0, 0.0, rate);
         let up = Vec3::new(0.0, 0.0, best::G);
-        let counted = |k: u64| ImuSample {
-            sensor_counter: k as u32,
-            ..sample(k, dt, gyr, up)
-        };
+        let counted = |k: u64| counted(k, dt, gyr, up, 0);
+        // Samples 182..=185 late (due 17 to 67 ms after 181, within the coast), then all of them at once.
         let run = |late: bool| {
             let mut f = Fusion::new(&cfg, Scheme::Best);
             f.set_inputs(true, false);
-            for k in 1..=180 {
+            for k in 1..=181 {
                 f.step_imu(&counted(k));
             }
-            let last = f.step_imu(&counted(181)).eyes[1].angles[0];
-            let mut yaws = Vec::new();
+            let mut coasted = Vec::new();
             if late {
                 f.set_inputs(false, false);
-                for n in 1..=4 {
-                    let t = counted(181).t_ns + n * 24_000_000;
-                    yaws.push(f.step_without_imu(t).eyes[1].angles[0]);
+                for k in 182..=185 {
+                    coasted.push(f.step_without_imu(counted(k).t_ns).eyes[1].angles[0]);
                 }
                 f.set_inputs(true, false);
             }
-            // The held-up samples, all there, then the stream as before.
-            let mut after = 0.0;
-            for k in 182..=200 {
-                after = f.step_imu(&counted(k)).eyes[1].angles[0];
-            }
-            (f, last, yaws, after)
+            let yaws: Vec<f64> = (182..=200)
+                .map(|k| f.step_imu(&counted(k)).eyes[1].angles[0])
+                .collect();
+            (f, coasted, yaws)
         };
-        let (f, last, coasted, after_late) = run(true);
-        assert_eq!(
-            f.counters().coasted_commands,
-            4,
-            "25 to 100 ms after the last sample"
-        );
-        // The head turns left: the eyes turn right at its rate, 25 ms of it a command.
-        for (n, yaw) in coasted.iter().enumerate() {
-            let want = last - rate * 0.025 * (n + 1) as f64;
-            assert!(
-                (yaw - want).abs() < 0.1 * rate * 0.025,
-                "coasted command {n}: {yaw}, want {want}"
-            );
-        }
-        let (_, _, _, after_on_time) = run(false);
+        let (f, coasted, late) = run(true);
+        assert_eq!(f.counters().coasted_commands, 4);
+        let (_, _, on_time) = run(false);
+        // Each coasted command within a quarter of a period's head turn of the on-time one (holding would
+        // be one, two, three and four turns off).
+        let off: Vec<f64> = coasted
+            .iter()
+            .zip(&on_time)
+            .map(|(c, o)| (c - o).abs() / (rate * dt))
+            .collect();
         assert!(
-            (after_late - after_on_time).abs() < 1e-9,
-            "late samples integrated as on time: {after_late} against {after_on_time}"
+            off.iter().all(|x| *x < 0.25),
+            "coasted commands off by {off:?} periods' turns"
+        );
+        assert!(
+            late.iter().zip(&on_time).all(|(l, o)| (l - o).abs() < 1e-9),
+            "late samples integrated as on time: {late:?} against {on_time:?}"
         );
         // Past the coast: OKR holds where the last coasted command left the eyes.
-        let (mut f, _, coasted, _) = run(false);
-        assert!(coasted.is_empty());
+        let (mut f, _, _) = run(false);
         f.set_inputs(false, true);
         let t = counted(200).t_ns;
         let coast = f.step_without_imu(t + 90_000_000).eyes[1].angles[0];
@@ -827,11 +828,7 @@ mod tests {
         let mut f = Fusion::new(&cfg, Scheme::Best);
         let gyr = Vec3::new(0.0, 0.0, 10f64.to_radians());
         let up = Vec3::new(0.0, 0.0, best::G);
-        let counted = |k: u64, late_ns: u64| ImuSample {
-            sensor_counter: k as u32,
-            t_ns: sample(k, dt, gyr, up).t_ns + late_ns,
-            ..sample(k, dt, gyr, up)
-        };
+        let counted = |k: u64, late_ns: u64| counted(k, dt, gyr, up, late_ns);
         for k in 1..=120 {
             f.step_imu(&counted(k, 0));
         }
