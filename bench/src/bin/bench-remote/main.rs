@@ -10,6 +10,8 @@
 //! - the observations' age on the robot's bus (arrival − the frame's exposure time), remote and local, and
 //!   the difference: the remote tracker's added delay;
 //! - the time from the link's return after a 5 s cut to the first observation on the robot;
+//! - the robot's wire to wire (IMU bytes in to the command's bytes out) before the cut and in it, p50/p99: the
+//!   critical path does not wait on the link;
 //! - the gaze error (RMS) of both runs before the cut and after its recovery, and their ratio.
 //!
 //! Needs root and `ip` (iproute2).
@@ -19,7 +21,7 @@ use clap::Parser;
 use gaze_common::bus::{Bus, Instance};
 use gaze_common::clock::now_ns;
 use gaze_common::msg::Health;
-use gaze_common::topics::{HEALTH, TARGET};
+use gaze_common::topics::{HEALTH, MOTOR_STATE, TARGET};
 use gaze_eval::metrics::residual_rms_between;
 use gaze_eval::percentiles::Percentiles;
 use gaze_lab::live::{self, LiveOptions};
@@ -233,6 +235,10 @@ fn main() -> Result<()> {
 
     let bus = Bus::open(&robot, "bench-remote")?;
     let health = bus.polled_subscriber(&HEALTH)?;
+    let motor_states = bus.polled_subscriber(&MOTOR_STATE)?;
+    // The robot's wire to wire (ms) from 2 s into the stimulus to the cut, and from 0.5 s into the cut to
+    // the link's return.
+    let (mut w2w_before, mut w2w_cut) = (Vec::new(), Vec::new());
     let host_bus = Bus::open(&host, "bench-remote")?;
     let host_health = host_bus.polled_subscriber(&HEALTH)?;
     let ages = Ages::start(&robot);
@@ -253,6 +259,18 @@ fn main() -> Result<()> {
             let _ = host_health.drain(|h| {
                 if h.name.as_str() == HOST_BRIDGE {
                     host_beat = Some(h);
+                }
+            });
+            let in_cut = cut.is_some_and(|c: Instant| c.elapsed() > Duration::from_millis(500))
+                && back.is_none();
+            let _ = motor_states.drain(|m| {
+                let Some(ns) = m.wire_to_wire_ns() else {
+                    return;
+                };
+                if in_cut {
+                    w2w_cut.push(ns as f64 * 1e-6);
+                } else if t >= 2.0 && cut.is_none() {
+                    w2w_before.push(ns as f64 * 1e-6);
                 }
             });
             // From 2 s into the stimulus to its end, the cut included (the frames queue and drop then).
@@ -329,6 +347,7 @@ fn main() -> Result<()> {
         "observation_age_ms": { "remote": percentiles(&steady), "local": percentiles(&local), "added": added },
         "link_cut_s": CUT_S,
         "recovery_ms": recovery_ms,
+        "robot_wire_to_wire_ms": { "before_cut": percentiles(&w2w_before), "in_cut": percentiles(&w2w_cut) },
         "residual": residual,
     });
     let path = args.out.join("remote.json");
