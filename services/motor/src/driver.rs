@@ -523,8 +523,10 @@ impl Driver {
         let timed = round_trip_ns <= 2.0 * usual_ns + REPLY_TURNAROUND_NS;
         let j = &self.plan.joints()[i];
         let s = &mut self.state[i];
-        if let Awaited::Value(v) = reply {
-            self.histories[i].read(v, queried_ns);
+        if let Awaited::Value(v) = reply
+            && self.histories[i].read(v, queried_ns)
+        {
+            self.watch.suspect(i, queried_ns);
         }
         match reply {
             Awaited::Value(v) if timed => {

@@ -15,6 +15,11 @@
 /// Reads within this many counts are the same value (encoder jitter at rest).
 const SAME_COUNTS: i64 = 3;
 
+/// A read at the power-up count (0) right after one at least this far from it looks like a reset: a
+/// moving joint that crosses 0 lands within `SAME_COUNTS` of it about once in a thousand crossings
+/// (thousands of counts per read at speed), and a joint at rest near 0 never moves this far between reads.
+const RESET_JUMP_COUNTS: i64 = 100;
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ReadHistory {
     /// The value of the trailing run of equal reads, and when its first read was made.
@@ -37,13 +42,17 @@ impl ReadHistory {
         }
     }
 
-    /// A position read.
-    pub fn read(&mut self, counts: i64, now_ns: u64) {
+    /// A position read; whether it looks like the counter of a drive just reset (at 0, from elsewhere):
+    /// its status is then worth reading at once rather than at its turn.
+    pub fn read(&mut self, counts: i64, now_ns: u64) -> bool {
+        let looks_reset =
+            counts.abs() <= SAME_COUNTS && (counts - self.run_value).abs() >= RESET_JUMP_COUNTS;
         if (counts - self.run_value).abs() > SAME_COUNTS {
             self.before_run = Some(self.run_value);
             self.run_value = counts;
             self.run_start_ns = now_ns;
         }
+        looks_reset
     }
 
     /// The drive's `CST` showed it as it was set up.
@@ -101,6 +110,19 @@ mod tests {
         h.confirmed(t * MS);
         reads(&mut h, t, &[0, 0, 0]);
         assert_eq!(h.before_reset(), 0, "not the 500 it left long before");
+    }
+
+    /// Only a read that comes to 0 from elsewhere looks like a reset: not one that stays there, not a
+    /// joint moving past 0 between reads.
+    #[test]
+    fn a_read_that_drops_to_the_power_up_count_looks_like_a_reset() {
+        let mut h = ReadHistory::new(0, 0);
+        assert!(!h.read(2, MS), "at rest at 0");
+        assert!(!h.read(-5083, 2 * MS));
+        assert!(h.read(0, 3 * MS), "from -5083 to 0");
+        assert!(!h.read(1, 4 * MS), "still there");
+        assert!(!h.read(3400, 5 * MS));
+        assert!(!h.read(-3300, 6 * MS), "moving past 0");
     }
 
     #[test]

@@ -87,6 +87,19 @@ impl Watch {
         self.next_ns = now_ns + self.period_ns;
     }
 
+    /// Drive `i` may have been reset (its counter read 0 from elsewhere): its `OST` and `CST` are read
+    /// next, at once, instead of at its turn a second or more away (one register per period, three per
+    /// drive). The rotation goes on from there, so every drive still has its turn.
+    pub fn suspect(&mut self, i: usize, now_ns: u64) {
+        let n = ROTATION.len();
+        // Its OST or CST already next: at most a period away.
+        let pending = self.turn / n == i && self.turn % n < 2;
+        if i < self.last.len() && !pending {
+            self.turn = i * n;
+            self.next_ns = now_ns;
+        }
+    }
+
     /// Judges drive `i`'s status register `r` reading `value`; `None` when it says nothing new (and for
     /// `TPOS`, which the driver judges against the target it sent).
     pub fn reading(&mut self, i: usize, r: Register, value: i64) -> Option<Finding> {
@@ -151,6 +164,23 @@ mod tests {
         );
         // A read that had to wait (no room in the cycles) stays due.
         assert_eq!(w.due(t + 500 * MS), Some((0, Cst)));
+    }
+
+    /// A suspected drive's OST and CST come next, one period apart, and the rotation goes on after them.
+    #[test]
+    fn a_suspected_drive_is_read_next() {
+        use Register::*;
+        let mut w = Watch::new(3, 50 * MS, 0);
+        w.suspect(2, 10 * MS);
+        assert_eq!(w.due(10 * MS), Some((2, Ost)), "at once");
+        w.done(10 * MS);
+        w.suspect(2, 20 * MS);
+        assert_eq!(w.due(20 * MS), None, "its CST stays next, a period on");
+        assert_eq!(w.due(60 * MS), Some((2, Cst)));
+        w.done(60 * MS);
+        assert_eq!(w.due(110 * MS), Some((2, Tpos)));
+        w.done(110 * MS);
+        assert_eq!(w.due(160 * MS), Some((0, Ost)), "then the rotation goes on");
     }
 
     #[test]
