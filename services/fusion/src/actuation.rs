@@ -21,6 +21,13 @@ const COMMANDS_KEPT: usize = 64;
 /// Estimates of at most this, s: longer is a drive that does not follow (a fault), not a delay.
 const MAX_DELAY_S: f64 = 0.2;
 
+/// A read further than this from where the estimated delay puts it is not a delay: a drive that does not
+/// follow (reset and not yet found, its counter at 0 while the commands move on; stalled; referenced off by
+/// a degree), or a move at the drive's speed limit, where the lag is the profile's and grows with the step.
+/// Above the offsets the fit allows for (backlash, friction: a tenth of a degree) and the error of a prior
+/// off by half (20 ms at the stimuli's eye speeds of up to 0.5 rad/s: 0.6°).
+const MAX_RESIDUAL_RAD: f64 = 1.0 * std::f64::consts::PI / 180.0;
+
 #[derive(Debug, Clone)]
 pub struct ActuationDelay {
     prior_s: f64,
@@ -59,8 +66,10 @@ impl ActuationDelay {
         self.commands.push_back((t_ns, angles));
     }
 
-    /// The encoders' reading: every eye joint enabled and freshly read adds to the fit.
+    /// The encoders' reading: every eye joint enabled and freshly read adds to the fit, unless it is far
+    /// from where the estimate expects it (`MAX_RESIDUAL_RAD`).
     pub fn motor_state(&mut self, st: &MotorState) {
+        let delay = self.estimate_s();
         for (e, base) in EYE_JOINT_BASE.iter().enumerate() {
             for j in 0..3 {
                 let js = &st.joints[base + j];
@@ -73,7 +82,9 @@ impl ActuationDelay {
                     continue;
                 }
                 self.last_read_ns[k] = js.read_ns;
-                if let Some((c, rate)) = self.commanded(js.read_ns, e, j) {
+                if let Some((c, rate)) = self.commanded(js.read_ns, e, j)
+                    && (c - js.angle - delay * rate).abs() <= MAX_RESIDUAL_RAD
+                {
                     self.add(js.read_ns, rate, c - js.angle);
                 }
             }
@@ -165,6 +176,44 @@ mod tests {
         }
         let est = d.estimate_s();
         assert!((est - 0.03).abs() < 0.002, "{est}");
+    }
+
+    /// Encoders 30 ms late, but one joint's drive is reset at 10 s and found 1.3 s later (as a status read
+    /// at its turn found it): meanwhile its counter reads 0 while its commands move on, and it says it is
+    /// enabled. Judged just after, where its reads weigh most: the five others' 30 ms (the stuck reads, fitted,
+    /// pulled it to 27 ms here; in a live set's recording, with the law's own commands, from 50 to 19 ms).
+    #[test]
+    fn a_joint_that_does_not_follow_is_left_out() {
+        let mut d = ActuationDelay::new(0.04, 0.01, 10.0);
+        let period_ns = 16_666_667u64;
+        let angle = |t: f64| 0.1 * (2.0 * std::f64::consts::PI * 0.25 * t).sin() + 0.05;
+        for k in 0..700u64 {
+            let t_ns = 1_000_000_000 + k * period_ns;
+            d.command(t_ns, [[angle(t_ns as f64 * 1e-9); 3]; 2]);
+            let read_ns = t_ns + 3_000_000;
+            let mut st = MotorState::default();
+            for base in EYE_JOINT_BASE {
+                for j in 0..3 {
+                    st.joints[base + j] = JointState {
+                        angle: angle(read_ns as f64 * 1e-9 - 0.03),
+                        target: 0.0,
+                        read_ns,
+                        status: joint_status::ENABLED | joint_status::FRESH,
+                        _pad: 0,
+                    };
+                }
+            }
+            // Referenced a tenth of a degree off when found.
+            let stuck = st.joints[EYE_JOINT_BASE[0] + 1].angle;
+            st.joints[EYE_JOINT_BASE[0] + 1].angle = match t_ns {
+                ..10_000_000_000 => stuck,
+                10_000_000_000..11_300_000_000 => 0.0,
+                _ => stuck + 0.1f64.to_radians(),
+            };
+            d.motor_state(&st);
+        }
+        let est = d.estimate_s();
+        assert!((est - 0.03).abs() < 0.001, "{est}");
     }
 
     /// 100 commands `command(k)`, each followed by a read of every joint at `angle(k)` with `status`.
