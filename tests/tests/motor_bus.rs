@@ -926,6 +926,50 @@ fn a_power_cycled_drive_is_set_up_and_referenced_again_and_moves_only_then() {
     assert_eq!(rig.emu.drive(2).unwrap().power_cycles, 1);
 }
 
+/// A reset drive's counter reads 0 from where it stood, and that alone has its status read next: with one
+/// status register read per 2 s (three per drive, six drives: a drive's `CST` every 36 s at its turn), the
+/// reset is found within 8 s, where the rotation alone would find it in 8 s about one time in five.
+#[test]
+fn a_counter_that_drops_to_zero_has_its_drive_s_status_read_at_once() {
+    let rig = Rig::start_edited(
+        "suspect",
+        EYES,
+        DEADLINE_MS,
+        |text| format!("watch_period_ms = 2000\n{text}"),
+        |_| {},
+    );
+    let at = |a: f64| eyes([a, -a, a], [-a, a, -a]);
+    rig.command_until(at(0.1), None, motor_outcome::EXECUTED, |s, emu| {
+        let d = emu.drive(2).unwrap();
+        (d.angle + 0.1).abs() < 20.0 / CPR && (counts(s.joints[4].angle) - d.position).abs() <= 3
+    });
+    rig.emu.inject(Fault::PowerCycle(2));
+    let injected = Instant::now();
+    let mut seq = now_ns();
+    let found = loop {
+        let waited = injected.elapsed();
+        assert!(
+            waited < Duration::from_secs(8),
+            "the reset was not found within {waited:?}"
+        );
+        seq += 1;
+        let mut c = at(0.1);
+        (c.seq, c.t_ns) = (seq, now_ns());
+        rig.eye.send(c).unwrap();
+        let h = rig
+            .health
+            .receive_timeout(Duration::from_millis(16))
+            .unwrap();
+        if h.is_some_and(|h| {
+            h.name.as_str() == gaze_motor::service::PROCESS
+                && h.counter(motor::RESETS).unwrap_or(0) >= 1
+        }) {
+            break waited;
+        }
+    };
+    eprintln!("reset found {found:?} after the power cycle");
+}
+
 /// A target lost on the line (in answer mode 0 a drive that never saw its command says nothing) is found
 /// at the drive's next `TPOS` read, counted, and sent again: the joint gets there anyway. The command is
 /// sent unchanged meanwhile, so only the driver's own resend can move it.
