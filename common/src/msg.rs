@@ -568,7 +568,7 @@ pub struct ControlRequest {
 }
 
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("gaze.ProcessStatus.v2")]
+#[type_name("gaze.ProcessStatus.v3")]
 #[repr(C)]
 pub struct ProcessStatus {
     pub name: Name32,
@@ -578,13 +578,19 @@ pub struct ProcessStatus {
     pub restarts: u32,
     /// Resident memory, KiB (saturating); 0 until it was read.
     pub rss_kib: u32,
+    /// Where the kernel lets it run, `Cpus_allowed_list` as `/proc` writes it (`1`, `0-1`); empty until it
+    /// was read. Read by the supervisor, so that a status seen from another host says it too.
+    pub cpus_allowed: Name32,
+    /// Its real-time priority under SCHED_FIFO; 0 under any other policy (FIFO's are 1-99) or until read.
+    pub fifo_priority: u32,
+    pub _pad: u32,
     pub cpu_percent: f64,
     /// ms since the last heartbeat; negative if none yet.
     pub heartbeat_age_ms: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("gaze.ControlResponse.v2")]
+#[type_name("gaze.ControlResponse.v3")]
 #[repr(C)]
 pub struct ControlResponse {
     pub ok: bool,
@@ -616,7 +622,7 @@ impl Default for ControlResponse {
 /// The supervisor's process table, on `set_status` with each of its heartbeats: what a status request
 /// answers, for those who cannot ask (`gaze top --remote`, through the bridge; recordings).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("gaze.SetStatus.v1")]
+#[type_name("gaze.SetStatus.v2")]
 #[repr(C)]
 pub struct SetStatus {
     pub seq: u64,
@@ -655,7 +661,7 @@ impl Serialize for SetStatus {
         impl Serialize for Row<'_> {
             fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
                 let p = self.0;
-                let mut m = s.serialize_struct("ProcessStatus", 7)?;
+                let mut m = s.serialize_struct("ProcessStatus", 9)?;
                 m.serialize_field("name", &p.name)?;
                 m.serialize_field("pid", &p.pid)?;
                 m.serialize_field(
@@ -664,6 +670,8 @@ impl Serialize for SetStatus {
                 )?;
                 m.serialize_field("restarts", &p.restarts)?;
                 m.serialize_field("rss_kib", &p.rss_kib)?;
+                m.serialize_field("cpus_allowed", &p.cpus_allowed)?;
+                m.serialize_field("fifo_priority", &p.fifo_priority)?;
                 m.serialize_field("cpu_percent", &p.cpu_percent)?;
                 m.serialize_field("heartbeat_age_ms", &p.heartbeat_age_ms)?;
                 m.end()

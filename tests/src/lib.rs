@@ -185,6 +185,9 @@ pub fn control_response(req: &ControlRequest) -> ControlResponse {
         restarts: req.kind,
         rss_kib: 4096,
         cpu_percent: 1.5,
+        cpus_allowed: Name32::new("0-1"),
+        fifo_priority: req.kind,
+        _pad: 0,
         heartbeat_age_ms: 12.25,
     };
     write_text(&mut r.message, req.name.as_str());

@@ -164,6 +164,27 @@ pub struct StatusRow {
     pub rss_kib: Option<u64>,
     /// None until the first heartbeat.
     pub heartbeat_age_ms: Option<f64>,
+    /// Where the kernel lets it run; None until it was read (or with no process running).
+    pub runs_on: Option<RunsOn>,
+}
+
+/// Where a process runs, as `/proc` told the supervisor.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct RunsOn {
+    /// `Cpus_allowed_list`, as the kernel writes it (`1`, `0-1`).
+    pub cpus_allowed: String,
+    /// The real-time priority under SCHED_FIFO; `None` under any other policy.
+    pub fifo_priority: Option<u32>,
+}
+
+impl RunsOn {
+    /// `runs cpus 0-1 other`, `runs cpus 1 fifo 31`.
+    pub fn label(&self) -> String {
+        match self.fifo_priority {
+            Some(p) => format!("runs cpus {} fifo {p}", self.cpus_allowed),
+            None => format!("runs cpus {} other", self.cpus_allowed),
+        }
+    }
 }
 
 /// The rows of a status answer (`ControlResponse::processes`) or of a published table
@@ -181,6 +202,10 @@ fn row(p: &ProcessStatus) -> StatusRow {
         cpu_percent: (p.cpu_percent * 10.0).round() / 10.0,
         rss_kib: (p.rss_kib > 0).then_some(u64::from(p.rss_kib)),
         heartbeat_age_ms: (p.heartbeat_age_ms >= 0.0).then_some(p.heartbeat_age_ms.round()),
+        runs_on: (p.pid != 0 && !p.cpus_allowed.as_str().is_empty()).then(|| RunsOn {
+            cpus_allowed: p.cpus_allowed.as_str().to_string(),
+            fifo_priority: (p.fifo_priority > 0).then_some(p.fifo_priority),
+        }),
     }
 }
 
@@ -194,19 +219,27 @@ pub fn to_json(rows: &[StatusRow]) -> String {
 
 pub fn to_table(rows: &[StatusRow]) -> String {
     let mut s = format!(
-        "{:<16} {:>8} {:<9} {:>8} {:>6} {:>8} {:>10}\n",
-        "NAME", "PID", "STATE", "RESTARTS", "CPU%", "RSS_MIB", "HB_AGE_MS"
+        "{:<16} {:>8} {:<9} {:>8} {:>6} {:>8} {:>10} {:<8} {:>4}\n",
+        "NAME", "PID", "STATE", "RESTARTS", "CPU%", "RSS_MIB", "HB_AGE_MS", "CPUS", "FIFO"
     );
     for r in rows {
-        let age = r
-            .heartbeat_age_ms
-            .map_or("-".to_string(), |a| format!("{a:.0}"));
+        let dash = || "-".to_string();
+        let age = r.heartbeat_age_ms.map_or_else(dash, |a| format!("{a:.0}"));
         let rss = r
             .rss_kib
-            .map_or("-".to_string(), |k| format!("{:.1}", k as f64 / 1024.0));
+            .map_or_else(dash, |k| format!("{:.1}", k as f64 / 1024.0));
+        let cpus = r
+            .runs_on
+            .as_ref()
+            .map_or_else(dash, |o| o.cpus_allowed.clone());
+        let fifo = r
+            .runs_on
+            .as_ref()
+            .and_then(|o| o.fifo_priority)
+            .map_or_else(dash, |p| p.to_string());
         s.push_str(&format!(
-            "{:<16} {:>8} {:<9} {:>8} {:>6.1} {:>8} {:>10}\n",
-            r.name, r.pid, r.state, r.restarts, r.cpu_percent, rss, age
+            "{:<16} {:>8} {:<9} {:>8} {:>6.1} {:>8} {:>10} {:<8} {:>4}\n",
+            r.name, r.pid, r.state, r.restarts, r.cpu_percent, rss, age, cpus, fifo
         ));
     }
     s
@@ -230,6 +263,9 @@ mod tests {
             restarts: 1,
             cpu_percent: 1.26,
             rss_kib: 5120,
+            cpus_allowed: Name32::new("1"),
+            fifo_priority: 31,
+            _pad: 0,
             heartbeat_age_ms: 37.4,
         };
         resp.processes[1] = ProcessStatus {
@@ -256,16 +292,23 @@ mod tests {
             "cpu_percent",
             "rss_kib",
             "heartbeat_age_ms",
+            "runs_on",
         ] {
             assert!(keys.contains(&k), "{k} missing: {keys:?}");
         }
+        assert_eq!(a[0]["runs_on"]["cpus_allowed"], "1");
+        assert_eq!(a[0]["runs_on"]["fifo_priority"], 31);
+        assert!(a[1]["runs_on"].is_null(), "no process, nowhere");
         assert_eq!(a[0]["state"], "running");
         assert_eq!(a[0]["cpu_percent"], 1.3);
         assert_eq!(a[0]["rss_kib"], 5120);
         assert_eq!(a[1]["state"], "failed");
         assert!(a[1]["rss_kib"].is_null(), "not read yet");
         assert!(a[1]["heartbeat_age_ms"].is_null());
-        assert!(to_table(&r).contains("motor"));
+        let table = to_table(&r);
+        assert!(table.contains("motor"));
+        let imu = table.lines().find(|l| l.starts_with("imu")).unwrap();
+        assert!(imu.ends_with(" 1          31"), "{imu:?}");
     }
 
     #[test]

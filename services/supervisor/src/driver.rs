@@ -402,14 +402,8 @@ impl Io {
                 Action::SampleUsage => {
                     let pids: Vec<u32> = self.children.keys().copied().collect();
                     for pid in pids {
-                        if let Some(ticks) = proc_stats::read_ticks(pid) {
-                            let rss_kib = proc_stats::rss_kib(pid).unwrap_or(0);
-                            let usage = Event::Usage {
-                                pid,
-                                ticks,
-                                rss_kib,
-                            };
-                            todo.extend(engine.handle(now, usage));
+                        if let Some(usage) = proc_stats::read_usage(pid) {
+                            todo.extend(engine.handle(now, Event::Usage { pid, usage }));
                         }
                     }
                 }

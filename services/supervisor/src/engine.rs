@@ -23,12 +23,14 @@ mod tests;
 
 use crate::TRACKER_ID_ENV;
 use crate::config::{self, Output, ProcessSet};
+use crate::proc_stats::Usage;
 use crate::spawn::Launch;
 use child::Retiring;
 use gaze_common::bus::Instance;
 use gaze_common::health::HEARTBEAT_PERIOD_NS;
 use gaze_common::msg::{
-    ControlRequest, ControlResponse, MAX_PROCESSES, ProcState, ProcessStatus, SetStatus, write_text,
+    ControlRequest, ControlResponse, MAX_PROCESSES, Name32, ProcState, ProcessStatus, SetStatus,
+    write_text,
 };
 use gaze_common::topics::heartbeat::ACTIVE_TRACKER;
 use lifecycle::{Proc, State, StopReason, Timeouts};
@@ -79,9 +81,9 @@ pub enum Event {
         id: RequestId,
         request: Box<ControlRequest>,
     },
-    /// CPU time of a child, clock ticks, and its resident memory, KiB (answers `Action::SampleUsage`;
-    /// children on their way out are not metered).
-    Usage { pid: u32, ticks: u64, rss_kib: u64 },
+    /// CPU time, memory and placement of a child (answers `Action::SampleUsage`; children on their way
+    /// out are not metered).
+    Usage { pid: u32, usage: Usage },
     /// Time passed: timers fire.
     Tick,
 }
@@ -259,11 +261,7 @@ impl Engine {
                 (Purpose::SafeState, result) => self.safe_state_spawned(result, now),
             },
             Event::Request { id, request } => self.on_request(id, &request, now),
-            Event::Usage {
-                pid,
-                ticks,
-                rss_kib,
-            } => self.on_usage(pid, ticks, rss_kib, now),
+            Event::Usage { pid, usage } => self.on_usage(pid, &usage, now),
             Event::Tick => self.tick(now),
         }
         std::mem::take(&mut self.out)
@@ -423,7 +421,7 @@ impl Engine {
         }
     }
 
-    fn on_usage(&mut self, pid: u32, ticks: u64, rss_kib: u64, now: u64) {
+    fn on_usage(&mut self, pid: u32, usage: &Usage, now: u64) {
         let child = self
             .procs
             .iter_mut()
@@ -431,8 +429,10 @@ impl Engine {
             .chain(self.trackers.candidate_child())
             .find(|c| c.pid == pid);
         if let Some(c) = child {
-            c.cpu.update(ticks, now, self.ticks_per_s);
-            c.rss_kib = u32::try_from(rss_kib).unwrap_or(u32::MAX);
+            c.cpu.update(usage.ticks, now, self.ticks_per_s);
+            c.rss_kib = u32::try_from(usage.rss_kib).unwrap_or(u32::MAX);
+            c.cpus_allowed = Name32::new(&usage.cpus_allowed);
+            c.fifo_priority = usage.fifo_priority.unwrap_or(0);
         }
     }
 

@@ -37,6 +37,30 @@ pub fn read_stat(pid: u32) -> Option<Stat> {
     parse_stat(&std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?)
 }
 
+/// What the supervisor's status says of a live child: CPU time, memory and where it runs.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Usage {
+    /// utime + stime, clock ticks.
+    pub ticks: u64,
+    /// Resident memory, KiB; 0 if it could not be read.
+    pub rss_kib: u64,
+    /// `Cpus_allowed_list` (`1`, `0-1`); empty if it could not be read.
+    pub cpus_allowed: String,
+    /// Its real-time priority under SCHED_FIFO; `None` under any other policy.
+    pub fifo_priority: Option<u32>,
+}
+
+/// The `Usage` of a live process; `None` once it is gone.
+pub fn read_usage(pid: u32) -> Option<Usage> {
+    let stat = read_stat(pid)?;
+    Some(Usage {
+        ticks: stat.ticks,
+        rss_kib: rss_kib(pid).unwrap_or(0),
+        cpus_allowed: cpus_allowed_list(pid).unwrap_or_default(),
+        fifo_priority: (stat.policy == libc::SCHED_FIFO as u32).then_some(stat.rt_priority),
+    })
+}
+
 /// CPU time of a live process in clock ticks.
 pub fn read_ticks(pid: u32) -> Option<u64> {
     read_stat(pid).map(|s| s.ticks)
@@ -170,6 +194,10 @@ mod tests {
         let cpus = thread_processors(pid);
         assert!(!cpus.is_empty());
         assert_eq!(policy_name(read_stat(pid).expect("stat").policy), "other");
+        let usage = read_usage(pid).expect("our own /proc");
+        assert_eq!((usage.cpus_allowed, usage.fifo_priority), (allowed, None));
+        assert!(usage.ticks > 0 || usage.rss_kib > 0);
+        assert_eq!(read_usage(0), None, "no pid 0 in /proc");
     }
 
     #[test]

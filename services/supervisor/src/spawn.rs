@@ -87,17 +87,10 @@ pub fn signal_group(pid: u32, sig: i32) {
     }
 }
 
-/// The CPUs a running process may use, from `/proc/<pid>/status` (for tests and status).
-pub fn cpus_allowed_list(pid: u32) -> Option<String> {
-    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    s.lines()
-        .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
-        .map(|v| v.trim().to_string())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::proc_stats::cpus_allowed_list;
 
     #[test]
     fn child_is_pinned_and_prioritised_before_it_runs_or_runs_anyway() {

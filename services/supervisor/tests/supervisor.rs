@@ -13,7 +13,7 @@ use gaze_common::topics::heartbeat::{
     ACTIVE_TRACKER as ACTIVE_TRACKER_COUNTER, SUPERVISOR as SUPERVISOR_NAME,
 };
 use gaze_common::topics::{self};
-use gaze_supervisor::{control, spawn};
+use gaze_supervisor::{control, proc_stats};
 use gaze_test_support::{ChildGuard, ScratchInstance};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -43,10 +43,16 @@ fn set_comes_up_pinned_and_sigint_stops_it_leaving_nothing() {
     );
     let sim = rows.iter().find(|r| r.name == "sim").unwrap();
     assert_eq!(
-        spawn::cpus_allowed_list(sim.pid).as_deref(),
+        proc_stats::cpus_allowed_list(sim.pid).as_deref(),
         Some("0"),
         "pinned before it ran"
     );
+    // And its status says so (read from /proc by the supervisor, as a status from another host shows it).
+    let pinned = |rows: &[control::StatusRow]| {
+        rows.iter()
+            .any(|r| r.name == "sim" && r.runs_on.as_ref().is_some_and(|o| o.cpus_allowed == "0"))
+    };
+    sup.wait_for(10, "sim's placement in its status", pinned);
     let pids: Vec<u32> = rows.iter().map(|r| r.pid).collect();
     // output = "files": each child's log under the run directory.
     let log = std::fs::read_to_string(sup.dir.join("run/logs/imu.log")).unwrap();

@@ -5,15 +5,15 @@
 //!
 //! The pure parts — the set file as the dashboard reads it (`set`), the table (`table`), the figures
 //! (`figures`), the keys (`keys`), when to hold ports (`follow`) and the screen (`view`) — are apart from
-//! the IO: the ports (`link`), the control requests (`control`), `/proc` (`proc`) and, for a set on another
-//! host, the bridge the dashboard runs (`remote`, with the pure `RobotClock`).
+//! the IO: the ports (`link`), the control requests (`control`) and, for a set on another host, the bridge
+//! the dashboard runs (`remote`, with the pure `RobotClock`). Where a process runs comes in its status row:
+//! the supervisor reads it from `/proc`, so a remote set's table says it too.
 
 pub mod control;
 pub mod figures;
 pub mod follow;
 pub mod keys;
 pub mod link;
-pub mod proc;
 pub mod remote;
 pub mod set;
 pub mod table;

@@ -14,15 +14,13 @@ use gaze_top::figures::LiveWindow;
 use gaze_top::follow::{Follow, Status};
 use gaze_top::keys::{Command, Ui};
 use gaze_top::link::Link;
-use gaze_top::proc::observe;
 use gaze_top::remote::{RemoteBridge, RobotClock};
-use gaze_top::set::{Actual, SetView};
+use gaze_top::set::SetView;
 use gaze_top::table;
 use gaze_top::tty::{Input, Tty};
 use gaze_top::view::{self, Screen};
 use ratatui::DefaultTerminal;
 use ratatui::crossterm::event::{self, Event, KeyEventKind};
-use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -145,8 +143,6 @@ struct Top {
     follow: Follow,
     link: Option<Link>,
     rows: Vec<StatusRow>,
-    /// Where `/proc` says each pid runs (local sets only).
-    observed: HashMap<u32, Actual>,
     /// What the supervisor last said, or why it said nothing.
     said: String,
 }
@@ -161,7 +157,6 @@ impl Top {
             follow: Follow::start(),
             link: None,
             rows: Vec::new(),
-            observed: HashMap::new(),
             said: "waiting for the supervisor's first answer".into(),
         }
     }
@@ -227,12 +222,6 @@ impl Top {
             Answer::Request { what, result } => return self.ui.answered(&what, result),
             Answer::Status(Ok(status)) => {
                 self.rows = status.rows;
-                self.observed = self
-                    .rows
-                    .iter()
-                    .filter(|r| r.pid != 0)
-                    .filter_map(|r| Some((r.pid, observe(r.pid)?)))
-                    .collect();
                 self.said = match status.message {
                     m if m.is_empty() => format!("{} processes", self.rows.len()),
                     m => m,
@@ -356,7 +345,7 @@ impl Top {
             rows: self
                 .rows
                 .iter()
-                .map(|r| table::cells(r, self.observed.get(&r.pid), &self.set))
+                .map(|r| table::cells(r, &self.set))
                 .collect(),
             selected: self.ui.selected(&names),
             // Before the robot's first stamp, a window that ends at 0 holds nothing.

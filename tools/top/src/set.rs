@@ -4,6 +4,7 @@
 
 use gaze_common::bus::Instance;
 use gaze_supervisor::config::{self, ProcessSet, StopRequest};
+use gaze_supervisor::control::RunsOn;
 use gaze_supervisor::driver;
 use std::path::{Path, PathBuf};
 
@@ -37,15 +38,6 @@ pub struct SwapView {
 pub struct Placement {
     pub cpus: Option<Vec<usize>>,
     pub fifo_priority: Option<i32>,
-}
-
-/// Where a process runs, as the kernel says (`/proc`).
-#[derive(Debug, Clone, PartialEq)]
-pub struct Actual {
-    /// `Cpus_allowed_list`, as the kernel writes it (`1`, `0-1`).
-    pub cpus_allowed: String,
-    /// The real-time priority under SCHED_FIFO; `None` under any other policy.
-    pub fifo_priority: Option<u32>,
 }
 
 /// A supervisor shows a swap's new tracker as `<process>.next` until it takes over.
@@ -128,7 +120,7 @@ impl Placement {
     }
 
     /// Whether the process runs where its set means it to; what the set leaves open always agrees.
-    pub fn agrees(&self, actual: &Actual) -> bool {
+    pub fn agrees(&self, actual: &RunsOn) -> bool {
         let cpus = self
             .cpus
             .as_deref()
@@ -138,16 +130,6 @@ impl Placement {
             None => actual.fifo_priority.is_none(),
         };
         cpus && fifo
-    }
-}
-
-impl Actual {
-    /// `runs cpus 0-1 other`, `runs cpus 1 fifo 31`.
-    pub fn label(&self) -> String {
-        match self.fifo_priority {
-            Some(p) => format!("runs cpus {} fifo {p}", self.cpus_allowed),
-            None => format!("runs cpus {} other", self.cpus_allowed),
-        }
     }
 }
 
@@ -235,7 +217,7 @@ mod tests {
             cpus: Some(vec![1]),
             fifo_priority: Some(31),
         };
-        let runs = |cpus: &str, fifo| Actual {
+        let runs = |cpus: &str, fifo| RunsOn {
             cpus_allowed: cpus.into(),
             fifo_priority: fifo,
         };

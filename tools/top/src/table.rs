@@ -1,7 +1,7 @@
-//! The process table: the supervisor's status rows (its resident memory among them), where its set means
-//! each process to run and, on this host, where `/proc` says it runs. Pure: rows in, cells out.
+//! The process table: the supervisor's status rows (resident memory and where `/proc` says each process
+//! runs among them) and where its set means each process to run. Pure: rows in, cells out.
 
-use crate::set::{Actual, SetView};
+use crate::set::SetView;
 use gaze_supervisor::control::StatusRow;
 
 pub const HEADER: [&str; 8] = [
@@ -15,9 +15,8 @@ pub const HEADER: [&str; 8] = [
     "PLACEMENT",
 ];
 
-/// One row's cells, in `HEADER` order. `actual`: where `/proc` says the row's pid runs, if it was read
-/// (never for a set on another host).
-pub fn cells(row: &StatusRow, actual: Option<&Actual>, set: &SetView) -> [String; 8] {
+/// One row's cells, in `HEADER` order.
+pub fn cells(row: &StatusRow, set: &SetView) -> [String; 8] {
     let dash = || "-".to_string();
     let rss = row
         .rss_kib
@@ -29,7 +28,7 @@ pub fn cells(row: &StatusRow, actual: Option<&Actual>, set: &SetView) -> [String
         None => format!("? (not in {})", set.file.display()),
         Some(p) => {
             let meant = p.placement.label();
-            match actual {
+            match &row.runs_on {
                 Some(actual) if !p.placement.agrees(actual) => {
                     format!("{meant}, but {}", actual.label())
                 }
@@ -57,6 +56,7 @@ pub fn cells(row: &StatusRow, actual: Option<&Actual>, set: &SetView) -> [String
 mod tests {
     use super::*;
     use gaze_supervisor::config;
+    use gaze_supervisor::control::RunsOn;
     use std::path::Path;
 
     fn set() -> SetView {
@@ -77,16 +77,24 @@ mod tests {
             cpu_percent: 1.3,
             rss_kib: Some(10_240),
             heartbeat_age_ms: Some(37.0),
+            runs_on: None,
         }
+    }
+
+    fn runs(cpus: &str, fifo_priority: Option<u32>) -> Option<RunsOn> {
+        Some(RunsOn {
+            cpus_allowed: cpus.into(),
+            fifo_priority,
+        })
     }
 
     #[test]
     fn a_running_process_with_its_memory_and_placement() {
-        let seen = Actual {
-            cpus_allowed: "1".into(),
-            fifo_priority: Some(31),
+        let fusion = StatusRow {
+            runs_on: runs("1", Some(31)),
+            ..row("fusion", 4242, "running")
         };
-        let c = cells(&row("fusion", 4242, "running"), Some(&seen), &set());
+        let c = cells(&fusion, &set());
         assert_eq!(
             c,
             [
@@ -105,26 +113,23 @@ mod tests {
     #[test]
     fn what_is_unknown_or_different_is_said() {
         // Running without the priority its set asks for, its memory not read yet.
-        let seen = Actual {
-            cpus_allowed: "1".into(),
-            fifo_priority: None,
-        };
         let motor = StatusRow {
             rss_kib: None,
+            runs_on: runs("1", None),
             ..row("motor", 7, "running")
         };
-        let c = cells(&motor, Some(&seen), &set());
+        let c = cells(&motor, &set());
         assert_eq!(c[5], "-");
         assert_eq!(c[7], "cpu 1 fifo 32, but runs cpus 1 other");
-        // Failed: no pid, no heartbeat, nothing read from /proc (as for every row of a remote set).
+        // Failed: no pid, no heartbeat, nothing read from /proc.
         let failed = StatusRow {
             heartbeat_age_ms: None,
             ..row("imu", 0, "failed")
         };
-        let c = cells(&failed, None, &set());
+        let c = cells(&failed, &set());
         assert_eq!((&*c[1], &*c[6], &*c[7]), ("-", "-", "cpu 1 fifo 30"));
         // A process the set file does not have: the wrong --config.
-        let c = cells(&row("camera-left", 9, "running"), None, &set());
+        let c = cells(&row("camera-left", 9, "running"), &set());
         assert_eq!(c[7], "? (not in config/sim.toml)");
     }
 }

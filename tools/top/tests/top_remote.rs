@@ -116,6 +116,20 @@ fn top_on_another_host_shows_the_robot_s_set_through_the_bridge_and_follows_a_cu
         fusion.iter().any(|c| c == "cpu") && screen.contains("remote tcp/"),
         "the set's placement and the remote source on screen:\n{screen}"
     );
+    // Where the robot's fusion runs, as its supervisor read it from /proc on the robot: the remote table says
+    // so too (this side's /proc knows nothing of the robot's pids). The set pins it to cpu 1, at FIFO 31
+    // where the robot grants real-time priorities; the table adds "but runs ..." where it does not.
+    wait_for("fusion's placement in the robot's status", limit, || {
+        !set.process("fusion")["runs_on"].is_null()
+    });
+    let runs_on = set.process("fusion")["runs_on"].clone();
+    assert_eq!(runs_on["cpus_allowed"], "1", "{runs_on}");
+    let differs = runs_on["fifo_priority"] != 31;
+    wait_for("the remote table to say where fusion runs", limit, || {
+        row_of(&tmux.screen(), "fusion").is_some_and(|c| {
+            c.iter().any(|c| c == "runs") == differs && c.iter().any(|c| c == "31")
+        })
+    });
 
     // Read-only: r on the tracker is refused on screen and restarts nothing.
     let tracker = set.process("tracker");

@@ -3,6 +3,7 @@
 
 use super::{Action, MS, Sig};
 use crate::proc_stats::CpuMeter;
+use gaze_common::msg::Name32;
 
 #[derive(Debug)]
 pub(super) struct Child {
@@ -13,6 +14,9 @@ pub(super) struct Child {
     pub cpu: CpuMeter,
     /// Resident memory when last sampled, KiB.
     pub rss_kib: u32,
+    /// Where the kernel let it run when last sampled (`ProcessStatus`'s fields).
+    pub cpus_allowed: Name32,
+    pub fifo_priority: u32,
     /// When SIGKILL follows the SIGTERM already sent.
     kill_at_ns: Option<u64>,
 }
@@ -26,6 +30,8 @@ impl Child {
             last_beat_ns: None,
             cpu: CpuMeter::default(),
             rss_kib: 0,
+            cpus_allowed: Name32::default(),
+            fifo_priority: 0,
             kill_at_ns: None,
         }
     }

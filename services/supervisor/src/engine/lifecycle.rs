@@ -234,6 +234,13 @@ impl Proc {
             restarts: self.restarts,
             cpu_percent: self.run.as_ref().map_or(0.0, |r| r.cpu.percent()),
             rss_kib: self.run.as_ref().map_or(0, |r| r.rss_kib),
+            cpus_allowed: self
+                .run
+                .as_ref()
+                .map(|r| r.cpus_allowed)
+                .unwrap_or_default(),
+            fifo_priority: self.run.as_ref().map_or(0, |r| r.fifo_priority),
+            _pad: 0,
             heartbeat_age_ms: self.run.as_ref().map_or(-1.0, |r| r.heartbeat_age_ms(now)),
         }
     }

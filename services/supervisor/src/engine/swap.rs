@@ -271,6 +271,8 @@ impl Engine {
             } as u32,
             cpu_percent: c.child.cpu.percent(),
             rss_kib: c.child.rss_kib,
+            cpus_allowed: c.child.cpus_allowed,
+            fifo_priority: c.child.fifo_priority,
             heartbeat_age_ms: c.child.heartbeat_age_ms(now),
             ..ProcessStatus::default()
         })

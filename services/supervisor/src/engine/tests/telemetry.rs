@@ -1,7 +1,8 @@
-//! What the supervisor reports besides answers: its heartbeat and the children's CPU use.
+//! What the supervisor reports besides answers: its heartbeat and the children's CPU use and placement.
 
 use super::rig::*;
 use crate::engine::{Action, Event};
+use crate::proc_stats::Usage;
 use gaze_common::msg::ProcState;
 
 const ONE: &str = r#"
@@ -33,14 +34,18 @@ fn heartbeat_every_period_with_the_set_counters() {
 }
 
 #[test]
-fn cpu_and_memory_are_sampled_every_second_and_shown_in_status() {
+fn cpu_memory_and_placement_are_sampled_every_second_and_shown_in_status() {
     let mut r = Rig::new(ONE);
     assert_eq!(sampled(&r.tick()), 1);
     let pid = r.pid("imu");
     r.feed(Event::Usage {
         pid,
-        ticks: 0,
-        rss_kib: 2048,
+        usage: Usage {
+            ticks: 0,
+            rss_kib: 2048,
+            cpus_allowed: "0-1".into(),
+            fifo_priority: None,
+        },
     });
     r.beat("imu");
     assert_eq!(sampled(&r.run(980, &["imu"])), 0);
@@ -48,11 +53,21 @@ fn cpu_and_memory_are_sampled_every_second_and_shown_in_status() {
     // 50 ticks at 100 ticks/s in one second: half a CPU.
     r.feed(Event::Usage {
         pid,
-        ticks: 50,
-        rss_kib: 6144,
+        usage: Usage {
+            ticks: 50,
+            rss_kib: 6144,
+            cpus_allowed: "1".into(),
+            fifo_priority: Some(30),
+        },
     });
-    assert_eq!(r.row("imu").cpu_percent, 50.0);
-    assert_eq!(r.row("imu").rss_kib, 6144, "the latest sample's memory");
+    let row = r.row("imu");
+    assert_eq!(row.cpu_percent, 50.0);
+    assert_eq!(row.rss_kib, 6144, "the latest sample's memory");
+    assert_eq!(
+        (row.cpus_allowed.as_str(), row.fifo_priority),
+        ("1", 30),
+        "the latest sample's placement"
+    );
 }
 
 #[test]
