@@ -377,20 +377,17 @@ fn a_tracker_in_another_namespace_stabilizes_the_set_as_a_local_one_and_a_cut_li
         )
     };
     let (w2w_before, w2w_cut) = w2w(&rw);
+    let ms = |p: &Percentiles| {
+        format!(
+            "p50 {:.2} p90 {:.2} p99 {:.2} max {:.2} ({} commands)",
+            p.p50, p.p90, p.p99, p.max, p.count
+        )
+    };
     for (name, (before, in_cut)) in [("remote", (w2w_before, w2w_cut)), ("local", w2w(&lw))] {
         eprintln!(
-            "{name} run, robot's wire to wire, ms: before the cut p50 {:.2} p90 {:.2} p99 {:.2} max {:.2} ({} \
-             commands), in the cut p50 {:.2} p90 {:.2} p99 {:.2} max {:.2} ({})",
-            before.p50,
-            before.p90,
-            before.p99,
-            before.max,
-            before.count,
-            in_cut.p50,
-            in_cut.p90,
-            in_cut.p99,
-            in_cut.max,
-            in_cut.count
+            "{name} run, robot's wire to wire, ms: before the cut {}, in the cut {}",
+            ms(&before),
+            ms(&in_cut)
         );
     }
     // 4.5 s of commands at 60 Hz: 270.

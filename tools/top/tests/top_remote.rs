@@ -98,11 +98,15 @@ fn top_on_another_host_shows_the_robot_s_set_through_the_bridge_and_follows_a_cu
         &dir.join("telemetry-bridge.log"),
     );
 
+    // The dashboard reads the set from a copy that asks for fusion on cpu 0 while the robot's runs it on cpu 1:
+    // the difference is on its screen only if the robot's table carries where fusion really runs (this
+    // side's /proc knows nothing of the robot's pids).
+    let asks_cpu_0 = fusion_asked_on_cpu_0(&dir);
     let command = format!(
         "{} {} --config {} --bridge-config {} --remote {endpoint} --peer-instance {}",
         ns.host_prefix(),
         env!("CARGO_BIN_EXE_gaze-top"),
-        config_file("sim.toml").display(),
+        asks_cpu_0.display(),
         bridge_config.display(),
         robot.name(),
     );
@@ -116,19 +120,11 @@ fn top_on_another_host_shows_the_robot_s_set_through_the_bridge_and_follows_a_cu
         fusion.iter().any(|c| c == "cpu") && screen.contains("remote tcp/"),
         "the set's placement and the remote source on screen:\n{screen}"
     );
-    // Where the robot's fusion runs, as its supervisor read it from /proc on the robot: the remote table says
-    // so too (this side's /proc knows nothing of the robot's pids). The set pins it to cpu 1, at FIFO 31
-    // where the robot grants real-time priorities; the table adds "but runs ..." where it does not.
-    wait_for("fusion's placement in the robot's status", limit, || {
-        !set.process("fusion")["runs_on"].is_null()
-    });
-    let runs_on = set.process("fusion")["runs_on"].clone();
-    assert_eq!(runs_on["cpus_allowed"], "1", "{runs_on}");
-    let differs = runs_on["fifo_priority"] != 31;
+    // Where the robot's fusion runs, as its supervisor read it from /proc on the robot, beside what the
+    // dashboard's copy of the set asks.
     wait_for("the remote table to say where fusion runs", limit, || {
-        row_of(&tmux.screen(), "fusion").is_some_and(|c| {
-            c.iter().any(|c| c == "runs") == differs && c.iter().any(|c| c == "31")
-        })
+        row_of(&tmux.screen(), "fusion")
+            .is_some_and(|c| c.join(" ").contains("cpu 0 fifo 31, but runs cpus 1"))
     });
 
     // Read-only: r on the tracker is refused on screen and restarts nothing.
@@ -183,4 +179,28 @@ fn top_on_another_host_shows_the_robot_s_set_through_the_bridge_and_follows_a_cu
     drop(tmux);
     drop(telemetry);
     set.shut_down_clean();
+}
+
+/// A copy of config/sim.toml in `dir`/config (the other files of config/ linked beside it, for the ones it
+/// names) in which fusion asks for cpu 0 instead of cpu 1.
+fn fusion_asked_on_cpu_0(dir: &std::path::Path) -> std::path::PathBuf {
+    let shipped = config_file("sim.toml");
+    let copy_dir = dir.join("config");
+    // (A directory left by an earlier run of the same pid.)
+    let _ = std::fs::remove_dir_all(&copy_dir);
+    std::fs::create_dir_all(&copy_dir).unwrap();
+    for entry in std::fs::read_dir(shipped.parent().unwrap()).unwrap() {
+        let path = entry.unwrap().path();
+        let name = path.file_name().unwrap();
+        if name != "sim.toml" {
+            std::os::unix::fs::symlink(&path, copy_dir.join(name)).unwrap();
+        }
+    }
+    let text = std::fs::read_to_string(&shipped).unwrap();
+    let (head, fusion) = text.split_at(text.find("name = \"fusion\"").unwrap());
+    let asked = format!("{head}{}", fusion.replacen("cpus = [1]", "cpus = [0]", 1));
+    assert_ne!(asked, text, "fusion's cpus = [1] in {}", shipped.display());
+    let copy = copy_dir.join("sim.toml");
+    std::fs::write(&copy, asked).unwrap();
+    copy
 }
